@@ -1,0 +1,1 @@
+"""Trajectories, the torque MPC (Crocoddyl FDDP) and the 500 Hz feedback law."""

@@ -1,0 +1,81 @@
+"""The controller as co-simulation components: the MPC at its rate, the feedback at 500 Hz.
+
+Ports: ``MpcComponent`` reads ``q``, ``v`` and outputs ``plan`` (a ``PlanHolder`` whose
+``solution`` is replaced at each call); ``FeedbackComponent`` reads ``q``, ``v``, ``plan``
+and outputs ``tau`` (the command, gravity excluded), ``u`` (the saturated u~), ``p``
+(measured tool0 position) and ``saturated`` (1.0 when u~ hit a torque limit).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from controller.feedback import FeedbackLaw
+from controller.mpc import MpcSolution, TorqueMpc
+from twin.component import Component, StopSimulation
+
+
+class PlanHolder:
+    solution: MpcSolution | None = None
+
+
+class MpcComponent(Component):
+    name = "mpc"
+
+    def __init__(self, mpc: TorqueMpc, expected_calls: int = 0) -> None:
+        super().__init__()
+        nq = mpc.robot.nq
+        self.mpc = mpc
+        self.inputs = {"q": np.zeros(nq), "v": np.zeros(mpc.robot.model.nv)}
+        self.outputs = {"plan": PlanHolder()}
+        # Per-call log: t, solve time, iterations, cost (L in the formula's units).
+        self.calls: list[tuple[float, float, int, float]] = []
+        self._x = np.zeros(nq + mpc.robot.model.nv)
+
+    def setup(self, t0_ns: int) -> None:
+        self._q, self._v = self.inputs["q"], self.inputs["v"]
+        self._plan = self.outputs["plan"]
+
+    def step(self, t_ns: int, dt_ns: int) -> None:
+        nq = len(self._q)
+        self._x[:nq] = self._q
+        self._x[nq:] = self._v
+        t = t_ns * 1e-9
+        sol = self.mpc.solve(t, self._x)
+        if not (np.isfinite(sol.cost) and np.isfinite(sol.us).all()):
+            raise StopSimulation(
+                f"MPC returned a non-finite solution at t = {t:.3f} s", t_ns, "diverged"
+            )
+        self.calls.append((t, sol.solve_time, sol.iterations, sol.cost))
+        self._plan.solution = sol
+
+
+class FeedbackComponent(Component):
+    name = "feedback"
+
+    def __init__(self, law: FeedbackLaw) -> None:
+        super().__init__()
+        nq = law.nq
+        self.law = law
+        self.inputs = {"q": np.zeros(nq), "v": np.zeros(nq), "plan": PlanHolder()}
+        self.outputs = {
+            "tau": np.zeros(nq),
+            "u": np.zeros(nq),
+            "p": np.zeros(3),
+            "saturated": np.zeros(1),
+        }
+
+    def setup(self, t0_ns: int) -> None:
+        self._q, self._v, self._plan = self.inputs["q"], self.inputs["v"], self.inputs["plan"]
+        self._tau, self._u = self.outputs["tau"], self.outputs["u"]
+        self._p, self._sat = self.outputs["p"], self.outputs["saturated"]
+
+    def step(self, t_ns: int, dt_ns: int) -> None:
+        sol = self._plan.solution
+        if sol is None:
+            raise StopSimulation("feedback ran before the first MPC solution", t_ns, "error")
+        terms = self.law.evaluate(sol, t_ns * 1e-9, self._q, self._v)
+        self._tau[:] = terms.tau
+        self._u[:] = terms.u_sat
+        self._p[:] = terms.p
+        self._sat[0] = 1.0 if terms.saturated else 0.0

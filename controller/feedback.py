@@ -1,0 +1,106 @@
+"""The 500 Hz feedback law between MPC updates (the paper's eq. for u~).
+
+    u~ = u*_k + Kd (v*_{k+1} - v) + Kp (q*_{k+1} - q)
+         + J^T Kp_c (p(q*_{k+1}) - p(q)) + J^T Kd_c (J_{k+1} v*_{k+1} - J v)
+    tau = sat(u~, -tau_max, tau_max) - g(q)
+
+J is tool0's translational Jacobian in the base frame (3 x 6), at the measured q. The
+plan is read at s = (t - t_mpc) / dt nodes after the MPC call: in ``interpolate`` mode
+u* is the plan's torque linearly interpolated at s and x*_{k+1} its state at s + 1; in
+``hold`` mode k = floor(s) and the plan's nodes are used as they are (zero-order hold,
+the OCP's own discretisation). The command excludes gravity: the robot (and every
+plant) adds g(q) back.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from controller.mpc import MpcSolution
+from controller.params import MpcParams
+from twin.model import RobotModel
+
+PLAN_MODES = ("interpolate", "hold")
+LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+@dataclass
+class FeedbackTerms:
+    """Each term of u~ for one evaluation (for tests and diagnostics)."""
+
+    u_ff: np.ndarray
+    joint_p: np.ndarray
+    joint_d: np.ndarray
+    task_p: np.ndarray
+    task_d: np.ndarray
+    u_tilde: np.ndarray
+    u_sat: np.ndarray
+    gravity: np.ndarray
+    tau: np.ndarray
+    p: np.ndarray
+    saturated: bool
+
+
+class FeedbackLaw:
+    """Model (robot, gains) plus its own Pinocchio data buffers."""
+
+    def __init__(self, robot: RobotModel, params: MpcParams, mode: str = "interpolate") -> None:
+        if mode not in PLAN_MODES:
+            raise ValueError(f"unknown plan mode {mode!r}; choose one of {PLAN_MODES}")
+        self.robot = robot
+        self.mode = mode
+        self.Kp, self.Kd = params.Kp, params.Kd
+        self.Kp_c, self.Kd_c = np.array(params.Kp_c), np.array(params.Kd_c)
+        self.tau_max = robot.tau_max
+        self._data = robot.create_data()
+        self._data_star = robot.create_data()
+        self.nq = robot.nq
+
+    def plan_point(self, sol: MpcSolution, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """u*_k and x*_{k+1} at time t from the plan."""
+        n = len(sol.us)
+        s = max(0.0, (t - sol.t0) / sol.dt)
+        if self.mode == "hold":
+            k = min(int(s + 1e-9), n - 1)
+            return sol.us[k], sol.xs[k + 1]
+        k = min(int(s), n - 1)
+        f = min(s - k, 1.0)
+        k1 = min(k + 1, n - 1)
+        u = sol.us[k] + f * (sol.us[k1] - sol.us[k])
+        x0, x1 = sol.xs[k + 1], sol.xs[min(k + 2, n)]
+        return u, x0 + f * (x1 - x0)
+
+    def _tool(self, data: pin.Data, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        m, fid = self.robot.model, self.robot.tool_id
+        J = pin.computeFrameJacobian(m, data, q, fid, LWA)[:3]
+        return data.oMf[fid].translation, J
+
+    def evaluate(self, sol: MpcSolution, t: float, q: np.ndarray, v: np.ndarray) -> FeedbackTerms:
+        nq = self.nq
+        u_ff, x_star = self.plan_point(sol, t)
+        q_star, v_star = x_star[:nq], x_star[nq:]
+        p, J = self._tool(self._data, q)
+        p_star, J_star = self._tool(self._data_star, q_star)
+        joint_p = self.Kp * (q_star - q)
+        joint_d = self.Kd * (v_star - v)
+        task_p = J.T @ (self.Kp_c * (p_star - p))
+        task_d = J.T @ (self.Kd_c * (J_star @ v_star - J @ v))
+        u_tilde = u_ff + joint_d + joint_p + task_p + task_d
+        u_sat = np.clip(u_tilde, -self.tau_max, self.tau_max)
+        g = pin.computeGeneralizedGravity(self.robot.model, self._data, q)
+        return FeedbackTerms(
+            u_ff=u_ff,
+            joint_p=joint_p,
+            joint_d=joint_d,
+            task_p=task_p,
+            task_d=task_d,
+            u_tilde=u_tilde,
+            u_sat=u_sat,
+            gravity=g.copy(),
+            tau=u_sat - g,
+            p=p.copy(),
+            saturated=bool(np.any(u_sat != u_tilde)),
+        )

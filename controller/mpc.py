@@ -1,0 +1,169 @@
+"""Torque-level MPC: Crocoddyl FDDP over the full rigid-body dynamics.
+
+Per node (Euler, dt = 2.5 ms, N = 20): w_pos |p - p_des|^2 + w_rot |R - R_des|_F^2
++ w_tau |u|^2 + w_v |v|^2 + w_lim_tau Gamma(u) + w_lim_x Gamma(x); terminal
+w_pos |p_N - p_des,N|^2. Crocoddyl's quadratic activation is 1/2 |r|^2 and its Euler
+integrator multiplies running costs by dt, so every term carries the same 1/2 and the
+minimiser is the formula's; ``cost`` below is reported in the formula's units (twice
+Crocoddyl's). The rotation term uses the frame-rotation residual log(R_des^T R), with
+weight 2 w_rot: |R - R_des|_F^2 = 4 (1 - cos angle) = 2 angle^2 + O(angle^4).
+
+``TorqueMpc`` owns the problem (built once) and its solver; ``solve(t, x)`` sets the
+per-node references and warm-starts from the previous solution shifted by the elapsed
+time, without rebuilding anything.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import crocoddyl
+import numpy as np
+
+from controller.params import MpcParams
+from controller.trajectories import Trajectory
+from twin.model import RobotModel
+
+
+@dataclass(frozen=True)
+class MpcConfig:
+    horizon: int = 20
+    dt: float = 0.0025
+    max_iter: int = 10
+    # FDDP stops when the expected improvement falls below th_stop. Crocoddyl's 1e-9 makes
+    # the solver iterate on noise-level improvements; 1e-5 is ~1e-10 of a typical cost
+    # at these weights and leaves the tracking unchanged (bench/README.md).
+    th_stop: float = 1e-1
+    # Crocoddyl's OpenMP threads for calc / calcDiff over the nodes.
+    nthreads: int = 2
+
+
+@dataclass
+class MpcSolution:
+    """The latest plan: nodes at t0 + i dt. Arrays are reused from call to call."""
+
+    t0: float
+    dt: float
+    xs: np.ndarray  # (N+1, 2 nq)
+    us: np.ndarray  # (N, nu)
+    cost: float = 0.0
+    iterations: int = 0
+    solve_time: float = 0.0
+    converged: bool = False
+
+
+class TorqueMpc:
+    def __init__(
+        self,
+        robot: RobotModel,
+        trajectory: Trajectory,
+        params: MpcParams | None = None,
+        config: MpcConfig | None = None,
+    ) -> None:
+        self.robot = robot
+        self.trajectory = trajectory
+        self.params = params = params if params is not None else MpcParams()
+        self.config = config = config if config is not None else MpcConfig()
+        model = robot.model
+        self.state = crocoddyl.StateMultibody(model)
+        self.actuation = crocoddyl.ActuationModelFull(self.state)
+        nq, nv = model.nq, model.nv
+        self._pos_res: list = []
+        self._rot_res: list = []
+        p0, r0 = trajectory.sample(np.zeros(1))
+        running = [self._node(p0[0], r0[0], terminal=False) for _ in range(config.horizon)]
+        terminal = self._node(p0[0], r0[0], terminal=True)
+        x0 = np.zeros(nq + nv)
+        self.problem = crocoddyl.ShootingProblem(x0, running, terminal)
+        self.problem.nthreads = config.nthreads
+        self.solver = crocoddyl.SolverFDDP(self.problem)
+        self.solver.th_stop = config.th_stop
+        n = config.horizon
+        self._node_offsets = config.dt * np.arange(n + 1)
+        self._node_index = np.arange(n + 1, dtype=float)
+        self.solution: MpcSolution | None = None
+        self._rot_set: np.ndarray | None = None
+
+    def _node(self, p: np.ndarray, r: np.ndarray, terminal: bool) -> crocoddyl.ActionModelAbstract:
+        s, nu, w, robot = self.state, self.actuation.nu, self.params, self.robot
+        costs = crocoddyl.CostModelSum(s, nu)
+        pos = crocoddyl.ResidualModelFrameTranslation(s, robot.tool_id, p, nu)
+        costs.addCost("pos", crocoddyl.CostModelResidual(s, pos), w.w_pos)
+        self._pos_res.append(pos)
+        if not terminal:
+            rot = crocoddyl.ResidualModelFrameRotation(s, robot.tool_id, r, nu)
+            costs.addCost("rot", crocoddyl.CostModelResidual(s, rot), 2.0 * w.w_rot)
+            self._rot_res.append(rot)
+            ctrl = crocoddyl.ResidualModelControl(s, nu)
+            costs.addCost("tau", crocoddyl.CostModelResidual(s, ctrl), w.w_tau)
+            nq = s.nq
+            vel_act = crocoddyl.ActivationModelWeightedQuad(
+                np.concatenate([np.zeros(nq), np.ones(s.nv)])
+            )
+            xres = crocoddyl.ResidualModelState(s, np.zeros(s.nx), nu)
+            costs.addCost("v", crocoddyl.CostModelResidual(s, vel_act, xres), w.w_v)
+            tau_max = robot.tau_max
+            u_bar = crocoddyl.ActivationModelQuadraticBarrier(
+                crocoddyl.ActivationBounds(-tau_max, tau_max)
+            )
+            costs.addCost("lim_tau", crocoddyl.CostModelResidual(s, u_bar, ctrl), w.w_lim_tau)
+            x_lo = np.concatenate([robot.q_min, -robot.v_max])
+            x_hi = np.concatenate([robot.q_max, robot.v_max])
+            x_bar = crocoddyl.ActivationModelQuadraticBarrier(
+                crocoddyl.ActivationBounds(x_lo, x_hi)
+            )
+            costs.addCost("lim_x", crocoddyl.CostModelResidual(s, x_bar, xres), w.w_lim_x)
+        dam = crocoddyl.DifferentialActionModelFreeFwdDynamics(s, self.actuation, costs)
+        return crocoddyl.IntegratedActionModelEuler(dam, 0.0 if terminal else self.config.dt)
+
+    def _set_references(self, t: float) -> None:
+        p, r = self.trajectory.sample(t + self._node_offsets)
+        for res, p_i in zip(self._pos_res, p):
+            res.reference = p_i
+        # A constant orientation is set once, not at every call.
+        if self._rot_set is None or not np.array_equal(self._rot_set, r[: len(self._rot_res)]):
+            for res, r_i in zip(self._rot_res, r):
+                res.reference = r_i
+            self._rot_set = np.array(r[: len(self._rot_res)])
+
+    def _warm_start(self, t: float, x: np.ndarray) -> tuple[list, list]:
+        sol = self.solution
+        n = self.config.horizon
+        if sol is None:
+            # First call: hold the measured state, gravity-compensating torque.
+            u0 = self.problem.runningModels[0].quasiStatic(self.problem.runningDatas[0], x)
+            return [x.copy() for _ in range(n + 1)], [u0.copy() for _ in range(n)]
+        # Shift the previous controls by the elapsed time (linear between nodes, last held),
+        # then roll them out from the measured state: a dynamically feasible guess.
+        shift = (t - sol.t0) / sol.dt
+        s = np.minimum(self._node_index[:n] + shift, n - 1)
+        i0 = np.minimum(s.astype(int), n - 2)
+        frac = (s - i0)[:, None]
+        us = list(sol.us[i0] + frac * (sol.us[i0 + 1] - sol.us[i0]))
+        # (Shifting the states too, unrolled, needs ~2x the iterations: bench/README.md.)
+        return self.problem.rollout(us), us
+
+    def solve(self, t: float, x: np.ndarray) -> MpcSolution:
+        """One MPC call at time t from measured state x = [q; v]."""
+        self._set_references(t)
+        self.problem.x0 = x
+        xs, us = self._warm_start(t, x)
+        t_start = time.perf_counter()
+        converged = self.solver.solve(xs, us, self.config.max_iter, self.solution is not None)
+        elapsed = time.perf_counter() - t_start
+        # Crocoddyl's ``iter`` is the index of the last iteration: on convergence it
+        # returns from inside iteration ``iter``, so iter + 1 Newton steps were taken.
+        steps = int(self.solver.iter) + (1 if converged else 0)
+        sol = MpcSolution(
+            t0=t,
+            dt=self.config.dt,
+            xs=np.array(self.solver.xs),
+            us=np.array(self.solver.us),
+            cost=2.0 * self.solver.cost,
+            iterations=steps,
+            solve_time=elapsed,
+            converged=bool(converged),
+        )
+        self.solution = sol
+        return sol

@@ -1,0 +1,152 @@
+"""The controller's parameters: the 12 tuned values of the paper and the fixed ones.
+
+The same file format is read by ``twin-cosim run --params``, written by the tuner and
+read by deploy. TOML or YAML, flat keys, any subset (missing keys keep their defaults)::
+
+    w_pos = 1e5        # running and terminal position weight (w_pos_N = w_pos)
+    w_rot = 1e-4
+    w_tau = 1e-2
+    w_v = 1e-3
+    Kp = 1.0           # joint position gain [N m / rad]
+    Kd = 1.0           # joint velocity gain [N m s / rad]
+    Kp_c = [1.0, 1.0, 1.0]   # task-space position gains [N / m]
+    Kd_c = [1.0, 1.0, 1.0]   # task-space velocity gains [N s / m]
+    w_lim_tau = 10.0   # fixed: torque-limit barrier
+    w_lim_x = 10.0     # fixed: state-limit barrier
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+
+import numpy as np
+
+TUNED_KEYS = ("w_pos", "w_rot", "w_tau", "w_v", "Kp", "Kd", "Kp_c", "Kd_c")
+FIXED_KEYS = ("w_lim_tau", "w_lim_x")
+VECTOR_KEYS = ("Kp_c", "Kd_c")
+
+
+class ParamsError(ValueError):
+    """A parameter file or value that cannot be used."""
+
+
+@dataclass(frozen=True)
+class MpcParams:
+    w_pos: float = 1e5
+    w_rot: float = 1e-4
+    w_tau: float = 1e-2
+    w_v: float = 1e-3
+    Kp: float = 1.0
+    Kd: float = 1.0
+    Kp_c: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    Kd_c: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    w_lim_tau: float = 10.0
+    w_lim_x: float = 10.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name in VECTOR_KEYS:
+                if not isinstance(value, (list, tuple, np.ndarray)) or len(value) != 3:
+                    raise ParamsError(f"{f.name} must be a list of 3 numbers, got {value!r}")
+                vals = tuple(_number(f.name, x) for x in value)
+                object.__setattr__(self, f.name, vals)
+            else:
+                object.__setattr__(self, f.name, _number(f.name, value))
+
+    def theta(self) -> np.ndarray:
+        """The paper's 12-vector [w_pos, w_rot, w_tau, w_v, Kp, Kd, Kp_c(3), Kd_c(3)]."""
+        return np.array(
+            [self.w_pos, self.w_rot, self.w_tau, self.w_v, self.Kp, self.Kd, *self.Kp_c, *self.Kd_c]
+        )
+
+    @classmethod
+    def from_theta(cls, theta: np.ndarray, base: MpcParams | None = None) -> MpcParams:
+        t = [float(x) for x in theta]
+        if len(t) != 12:
+            raise ParamsError(f"theta must have 12 values, got {len(t)}")
+        return replace(
+            base or cls(),
+            w_pos=t[0],
+            w_rot=t[1],
+            w_tau=t[2],
+            w_v=t[3],
+            Kp=t[4],
+            Kd=t[5],
+            Kp_c=tuple(t[6:9]),
+            Kd_c=tuple(t[9:12]),
+        )
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        for k in VECTOR_KEYS:
+            d[k] = list(d[k])
+        return d
+
+    @classmethod
+    def from_dict(cls, data: dict, source: str = "parameters") -> MpcParams:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ParamsError(
+                f"{source}: unknown key {unknown[0]!r}; known keys: {', '.join(sorted(known))}"
+            )
+        try:
+            return cls(**data)
+        except ParamsError as e:
+            raise ParamsError(f"{source}: {e}") from None
+
+    def save(self, path: str | Path) -> None:
+        """Write as TOML (or YAML for .yaml/.yml, JSON for .json)."""
+        path = Path(path)
+        d = self.to_dict()
+        if path.suffix in (".yaml", ".yml"):
+            import yaml
+
+            text = yaml.safe_dump(d, sort_keys=False)
+        elif path.suffix == ".json":
+            text = json.dumps(d, indent=2) + "\n"
+        else:
+            lines = ["# twin-cosim controller parameters (SI units)"]
+            for k, v in d.items():
+                lines.append(f"{k} = {json.dumps(v) if isinstance(v, list) else repr(float(v))}")
+            text = "\n".join(lines) + "\n"
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(text)
+        tmp.replace(path)
+
+
+def _number(name: str, value: object) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise ParamsError(f"{name} must be a number, got {value!r}")
+    x = float(value)
+    if not math.isfinite(x) or x < 0.0:
+        raise ParamsError(f"{name} must be finite and >= 0, got {value!r}")
+    return x
+
+
+def load_params(path: str | Path) -> MpcParams:
+    """Read a parameter file (TOML, YAML or JSON by extension)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ParamsError(f"params file {str(path)!r} not found")
+    text = path.read_text()
+    try:
+        if path.suffix in (".yaml", ".yml"):
+            import yaml
+
+            data = yaml.safe_load(text) or {}
+        elif path.suffix == ".json":
+            data = json.loads(text)
+        else:
+            data = tomllib.loads(text)
+    except Exception as e:
+        first = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise ParamsError(f"params file {str(path)!r} is not valid: {first}") from None
+    if not isinstance(data, dict):
+        raise ParamsError(f"params file {str(path)!r} must hold key = value pairs")
+    return MpcParams.from_dict(data, source=f"params file {str(path)!r}")

@@ -1,0 +1,72 @@
+"""Plots of one run: path against reference, tracking error over time, solve times."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from controller.trajectories import PLANES, Trajectory
+
+
+def plot_run(
+    out: Path, traj: Trajectory, ts: np.ndarray, columns: list[str], calls: np.ndarray
+) -> list[Path]:
+    from controller.closed_loop import tracking_error
+
+    t = ts[:, columns.index("t")]
+    i = columns.index("p_x")
+    p = ts[:, i : i + 3]
+    ref, _ = traj.sample(np.linspace(0.0, traj.duration, 2000))
+    a, b = PLANES[traj.plane]
+    labels = "xyz"
+    paths = []
+
+    fig, ax = plt.subplots(figsize=(5.5, 5))
+    ax.plot(ref[:, a] * 1e3, ref[:, b] * 1e3, "k--", lw=1, label="reference")
+    ax.plot(p[:, a] * 1e3, p[:, b] * 1e3, lw=1.2, label="tool0")
+    ax.set_xlabel(f"{labels[a]} [mm]")
+    ax.set_ylabel(f"{labels[b]} [mm]")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_title(f"{traj.name}: task-space path")
+    ax.legend()
+    paths.append(_save(fig, out / "path.png"))
+
+    err = tracking_error(traj, ts, columns) * 1e3
+    fig, ax = plt.subplots(figsize=(7, 3.2))
+    ax.plot(t, err, lw=0.8)
+    ax.axhline(err.mean(), color="C1", ls="--", lw=1, label=f"mean {err.mean():.2f} mm")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("tracking error [mm]")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    paths.append(_save(fig, out / "tracking_error.png"))
+
+    if len(calls):
+        st = calls[:, 1] * 1e3
+        fig, ax = plt.subplots(figsize=(6, 3.2))
+        ax.hist(st, bins=60, color="C2")
+        ax.axvline(np.median(st), color="k", ls="--", lw=1, label=f"median {np.median(st):.2f} ms")
+        ax.axvline(
+            np.percentile(st, 99),
+            color="C3",
+            ls=":",
+            lw=1,
+            label=f"p99 {np.percentile(st, 99):.2f} ms",
+        )
+        ax.set_xlabel("MPC solve time [ms]")
+        ax.set_ylabel("calls")
+        ax.legend()
+        paths.append(_save(fig, out / "solve_time.png"))
+    return paths
+
+
+def _save(fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

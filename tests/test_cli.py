@@ -1,0 +1,139 @@
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from twin.cli import main
+
+QUICK = ["--stop-time", "1.5", "--quiet"]
+
+
+def run(args, capsys):
+    rc = main(["run", *args])
+    captured = capsys.readouterr()
+    run.out = captured.out
+    return rc, captured.err
+
+
+def test_run_end_to_end(tmp_path, capsys):
+    out = tmp_path / "run"
+    rc, _ = run(["--out", str(out), *QUICK], capsys)
+    assert rc == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "ok" and s["exit_code"] == 0
+    assert s["simulated_time"] == pytest.approx(1.5)
+    e = s["tracking_error_mm"]
+    assert e["samples"] == 750
+    assert 0.5 < e["mean"] < 3.5 and e["max"] < 5.0  # paper: 2.29 / 3.81 mm on this task
+    m = s["mpc"]
+    assert m["calls"] == 375 and m["rate_hz"] == 250.0
+    assert 1.0 <= m["iterations_mean"] <= 10.0
+    assert m["solve_time_ms"]["median"] > 0 and s["cost_L"] > 0
+    assert s["params"]["w_pos"] == 1e5 and "crocoddyl" in s["versions"]
+    for name in (
+        "timeseries.parquet",
+        "mpc_calls.parquet",
+        "config.json",
+        "params.toml",
+        "path.png",
+        "tracking_error.png",
+        "solve_time.png",
+    ):
+        assert (out / name).stat().st_size > 0, name
+    ts = pq.read_table(out / "timeseries.parquet").to_pandas()
+    assert len(ts) == 750 and {"q_elbow", "u_wrist_3", "p_z"} <= set(ts.columns)
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["config"]["seed"] == 0 and cfg["versions"]["pin"] == "4.0.0"
+
+
+def test_runs_are_bit_identical(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert main(["run", "--out", str(a), "--stop-time", "0.5", "--quiet"]) == 0
+    assert main(["run", "--out", str(b), "--stop-time", "0.5", "--quiet"]) == 0
+    assert (a / "timeseries.parquet").read_bytes() == (b / "timeseries.parquet").read_bytes()
+    ca = pq.read_table(a / "mpc_calls.parquet").to_pandas().drop(columns="solve_time")
+    cb = pq.read_table(b / "mpc_calls.parquet").to_pandas().drop(columns="solve_time")
+    assert ca.equals(cb)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--plant", "mujoco"], "unknown plant 'mujoco'"),
+        (["--plant", "missing.fmu"], "plant FMU 'missing.fmu' not found"),
+        (["--size", "0"], "trajectory size must be > 0 m"),
+        (["--duration", "-3"], "duration must be > 0 s"),
+        (["--center", "2.5,0,0.2"], "out of reach of the UR10e"),
+        (["--center", "1,2"], "--center must be 3 finite numbers"),
+        (["--params", "nowhere.toml"], "params file 'nowhere.toml' not found"),
+        (["--start-value", "delay"], "--start-value expects NAME=VALUE"),
+    ],
+)
+def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, capsys, args, message):
+    out = tmp_path / "never"
+    rc, err = run(["--out", str(out), *args, *QUICK], capsys)
+    assert rc == 2
+    assert message in err and err.count("\n") == 1
+    assert not out.exists()
+
+
+def test_bad_params_file(tmp_path, capsys):
+    bad = tmp_path / "p.toml"
+    bad.write_text("w_pos = 1e5\nKp_gain = 3\n")
+    rc, err = run(["--out", str(tmp_path / "o"), "--params", str(bad), *QUICK], capsys)
+    assert rc == 2 and "unknown key 'Kp_gain'" in err
+    bad.write_text("Kd = 'soft'\n")
+    rc, err = run(["--out", str(tmp_path / "o"), "--params", str(bad), *QUICK], capsys)
+    assert rc == 2 and "Kd must be a number" in err
+
+
+def test_argparse_rejects_an_unsupported_rate(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["run", "--mpc-rate", "300"])
+    assert e.value.code == 2
+    assert "invalid choice" in capsys.readouterr().err
+
+
+def test_divergence_stops_with_exit_3_and_keeps_the_log(tmp_path, capsys):
+    params = tmp_path / "wild.toml"
+    params.write_text("Kd = 400.0\n")  # far past what a 2 ms loop can damp stably
+    out = tmp_path / "run"
+    rc, _ = run(["--out", str(out), "--params", str(params), *QUICK], capsys)
+    assert rc == 3
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "diverged" and s["exit_code"] == 3
+    assert 0 < s["stopped_at"] < 1.5 and s["reason"]
+    ts = pq.read_table(out / "timeseries.parquet").to_pandas()
+    assert len(ts) == s["tracking_error_mm"]["samples"] > 0
+    assert np.isfinite(ts.to_numpy()).all()
+    assert "status: diverged" in run.out
+
+
+def test_ctrl_c_keeps_partial_results(tmp_path):
+    out = tmp_path / "run"
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "twin.cli", "run", "--out", str(out), "--quiet"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+    deadline = time.time() + 60
+    while not (out / "config.json").exists() and time.time() < deadline:
+        time.sleep(0.05)
+    time.sleep(1.5)
+    proc.send_signal(signal.SIGINT)
+    stdout, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 130
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "interrupted" and 0 < s["simulated_time"] < 30
+    ts = pq.read_table(out / "timeseries.parquet").to_pandas()
+    assert len(ts) == s["tracking_error_mm"]["samples"]
+    assert "status: interrupted" in stdout

@@ -1,0 +1,1 @@
+"""Automatic tuning of the MPC parameters on the twin."""

@@ -1,0 +1,252 @@
+"""``twin-cosim``: a thin command-line shell over the Python API.
+
+Every command calls one public function (``controller.closed_loop.simulate`` for
+``run``, ``twin.fmu_build`` for ``fmu``, ...). Exit codes: 0 success, 2 bad input,
+3 the run diverged, 4 a component failed, 130 interrupted (partial results kept).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+EXIT_BAD_INPUT = 2
+
+
+class CliError(Exception):
+    """Bad input: printed as one line, exit code 2."""
+
+
+def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
+    parts = [p for p in text.replace(",", " ").split() if p]
+    try:
+        vals = tuple(float(p) for p in parts)
+    except ValueError:
+        raise CliError(f"{what} must be {n} numbers like 'x,y,z', got {text!r}") from None
+    if len(vals) != n or not all(math.isfinite(v) for v in vals):
+        raise CliError(f"{what} must be {n} finite numbers like 'x,y,z', got {text!r}")
+    return vals
+
+
+def _start_values(items: list[str]) -> tuple[tuple[str, float], ...]:
+    out = []
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or not name:
+            raise CliError(f"--start-value expects NAME=VALUE, got {item!r}")
+        try:
+            out.append((name.strip(), float(value)))
+        except ValueError:
+            raise CliError(f"--start-value {name}: {value!r} is not a number") from None
+    return tuple(out)
+
+
+def add_run_command(sub: argparse._SubParsersAction) -> None:
+    from controller.closed_loop import MPC_RATES
+    from controller.trajectories import DEFAULT_CENTER, PLANES, TRAJECTORY_KINDS
+
+    p = sub.add_parser(
+        "run",
+        help="simulate the torque MPC on the twin and report tracking and solve times",
+        description=(
+            "Track a task-space trajectory with the torque MPC (Crocoddyl FDDP) and the "
+            "500 Hz feedback on a plant of the twin. Writes timeseries.parquet, "
+            "mpc_calls.parquet, summary.json, config.json, params.toml and PNG plots into "
+            "--out."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument(
+        "--plant",
+        default="pinocchio",
+        help="the robot model stepped by the master: 'pinocchio', 'exudyn' or the path "
+        "of an FMI 2.0 co-simulation FMU (e.g. fmus/ur10e.fmu)",
+    )
+    p.add_argument(
+        "--trajectory", default="hexagon", choices=TRAJECTORY_KINDS, help="reference path shape"
+    )
+    p.add_argument(
+        "--size",
+        type=float,
+        default=0.10,
+        help="side length [m] of a square or hexagon, radius [m] of a circle",
+    )
+    p.add_argument(
+        "--center",
+        default=",".join(f"{c:g}" for c in DEFAULT_CENTER),
+        help="centre of the path in the robot's base frame, 'x,y,z' [m]",
+    )
+    p.add_argument(
+        "--plane", default="xy", choices=sorted(PLANES), help="plane of the path (xy: horizontal)"
+    )
+    p.add_argument(
+        "--tilt",
+        type=float,
+        default=0.0,
+        help="alternate the tool orientation at the vertices by +-TILT degrees",
+    )
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=30.0,
+        help="time to go once around the path [s] (phi = t / duration)",
+    )
+    p.add_argument(
+        "--stop-time", type=float, default=None, help="simulated time [s] (default: the duration)"
+    )
+    p.add_argument(
+        "--mpc-rate",
+        type=float,
+        default=250.0,
+        choices=MPC_RATES,
+        help="MPC update rate [Hz]; the feedback and the plant run at 500 Hz",
+    )
+    p.add_argument(
+        "--plan",
+        dest="plan_mode",
+        default="interpolate",
+        choices=("interpolate", "hold"),
+        help="how the feedback reads the plan between MPC updates",
+    )
+    p.add_argument(
+        "--params",
+        type=Path,
+        default=None,
+        help="controller parameters (TOML/YAML/JSON; the file `tune` writes)",
+    )
+    p.add_argument("--payload", type=float, default=0.0, help="payload mass on tool0 [kg]")
+    p.add_argument(
+        "--start-value",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="FMU start value (repeatable), e.g. --start-value internal_step=0.0005",
+    )
+    p.add_argument(
+        "--out",
+        "--output-dir",
+        dest="out",
+        type=Path,
+        default=Path("runs/latest"),
+        help="output folder",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed for every random block")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_run)
+
+
+def run_config_from_args(a: argparse.Namespace):
+    """The RunConfig a parsed ``run`` command line describes (shared by ``tune``)."""
+    from controller.closed_loop import RunConfig
+    from controller.params import MpcParams, load_params
+
+    params = load_params(a.params) if a.params is not None else MpcParams()
+    return RunConfig(
+        plant=a.plant,
+        trajectory=a.trajectory,
+        size=a.size,
+        center=_floats(a.center, 3, "--center"),
+        duration=a.duration,
+        stop_time=a.stop_time,
+        plane=a.plane,
+        tilt_deg=a.tilt,
+        mpc_rate=a.mpc_rate,
+        plan_mode=a.plan_mode,
+        params=params,
+        start_values=_start_values(a.start_value),
+        payload_mass=a.payload,
+        seed=a.seed,
+    )
+
+
+def cmd_run(a: argparse.Namespace) -> int:
+    from controller.closed_loop import simulate, start_configuration, validate
+    from twin.model import Ur10eDescription
+
+    config = run_config_from_args(a)
+    traj = validate(config)
+    start_configuration(Ur10eDescription(payload_mass=config.payload_mass).build(), traj)
+    result = simulate(config, out_dir=a.out, progress=not a.quiet)
+    print_summary(result.summary, a.out)
+    return result.exit_code
+
+
+def print_summary(s: dict, out: Path) -> None:
+    e, m = s["tracking_error_mm"], s["mpc"]
+    st = m["solve_time_ms"]
+    lines = [f"status: {s['status']}" + (f" ({s['reason']})" if s["reason"] else "")]
+    if e["mean"] is not None:
+        lines.append(
+            f"tracking error: {e['mean']:.2f} +- {e['std']:.2f} mm average, {e['max']:.2f} mm max"
+            "   (paper, default parameters: 2.29 +- 0.15 / 3.81 mm)"
+        )
+    if st["median"] is not None:
+        lines.append(
+            f"MPC: {m['calls']} calls at {m['rate_hz']:g} Hz, solve median {st['median']:.3f} ms, "
+            f"p99 {st['p99']:.3f} ms, {m['iterations_mean']:.3f} iterations per call"
+        )
+    if s["real_time_factor"]:
+        lines.append(
+            f"simulated {s['simulated_time']:.2f} s in {s['wall_time']:.2f} s "
+            f"(real-time factor {s['real_time_factor']:.1f})"
+        )
+    lines.append(f"results: {out}/summary.json")
+    print("\n".join(lines))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from twin import __version__
+
+    parser = argparse.ArgumentParser(
+        prog="twin-cosim",
+        description="Co-simulation digital twin of a UR10e for torque-level MPC.",
+    )
+    parser.add_argument("--version", action="version", version=f"twin-cosim {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    add_run_command(sub)
+    _optional_commands(sub)
+    return parser
+
+
+def _optional_commands(sub: argparse._SubParsersAction) -> None:
+    """Commands whose modules live beside this one; each registers its own parser."""
+    import importlib
+
+    for module, func in (("twin.fmu_cli", "add_fmu_commands"),):
+        try:
+            mod = importlib.import_module(module)
+        except ModuleNotFoundError as e:
+            if e.name != module:
+                raise
+            continue
+        getattr(mod, func)(sub)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    a = parser.parse_args(argv)
+    try:
+        return int(a.func(a) or 0)
+    except (CliError, ValueError, FileNotFoundError) as e:
+        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        print(f"twin-cosim {a.command}: error: {msg}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print(f"twin-cosim {a.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+def _json_default(o):  # pragma: no cover - helper for commands printing JSON
+    return str(o)
+
+
+def dump_json(obj) -> str:
+    return json.dumps(obj, indent=2, default=_json_default)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,131 @@
+"""Observers: recording and checking beside the loop, never inside a component.
+
+``TimeSeriesRecorder`` copies chosen signals into preallocated chunks and writes each
+full chunk out (Parquet row groups or CSV rows), so a run that stops early still leaves
+everything recorded up to its last step. ``DivergenceMonitor`` stops a run whose state
+is not finite, leaves the joint limits, or saturates the torque for too long.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from twin.component import StopSimulation
+from twin.master import Observer
+
+
+class TimeSeriesRecorder(Observer):
+    def __init__(
+        self,
+        signals: dict[str, tuple[np.ndarray, list[str]]],
+        path: str | Path | None = None,
+        chunk_rows: int = 5000,
+    ) -> None:
+        """signals: name -> (buffer, column names); the buffer is read at each sample.
+        path: .parquet or .csv; None keeps the samples in memory only."""
+        self.signals = list(signals.values())
+        self.columns = ["t"] + [c for _, cols in self.signals for c in cols]
+        self.path = Path(path) if path is not None else None
+        self.chunk_rows = chunk_rows
+        self._buf = np.empty((chunk_rows, len(self.columns)))
+        self._n = 0
+        self._chunks: list[np.ndarray] = []
+        self._writer = None
+        self._slices = []
+        i = 1
+        for arr, cols in self.signals:
+            self._slices.append((arr, slice(i, i + len(cols))))
+            i += len(cols)
+
+    def setup(self, t0_ns: int) -> None:
+        if self.path is not None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            if self.path.exists():
+                self.path.unlink()
+
+    def observe(self, t_ns: int) -> None:
+        row = self._buf[self._n]
+        row[0] = t_ns * 1e-9
+        for arr, sl in self._slices:
+            row[sl] = arr
+        self._n += 1
+        if self._n == self.chunk_rows:
+            self._flush()
+
+    def _flush(self) -> None:
+        if self._n == 0:
+            return
+        chunk = self._buf[: self._n].copy()
+        self._chunks.append(chunk)
+        self._n = 0
+        if self.path is None:
+            return
+        if self.path.suffix == ".csv":
+            header = not self.path.exists()
+            with open(self.path, "a") as f:
+                if header:
+                    f.write(",".join(self.columns) + "\n")
+                np.savetxt(f, chunk, delimiter=",", fmt="%.17g")
+        else:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+
+            table = pa.table({c: chunk[:, j] for j, c in enumerate(self.columns)})
+            if self._writer is None:
+                self._writer = pq.ParquetWriter(self.path, table.schema)
+            self._writer.write_table(table)
+
+    def teardown(self) -> None:
+        self._flush()
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+
+    def array(self) -> np.ndarray:
+        """Everything recorded so far, (rows, columns)."""
+        parts = [*self._chunks, self._buf[: self._n]]
+        return np.concatenate(parts) if parts else np.empty((0, len(self.columns)))
+
+
+class DivergenceMonitor(Observer):
+    """Stops the run (code ``diverged``) on a non-finite state, a joint beyond its limits
+    (plus ``limit_margin``) or torque saturation lasting ``max_saturation`` seconds."""
+
+    def __init__(
+        self,
+        q: np.ndarray,
+        v: np.ndarray,
+        q_min: np.ndarray,
+        q_max: np.ndarray,
+        saturated: np.ndarray | None = None,
+        max_saturation: float = 0.2,
+        limit_margin: float = 0.0,
+        sample_period: float = 0.002,
+    ) -> None:
+        self.q, self.v, self.saturated = q, v, saturated
+        self.q_lo, self.q_hi = q_min - limit_margin, q_max + limit_margin
+        self.max_sat_samples = max(1, round(max_saturation / sample_period))
+        self._sat_run = 0
+
+    def observe(self, t_ns: int) -> None:
+        q, v = self.q, self.v
+        t = t_ns * 1e-9
+        if not (np.isfinite(q).all() and np.isfinite(v).all()):
+            raise StopSimulation(f"state is not finite at t = {t:.3f} s", t_ns, "diverged")
+        if np.any(q < self.q_lo) or np.any(q > self.q_hi):
+            j = int(np.argmax(np.maximum(self.q_lo - q, q - self.q_hi)))
+            raise StopSimulation(
+                f"joint {j + 1} left its position limits at t = {t:.3f} s (q = {q[j]:.3f} rad)",
+                t_ns,
+                "diverged",
+            )
+        if self.saturated is not None:
+            self._sat_run = self._sat_run + 1 if self.saturated[0] else 0
+            if self._sat_run >= self.max_sat_samples:
+                raise StopSimulation(
+                    f"torque saturated for {self._sat_run} consecutive samples up to t = {t:.3f} s",
+                    t_ns,
+                    "diverged",
+                )

@@ -1,0 +1,53 @@
+"""Make a plant component from its name on the command line."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from twin.component import Component
+from twin.model import RobotModel
+
+PLANT_NAMES = ("pinocchio", "exudyn")
+
+
+def describe_plant(spec: str) -> str:
+    return spec if spec in PLANT_NAMES else f"fmu:{spec}"
+
+
+def check_plant_spec(spec: str) -> None:
+    """Reject a plant name before anything is built or written."""
+    if spec in PLANT_NAMES:
+        return
+    if spec.endswith(".fmu"):
+        if not Path(spec).is_file():
+            raise ValueError(
+                f"plant FMU {spec!r} not found; build it with `twin-cosim fmu build` or `make fmu`"
+            )
+        return
+    raise ValueError(
+        f"unknown plant {spec!r}; use pinocchio, exudyn or the path of an FMI 2.0 CS .fmu"
+    )
+
+
+def make_plant(
+    spec: str,
+    robot: RobotModel,
+    q0: np.ndarray,
+    internal_step: float = 0.001,
+    integrator: str = "semi-implicit-euler",
+    start_values: dict | None = None,
+) -> Component:
+    check_plant_spec(spec)
+    if spec == "pinocchio":
+        from twin.plants.pinocchio_plant import PinocchioPlant
+
+        return PinocchioPlant(robot, q0, internal_step=internal_step, integrator=integrator)
+    if spec == "exudyn":
+        from twin.plants.exudyn_plant import ExudynPlant
+
+        return ExudynPlant(robot, q0, internal_step=internal_step, integrator=integrator)
+    from twin.plants.fmu_plant import FmuPlant
+
+    return FmuPlant(spec, q0, start_values=start_values)

@@ -1,0 +1,1 @@
+"""Checks of the twin against data logged on the real robot."""
