@@ -54,7 +54,7 @@ class RunConfig:
     params: MpcParams = field(default_factory=MpcParams)
     mpc: MpcConfig = field(default_factory=MpcConfig)
     plant_step: float = 0.001
-    integrator: str = "semi-implicit-euler"
+    integrator: str | None = None  # None: the plant's default
     start_values: tuple[tuple[str, float], ...] = ()
     payload_mass: float = 0.0
     seed: int = 0

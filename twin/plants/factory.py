@@ -36,18 +36,22 @@ def make_plant(
     robot: RobotModel,
     q0: np.ndarray,
     internal_step: float = 0.001,
-    integrator: str = "semi-implicit-euler",
+    integrator: str | None = None,
     start_values: dict | None = None,
 ) -> Component:
+    """``integrator`` None: the plant's own default (semi-implicit Euler for Pinocchio
+    and the FMU, RK4 for Exudyn, whose solvers have no semi-implicit scheme)."""
     check_plant_spec(spec)
     if spec == "pinocchio":
         from twin.plants.pinocchio_plant import PinocchioPlant
 
-        return PinocchioPlant(robot, q0, internal_step=internal_step, integrator=integrator)
+        return PinocchioPlant(
+            robot, q0, internal_step=internal_step, integrator=integrator or "semi-implicit-euler"
+        )
     if spec == "exudyn":
         from twin.plants.exudyn_plant import ExudynPlant
 
-        return ExudynPlant(robot, q0, internal_step=internal_step, integrator=integrator)
+        return ExudynPlant(robot, q0, internal_step=internal_step, integrator=integrator or "rk4")
     from twin.plants.fmu_plant import FmuPlant
 
     return FmuPlant(spec, q0, start_values=start_values)
