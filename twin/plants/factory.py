@@ -54,4 +54,9 @@ def make_plant(
         return ExudynPlant(robot, q0, internal_step=internal_step, integrator=integrator or "rk4")
     from twin.plants.fmu_plant import FmuPlant
 
-    return FmuPlant(spec, q0, start_values=start_values)
+    # Our FMU's own integrator settings follow the master's, like the other plants'.
+    codes = {"semi-implicit-euler": 0, "explicit-euler": 1, "rk4": 2}
+    defaults: dict = {"internal_step": internal_step}
+    if integrator is not None:
+        defaults["integrator"] = codes[integrator]
+    return FmuPlant(spec, q0, start_values=start_values, optional_start_values=defaults)

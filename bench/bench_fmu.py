@@ -1,0 +1,127 @@
+"""Per-step cost from Python of FmuPlant (the C UR10e FMU) against PinocchioPlant: one
+2 ms communication step with 1 ms internal steps (semi-implicit Euler), a fresh small
+torque every step.
+
+    .venv/bin/python bench/bench_fmu.py [--steps 2000] [--repeats 5] [--fmu PATH]
+
+Prints the median cost of one ``step`` (set inputs + doStep + get outputs; the torque
+write into the input array excluded) of each plant and the ratio, then where the FMU
+step's time goes: the three FMI calls alone (bare C pointers, as FmuPlant makes them)
+and, for comparison, fmpy's high-level ``FMU2Slave.setReal/doStep/getReal`` (lists,
+argument conversion). Blocks of the plants alternate, so that load on a shared machine
+hits both alike. Builds the FMU into a temporary folder unless --fmu is given.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from twin.fmu_build import build_fmu
+from twin.model import Ur10eDescription
+from twin.plants.fmu_plant import FmuPlant
+from twin.plants.pinocchio_plant import PinocchioPlant
+
+Q0 = np.array([-0.0070411, -1.66363038, 2.06674712, -1.97391307, -1.57079633, -0.0070411])
+DT_NS = 2_000_000
+AMP = np.array([4.0, 4.0, 2.5, 0.8, 0.8, 0.3])
+FREQ = np.array([0.5, 0.7, 0.9, 1.1, 1.3, 1.7])
+
+
+def block(plant, steps: int, out: list[float]) -> None:
+    plant.setup(0)
+    tau = plant.inputs["tau"]
+    clock = time.perf_counter_ns
+    try:
+        for k in range(steps):
+            tau[:] = AMP * np.sin(2 * np.pi * FREQ * k * DT_NS * 1e-9)
+            t0 = clock()
+            plant.step(k * DT_NS, DT_NS)
+            out.append((clock() - t0) * 1e-3)  # us
+    finally:
+        plant.teardown()
+
+
+def calls(fmu_path: Path, steps: int, repeats: int) -> dict[str, float]:
+    """Median per-call cost [us] of the FMI calls, timed over blocks of ``steps`` calls."""
+    fp = FmuPlant(fmu_path, Q0)
+    fp.setup(0)
+    c, dbl, one = fp._c, ctypes.c_double, ctypes.c_int(1)
+    res: dict[str, list[float]] = {"setReal(6)": [], "doStep": [], "getReal(18)": []}
+    t = 0.0
+    for _ in range(repeats):
+        t0 = time.perf_counter_ns()
+        for _ in range(steps):
+            fp._set_real(c, fp._vr_in, fp._n_in_c, fp._in)
+        res["setReal(6)"].append((time.perf_counter_ns() - t0) * 1e-3 / steps)
+        t0 = time.perf_counter_ns()
+        for _ in range(steps):
+            fp._do_step(c, dbl(t), dbl(0.002), one)
+            t += 0.002
+        res["doStep"].append((time.perf_counter_ns() - t0) * 1e-3 / steps)
+        t0 = time.perf_counter_ns()
+        for _ in range(steps):
+            fp._get_real(c, fp._vr_out, fp._n_out_c, fp._out)
+        res["getReal(18)"].append((time.perf_counter_ns() - t0) * 1e-3 / steps)
+    # fmpy's high-level API on the same instance: lists in, lists out
+    fmu = fp._fmu
+    vr_in, vr_out = list(fp._vr_in), list(fp._vr_out)
+    tau = [0.0] * 6
+    hl = []
+    for _ in range(repeats):
+        t0 = time.perf_counter_ns()
+        for _ in range(steps):
+            fmu.setReal(vr_in, tau)
+            fmu.doStep(t, 0.002)
+            fmu.getReal(vr_out)
+            t += 0.002
+        hl.append((time.perf_counter_ns() - t0) * 1e-3 / steps)
+    fp.teardown()
+    out = {k: statistics.median(v) for k, v in res.items()}
+    out["fmpy FMU2Slave set+doStep+get"] = statistics.median(hl)
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=2000, help="steps per block")
+    ap.add_argument("--repeats", type=int, default=5, help="blocks per plant")
+    ap.add_argument("--fmu", type=Path, default=None, help="FMU to time (default: build one)")
+    args = ap.parse_args()
+    robot = Ur10eDescription().build()
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        path = args.fmu or build_fmu(Path(tmp) / "ur10e.fmu")
+        if args.fmu is None:
+            print(f"built the FMU in {time.perf_counter() - t0:.2f} s")
+        friction = {"friction": True, "friction_compensation": False}
+        plants = {
+            "pinocchio": lambda: PinocchioPlant(robot, Q0),
+            "fmu": lambda: FmuPlant(path, Q0),
+            "fmu + friction": lambda: FmuPlant(path, Q0, start_values=friction),
+        }
+        times: dict[str, list[float]] = {k: [] for k in plants}
+        for _ in range(args.repeats):
+            for name, make in plants.items():
+                block(make(), args.steps, times[name])
+        med = {k: statistics.median(v) for k, v in times.items()}
+        print(
+            f"one {DT_NS / 1e6:g} ms communication step, semi-implicit Euler, internal step "
+            f"1 ms, {args.repeats} x {args.steps} steps per plant; median [us]"
+        )
+        print(f"{'plant':<22}{'step us':>10}{'pin / it':>10}{'ms per sim s':>14}")
+        for name, m in med.items():
+            print(f"{name:<22}{m:>10.2f}{med['pinocchio'] / m:>10.2f}{m * 500 / 1e3:>14.2f}")
+        print("\nFMU calls alone (median per call over blocks) [us]")
+        for name, m in calls(path, args.steps, args.repeats).items():
+            print(f"  {name:<32}{m:>8.2f}")
+
+
+if __name__ == "__main__":
+    main()
