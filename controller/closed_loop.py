@@ -24,11 +24,13 @@ from controller.ik import solve_ik
 from controller.mpc import MpcConfig, TorqueMpc
 from controller.params import MpcParams
 from controller.trajectories import DEFAULT_CENTER, Trajectory, make_trajectory
+from twin.blocks import DelayBlock, NoiseBlock
 from twin.master import Execution, RunOutcome
 from twin.model import RobotModel, Ur10eDescription
 from twin.observers import DivergenceMonitor, TimeSeriesRecorder
 from twin.plants.factory import check_plant_spec, describe_plant, make_plant
 from twin.timebase import period_steps, to_ns
+from twin.twin_config import TwinConfig
 
 MPC_RATES = (125.0, 250.0, 500.0)
 FEEDBACK_RATE = 500.0
@@ -57,6 +59,7 @@ class RunConfig:
     integrator: str | None = None  # None: the plant's default
     start_values: tuple[tuple[str, float], ...] = ()
     payload_mass: float = 0.0
+    twin: TwinConfig = field(default_factory=TwinConfig)
     seed: int = 0
 
     def to_dict(self) -> dict:
@@ -64,7 +67,24 @@ class RunConfig:
         d["params"] = self.params.to_dict()
         d["center"] = list(self.center)
         d["start_values"] = dict(self.start_values)
+        d["twin"] = self.twin.to_dict()
         return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> RunConfig:
+        """Inverse of ``to_dict`` (for resuming a study from its study.json)."""
+        d = dict(d)
+        if "params" in d:
+            d["params"] = MpcParams.from_dict(d["params"])
+        if "mpc" in d:
+            d["mpc"] = MpcConfig(**d["mpc"])
+        if "center" in d:
+            d["center"] = tuple(d["center"])
+        if "start_values" in d:
+            d["start_values"] = tuple(d["start_values"].items())
+        if "twin" in d:
+            d["twin"] = TwinConfig.from_dict(d["twin"])
+        return cls(**d)
 
 
 @dataclass
@@ -74,6 +94,7 @@ class RunResult:
     columns: list[str]
     calls: np.ndarray  # (n_calls, 4): t, solve_time, iterations, cost
     exit_code: int
+    error: np.ndarray  # tracking error [m] at each recorded sample
 
 
 def versions() -> dict[str, str]:
@@ -102,6 +123,11 @@ def validate(config: RunConfig) -> Trajectory:
         config.tilt_deg,
     )
     period_steps(config.mpc_rate, to_ns(BASE_STEP))
+    steps = config.twin.delay * FEEDBACK_RATE
+    if abs(steps - round(steps)) > 1e-9:
+        raise ValueError(
+            f"delay {config.twin.delay:g} s is not a whole number of 2 ms control periods"
+        )
     if config.stop_time is not None and not (0.0 < config.stop_time < 1e6):
         raise ValueError(f"stop time must be > 0 s, got {config.stop_time}")
     if not (0.0 < config.plant_step <= BASE_STEP):
@@ -130,22 +156,40 @@ def simulate(
     robot = Ur10eDescription(payload_mass=config.payload_mass).build()
     q0 = start_configuration(robot, traj)
     plant = make_plant(
-        config.plant, robot, q0, config.plant_step, config.integrator, dict(config.start_values)
+        config.plant,
+        robot,
+        q0,
+        config.plant_step,
+        config.integrator,
+        dict(config.start_values),
+        config.twin.friction,
     )
     mpc = TorqueMpc(robot, traj, config.params, config.mpc)
     law = FeedbackLaw(robot, config.params, config.plan_mode)
     mpc_c = MpcComponent(mpc)
     fb_c = FeedbackComponent(law)
 
+    # Order within a base step: measure, plan, feed back, delay, then advance the plant.
     ex = Execution(BASE_STEP)
+    sensor = plant
+    if config.twin.noise is not None:
+        n = config.twin.noise
+        sensor = ex.add(NoiseBlock(robot.nq, n.q_std, n.v_std, config.seed), FEEDBACK_RATE)
+        for port in ("q", "v"):
+            ex.connect(plant, port, sensor, port)
     ex.add(mpc_c, config.mpc_rate)
     ex.add(fb_c, FEEDBACK_RATE)
+    actuator = fb_c, "tau"
+    if config.twin.delay > 0.0:
+        delay = ex.add(DelayBlock(robot.nq, config.twin.delay, 1.0 / FEEDBACK_RATE), FEEDBACK_RATE)
+        ex.connect(fb_c, "tau", delay, "u")
+        actuator = delay, "y"
     ex.add(plant, FEEDBACK_RATE)
     for port in ("q", "v"):
-        ex.connect(plant, port, mpc_c, port)
-        ex.connect(plant, port, fb_c, port)
+        ex.connect(sensor, port, mpc_c, port)
+        ex.connect(sensor, port, fb_c, port)
     ex.connect(mpc_c, "plan", fb_c, "plan")
-    ex.connect(fb_c, "tau", plant, "tau")
+    ex.connect(*actuator, plant, "tau")
 
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
@@ -201,15 +245,18 @@ def simulate(
 
     ts = recorder.array()
     calls = np.array(mpc_c.calls) if mpc_c.calls else np.empty((0, 4))
-    summary = summarize(config, traj, ts, recorder.columns, calls, outcome)
+    t = ts[:, 0]
+    p = true_tool_positions(robot, ts, recorder.columns, measured=config.twin.noise is None)
+    err = tracking_error(traj, t, p)
+    summary = summarize(config, traj, ts, recorder.columns, calls, outcome, err)
     if out is not None:
         write_calls(out / "mpc_calls.parquet", calls)
         (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         if len(ts) > 1:
             from controller.plots import plot_run
 
-            plot_run(out, traj, ts, recorder.columns, calls)
-    return RunResult(summary, ts, recorder.columns, calls, summary["exit_code"])
+            plot_run(out, traj, t, p, err, calls)
+    return RunResult(summary, ts, recorder.columns, calls, summary["exit_code"], err)
 
 
 def write_calls(path: Path, calls: np.ndarray) -> None:
@@ -220,12 +267,29 @@ def write_calls(path: Path, calls: np.ndarray) -> None:
     pq.write_table(pa.table({c: calls[:, i] for i, c in enumerate(cols)}), path)
 
 
-def tracking_error(traj: Trajectory, ts: np.ndarray, columns: list[str]) -> np.ndarray:
-    """|p(q(t)) - p_des(t)| [m] at every recorded sample."""
-    t = ts[:, columns.index("t")]
+def true_tool_positions(
+    robot: RobotModel, ts: np.ndarray, columns: list[str], measured: bool
+) -> np.ndarray:
+    """tool0 positions of the true state. Without sensor noise they are the ones the
+    feedback measured (recorded as p_*); with noise, forward kinematics of the true q."""
     i = columns.index("p_x")
+    if measured or len(ts) == 0:
+        return ts[:, i : i + 3]
+    j = columns.index("q_shoulder_pan")
+    data = robot.create_data()
+    out = np.empty((len(ts), 3))
+    for k, q in enumerate(ts[:, j : j + robot.nq]):
+        pin.framesForwardKinematics(robot.model, data, q)
+        out[k] = data.oMf[robot.tool_id].translation
+    return out
+
+
+def tracking_error(traj: Trajectory, t: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """|p(q(t)) - p_des(t)| [m] at every recorded sample."""
+    if len(t) == 0:
+        return np.zeros(0)
     p_des, _ = traj.sample(t)
-    return np.linalg.norm(ts[:, i : i + 3] - p_des, axis=1)
+    return np.linalg.norm(p - p_des, axis=1)
 
 
 def summarize(
@@ -235,8 +299,9 @@ def summarize(
     columns: list[str],
     calls: np.ndarray,
     outcome: RunOutcome,
+    error: np.ndarray,
 ) -> dict:
-    err = tracking_error(traj, ts, columns) * 1e3 if len(ts) else np.zeros(0)
+    err = error * 1e3
     solve = calls[:, 1] * 1e3 if len(calls) else np.zeros(0)
     t_end = outcome.t_end_ns * 1e-9
     if outcome.interrupted:
@@ -267,6 +332,8 @@ def summarize(
             "rate_hz": FEEDBACK_RATE,
         },
         "cost_L": float(calls[:, 3].sum()) if len(calls) else None,
+        # Integral of the squared tracking error [m^2 s] (the tuner's default L).
+        "tracking_ise": float(np.sum(error**2) / FEEDBACK_RATE) if len(error) else None,
         "mpc": {
             "calls": len(calls),
             "solve_time_ms": {
@@ -280,6 +347,7 @@ def summarize(
         },
         "saturated_fraction": stat(ts[:, columns.index("saturated")], np.mean) if len(ts) else None,
         "plant": describe_plant(config.plant),
+        "twin": config.twin.to_dict(),
         "trajectory": {
             "kind": traj.name,
             "size": config.size,

@@ -14,13 +14,14 @@ from controller.trajectories import PLANES, Trajectory
 
 
 def plot_run(
-    out: Path, traj: Trajectory, ts: np.ndarray, columns: list[str], calls: np.ndarray
+    out: Path,
+    traj: Trajectory,
+    t: np.ndarray,
+    p: np.ndarray,
+    error: np.ndarray,
+    calls: np.ndarray,
 ) -> list[Path]:
-    from controller.closed_loop import tracking_error
-
-    t = ts[:, columns.index("t")]
-    i = columns.index("p_x")
-    p = ts[:, i : i + 3]
+    """t (n,), true tool0 positions p (n, 3), tracking error (n,) [m], MPC calls."""
     ref, _ = traj.sample(np.linspace(0.0, traj.duration, 2000))
     a, b = PLANES[traj.plane]
     labels = "xyz"
@@ -36,7 +37,7 @@ def plot_run(
     ax.legend()
     paths.append(_save(fig, out / "path.png"))
 
-    err = tracking_error(traj, ts, columns) * 1e3
+    err = error * 1e3
     fig, ax = plt.subplots(figsize=(7, 3.2))
     ax.plot(t, err, lw=0.8)
     ax.axhline(err.mean(), color="C1", ls="--", lw=1, label=f"mean {err.mean():.2f} mm")

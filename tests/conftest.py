@@ -10,3 +10,11 @@ Q_START = np.array([-0.0070411, -1.66363038, 2.06674712, -1.97391307, -1.5707963
 @pytest.fixture(scope="session")
 def robot():
     return Ur10eDescription().build()
+
+
+@pytest.fixture(scope="session")
+def fmu_path(tmp_path_factory):
+    """The product FMU, built once per session from the sources."""
+    from twin.fmu_build import build_fmu
+
+    return build_fmu(tmp_path_factory.mktemp("fmu") / "ur10e.fmu")

@@ -33,11 +33,6 @@ def torque(k: int) -> np.ndarray:
 
 
 @pytest.fixture(scope="session")
-def fmu_path(tmp_path_factory):
-    return build_fmu(tmp_path_factory.mktemp("fmu") / "ur10e.fmu")
-
-
-@pytest.fixture(scope="session")
 def fmu_light(tmp_path_factory):
     """The same arm without armature: wrist_3 is 3.4e-4 kg m^2, stiff for friction."""
     return build_fmu(

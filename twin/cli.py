@@ -44,10 +44,111 @@ def _start_values(items: list[str]) -> tuple[tuple[str, float], ...]:
     return tuple(out)
 
 
-def add_run_command(sub: argparse._SubParsersAction) -> None:
+def add_task_arguments(p: argparse.ArgumentParser, defaults: bool = True) -> None:
+    """The flags that describe a closed-loop task, shared by ``run`` and ``tune``.
+    defaults=False leaves them None, so that a command can tell what was given."""
     from controller.closed_loop import MPC_RATES
     from controller.trajectories import DEFAULT_CENTER, PLANES, TRAJECTORY_KINDS
 
+    def d(value):
+        return value if defaults else None
+
+    p.add_argument(
+        "--plant",
+        default=d("pinocchio"),
+        help="the robot model stepped by the master: 'pinocchio', 'exudyn' or the path "
+        "of an FMI 2.0 co-simulation FMU (e.g. fmus/ur10e.fmu)",
+    )
+    p.add_argument(
+        "--trajectory",
+        default=d("hexagon"),
+        choices=TRAJECTORY_KINDS,
+        help="reference path shape (default hexagon)",
+    )
+    p.add_argument(
+        "--size",
+        type=float,
+        default=d(0.10),
+        help="side length [m] of a square or hexagon, radius [m] of a circle (default 0.10)",
+    )
+    p.add_argument(
+        "--center",
+        default=d(",".join(f"{c:g}" for c in DEFAULT_CENTER)),
+        help="centre of the path in the robot's base frame, 'x,y,z' [m] "
+        f"(default {','.join(f'{c:g}' for c in DEFAULT_CENTER)})",
+    )
+    p.add_argument(
+        "--plane",
+        default=d("xy"),
+        choices=sorted(PLANES),
+        help="plane of the path (default xy: horizontal)",
+    )
+    p.add_argument(
+        "--tilt",
+        type=float,
+        default=d(0.0),
+        help="alternate the tool orientation at the vertices by +-TILT degrees",
+    )
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=d(30.0),
+        help="time to go once around the path [s] (phi = t / duration; default 30)",
+    )
+    p.add_argument(
+        "--stop-time", type=float, default=None, help="simulated time [s] (default: the duration)"
+    )
+    p.add_argument(
+        "--mpc-rate",
+        type=float,
+        default=d(250.0),
+        choices=MPC_RATES,
+        help="MPC update rate [Hz] (default 250); feedback and plant run at 500 Hz",
+    )
+    p.add_argument(
+        "--plan",
+        dest="plan_mode",
+        default=d("interpolate"),
+        choices=("interpolate", "hold"),
+        help="how the feedback reads the plan between MPC updates",
+    )
+    p.add_argument("--payload", type=float, default=d(0.0), help="payload mass on tool0 [kg]")
+    p.add_argument(
+        "--twin",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="twin file (TOML) with [friction], [delay], [noise] tables",
+    )
+    p.add_argument(
+        "--friction",
+        action="store_true",
+        default=None,
+        help="joint friction on (twin/friction.py's coefficients unless --twin gives others)",
+    )
+    p.add_argument(
+        "--delay",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="actuation delay, a multiple of 2 ms (e.g. 0.004)",
+    )
+    p.add_argument(
+        "--noise",
+        action="store_true",
+        default=None,
+        help="Gaussian noise on the measured q and v (seeded by --seed)",
+    )
+    p.add_argument(
+        "--start-value",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="FMU start value (repeatable), e.g. --start-value internal_step=0.0005",
+    )
+
+
+def add_run_command(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "run",
         help="simulate the torque MPC on the twin and report tracking and solve times",
@@ -59,71 +160,12 @@ def add_run_command(sub: argparse._SubParsersAction) -> None:
         ),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    p.add_argument(
-        "--plant",
-        default="pinocchio",
-        help="the robot model stepped by the master: 'pinocchio', 'exudyn' or the path "
-        "of an FMI 2.0 co-simulation FMU (e.g. fmus/ur10e.fmu)",
-    )
-    p.add_argument(
-        "--trajectory", default="hexagon", choices=TRAJECTORY_KINDS, help="reference path shape"
-    )
-    p.add_argument(
-        "--size",
-        type=float,
-        default=0.10,
-        help="side length [m] of a square or hexagon, radius [m] of a circle",
-    )
-    p.add_argument(
-        "--center",
-        default=",".join(f"{c:g}" for c in DEFAULT_CENTER),
-        help="centre of the path in the robot's base frame, 'x,y,z' [m]",
-    )
-    p.add_argument(
-        "--plane", default="xy", choices=sorted(PLANES), help="plane of the path (xy: horizontal)"
-    )
-    p.add_argument(
-        "--tilt",
-        type=float,
-        default=0.0,
-        help="alternate the tool orientation at the vertices by +-TILT degrees",
-    )
-    p.add_argument(
-        "--duration",
-        type=float,
-        default=30.0,
-        help="time to go once around the path [s] (phi = t / duration)",
-    )
-    p.add_argument(
-        "--stop-time", type=float, default=None, help="simulated time [s] (default: the duration)"
-    )
-    p.add_argument(
-        "--mpc-rate",
-        type=float,
-        default=250.0,
-        choices=MPC_RATES,
-        help="MPC update rate [Hz]; the feedback and the plant run at 500 Hz",
-    )
-    p.add_argument(
-        "--plan",
-        dest="plan_mode",
-        default="interpolate",
-        choices=("interpolate", "hold"),
-        help="how the feedback reads the plan between MPC updates",
-    )
+    add_task_arguments(p)
     p.add_argument(
         "--params",
         type=Path,
         default=None,
         help="controller parameters (TOML/YAML/JSON; the file `tune` writes)",
-    )
-    p.add_argument("--payload", type=float, default=0.0, help="payload mass on tool0 [kg]")
-    p.add_argument(
-        "--start-value",
-        action="append",
-        default=[],
-        metavar="NAME=VALUE",
-        help="FMU start value (repeatable), e.g. --start-value internal_step=0.0005",
     )
     p.add_argument(
         "--out",
@@ -138,28 +180,52 @@ def add_run_command(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_run)
 
 
+def task_fields(a: argparse.Namespace) -> dict:
+    """RunConfig fields for the task flags that were given (None means not given)."""
+    raw = {
+        "plant": a.plant,
+        "trajectory": a.trajectory,
+        "size": a.size,
+        "center": None if a.center is None else _floats(a.center, 3, "--center"),
+        "duration": a.duration,
+        "stop_time": a.stop_time,
+        "plane": a.plane,
+        "tilt_deg": a.tilt,
+        "mpc_rate": a.mpc_rate,
+        "plan_mode": a.plan_mode,
+        "start_values": _start_values(a.start_value) or None,
+        "payload_mass": a.payload,
+        "twin": twin_config_from_args(a),
+    }
+    return {k: v for k, v in raw.items() if v is not None}
+
+
+def twin_config_from_args(a: argparse.Namespace):
+    """--twin FILE, then --friction / --delay / --noise on top; None if none given."""
+    from dataclasses import replace
+
+    from twin.friction import FrictionParams
+    from twin.twin_config import NoiseParams, TwinConfig, load_twin_config
+
+    if a.twin is None and a.friction is None and a.delay is None and a.noise is None:
+        return None
+    cfg = load_twin_config(a.twin) if a.twin is not None else TwinConfig()
+    if a.friction and cfg.friction is None:
+        cfg = replace(cfg, friction=FrictionParams())
+    if a.delay is not None:
+        cfg = replace(cfg, delay=a.delay)
+    if a.noise and cfg.noise is None:
+        cfg = replace(cfg, noise=NoiseParams())
+    return cfg
+
+
 def run_config_from_args(a: argparse.Namespace):
-    """The RunConfig a parsed ``run`` command line describes (shared by ``tune``)."""
+    """The RunConfig a parsed ``run`` command line describes."""
     from controller.closed_loop import RunConfig
     from controller.params import MpcParams, load_params
 
     params = load_params(a.params) if a.params is not None else MpcParams()
-    return RunConfig(
-        plant=a.plant,
-        trajectory=a.trajectory,
-        size=a.size,
-        center=_floats(a.center, 3, "--center"),
-        duration=a.duration,
-        stop_time=a.stop_time,
-        plane=a.plane,
-        tilt_deg=a.tilt,
-        mpc_rate=a.mpc_rate,
-        plan_mode=a.plan_mode,
-        params=params,
-        start_values=_start_values(a.start_value),
-        payload_mass=a.payload,
-        seed=a.seed,
-    )
+    return RunConfig(**task_fields(a), params=params, seed=a.seed)
 
 
 def cmd_run(a: argparse.Namespace) -> int:
@@ -216,7 +282,7 @@ def _optional_commands(sub: argparse._SubParsersAction) -> None:
     """Commands whose modules live beside this one; each registers its own parser."""
     import importlib
 
-    for module, func in (("twin.fmu_cli", "add_fmu_commands"),):
+    for module, func in (("twin.fmu_cli", "add_fmu_commands"), ("tuning.cli", "add_tune_commands")):
         try:
             mod = importlib.import_module(module)
         except ModuleNotFoundError as e:

@@ -58,4 +58,4 @@ class FrictionParams:
     def damping(self, v: np.ndarray) -> np.ndarray:
         """d(-tau_f)/dv: the diagonal an implicit velocity update adds to M / h."""
         bv, bc = self.effective()
-        return bv + bc / self.smoothing / np.cosh(v / self.smoothing) ** 2
+        return bv + bc / self.smoothing * (1.0 - np.tanh(v / self.smoothing) ** 2)

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from twin.component import Component
+from twin.friction import FrictionParams
 from twin.model import RobotModel
 
 PLANT_NAMES = ("pinocchio", "exudyn")
@@ -38,6 +39,7 @@ def make_plant(
     internal_step: float = 0.001,
     integrator: str | None = None,
     start_values: dict | None = None,
+    friction: FrictionParams | None = None,
 ) -> Component:
     """``integrator`` None: the plant's own default (semi-implicit Euler for Pinocchio
     and the FMU, RK4 for Exudyn, whose solvers have no semi-implicit scheme)."""
@@ -46,12 +48,22 @@ def make_plant(
         from twin.plants.pinocchio_plant import PinocchioPlant
 
         return PinocchioPlant(
-            robot, q0, internal_step=internal_step, integrator=integrator or "semi-implicit-euler"
+            robot,
+            q0,
+            internal_step=internal_step,
+            integrator=integrator or "semi-implicit-euler",
+            friction=friction,
         )
     if spec == "exudyn":
         from twin.plants.exudyn_plant import ExudynPlant
 
-        return ExudynPlant(robot, q0, internal_step=internal_step, integrator=integrator or "rk4")
+        return ExudynPlant(
+            robot,
+            q0,
+            internal_step=internal_step,
+            integrator=integrator or "rk4",
+            friction=friction,
+        )
     from twin.plants.fmu_plant import FmuPlant
 
     # Our FMU's own integrator settings follow the master's, like the other plants'.
@@ -59,4 +71,18 @@ def make_plant(
     defaults: dict = {"internal_step": internal_step}
     if integrator is not None:
         defaults["integrator"] = codes[integrator]
+    if friction is not None:
+        defaults.update(friction_start_values(friction))
     return FmuPlant(spec, q0, start_values=start_values, optional_start_values=defaults)
+
+
+def friction_start_values(f: FrictionParams) -> dict:
+    """The FMU parameters (fmus/ur10e's names) that switch on this friction model."""
+    sv: dict = {
+        "friction": True,
+        "friction_smoothing": f.smoothing,
+        "friction_compensation": f.compensation,
+    }
+    for name in ("viscous", "coulomb", "viscous_scale", "coulomb_scale"):
+        sv.update({f"{name}[{i + 1}]": x for i, x in enumerate(getattr(f, name))})
+    return sv

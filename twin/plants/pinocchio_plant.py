@@ -6,6 +6,13 @@ torque; it does so at every internal step, from the plant's own state. Integrati
 ``explicit-euler`` (q += h v; v += h a(q, v), Exudyn's ExplicitEuler) or ``rk4`` (classic
 Runge-Kutta 4), with a = aba(q, v, tau + g(q)) and the internal step h dividing the
 communication step. ``tau_applied`` is tau + g(q) at the start of the step.
+
+Friction (optional, ``twin.friction``): in the semi-implicit scheme the velocity update
+is implicit in the friction, M (v+ - v) = h (tau - C(q, v) v + tau_f(v+)), solved by
+Newton's method (its first iterate is the linearised (M + h D) dv = h (...)); stable for
+any coefficients, and a joint held below its breakaway torque stays (up to the smoothing
+velocity's creep). In the explicit schemes friction is an explicit force, stable only for
+mild coefficients.
 """
 
 from __future__ import annotations
@@ -14,6 +21,7 @@ import numpy as np
 import pinocchio as pin
 
 from twin.component import Component, ComponentError
+from twin.friction import FrictionParams
 from twin.model import RobotModel
 
 INTEGRATORS = ("semi-implicit-euler", "explicit-euler", "rk4")
@@ -29,6 +37,7 @@ class PinocchioPlant(Component):
         v0: np.ndarray | None = None,
         internal_step: float = 0.001,
         integrator: str = "semi-implicit-euler",
+        friction: FrictionParams | None = None,
     ) -> None:
         super().__init__()
         if integrator not in INTEGRATORS:
@@ -38,6 +47,7 @@ class PinocchioPlant(Component):
         self.data = robot.create_data()
         self.h = internal_step
         self.integrator = integrator
+        self.friction = friction
         nv = robot.model.nv
         self.q0 = np.array(q0, dtype=float)
         self.v0 = np.zeros(nv) if v0 is None else np.array(v0, dtype=float)
@@ -54,14 +64,36 @@ class PinocchioPlant(Component):
 
     def _accel(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
         g = pin.computeGeneralizedGravity(self.model, self.data, q)
+        if self.friction is not None:
+            g = g + self.friction.torque(v)
         return pin.aba(self.model, self.data, q, v, tau + g)
+
+    def _implicit_friction_velocity(self, q, v, tau, h) -> np.ndarray:
+        """v+ solving M (v+ - v) = h (tau - C v + tau_f(v+)), by Newton's method."""
+        m, d, f = self.model, self.data, self.friction
+        M = pin.crba(m, d, q)
+        M = np.triu(M) + np.triu(M, 1).T
+        # With gravity compensated, tau + g - nle(q, v) = tau - C(q, v) v.
+        r = tau + pin.computeGeneralizedGravity(m, d, q) - pin.nonLinearEffects(m, d, q, v)
+        x = v.copy()
+        for _ in range(50):
+            F = M @ (x - v) - h * (r + f.torque(x))
+            dx = np.linalg.solve(M + h * np.diag(f.damping(x)), -F)
+            x += dx
+            if np.max(np.abs(dx)) < 1e-13:
+                break
+        return x
 
     def step(self, t_ns: int, dt_ns: int) -> None:
         n = max(1, round(dt_ns * 1e-9 / self.h))
         h = dt_ns * 1e-9 / n
         q, v, tau = self._q, self._v, self._tau
         self._tau_applied[:] = tau + pin.computeGeneralizedGravity(self.model, self.data, q)
-        if self.integrator == "semi-implicit-euler":
+        if self.integrator == "semi-implicit-euler" and self.friction is not None:
+            for _ in range(n):
+                v[:] = self._implicit_friction_velocity(q, v, tau, h)
+                q += h * v
+        elif self.integrator == "semi-implicit-euler":
             for _ in range(n):
                 v += h * self._accel(q, v, tau)
                 q += h * v

@@ -1,0 +1,321 @@
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from controller.params import MpcParams, load_params
+from tuning.executors import LocalExecutor
+from tuning.objective import FAILED_J, SyntheticProblem, objective
+from tuning.space import ParameterSpace, SpaceError, latin_hypercube, load_space
+from tuning.store import StudyError, StudyStore
+from tuning.study import Study, StudySettings
+from twin.cli import main
+
+PAPER = {  # the paper's Tables I and II
+    "vanilla": MpcParams(
+        w_pos=7.2e4,
+        w_rot=5.8e-5,
+        w_tau=6.5e-3,
+        w_v=8.1e-4,
+        Kp=12.3,
+        Kd=0.45,
+        Kp_c=(3.2, 2.8, 15.4),
+        Kd_c=(1.5, 1.3, 8.7),
+    ),
+    "saasbo": MpcParams(
+        w_pos=4.1e4,
+        w_rot=2.3e-5,
+        w_tau=3.7e-3,
+        w_v=7.9e-4,
+        Kp=28.7,
+        Kd=0.18,
+        Kp_c=(7.8, 6.5, 89.2),
+        Kd_c=(2.1, 1.8, 10.3),
+    ),
+}
+
+
+def test_space_is_log_scaled_and_contains_defaults_and_paper_values():
+    space = ParameterSpace()
+    for p in [MpcParams(), *PAPER.values()]:
+        theta = p.theta()
+        assert space.contains(theta)
+        np.testing.assert_allclose(space.from_unit(space.to_unit(theta)), theta, rtol=1e-12)
+    u = space.to_unit(MpcParams().theta())
+    assert u[0] == pytest.approx(2 / 3)  # 1e5 in [1e3, 1e6] on a log scale
+    assert space.params(np.ones(12)).Kp == pytest.approx(1e3)
+
+
+def test_bounds_file_and_bad_bounds(tmp_path):
+    f = tmp_path / "b.toml"
+    f.write_text("Kp = [0.5, 50.0]\n")
+    assert load_space(f).lower[4] == 0.5
+    f.write_text("Kp = [50.0, 0.5]\n")
+    with pytest.raises(SpaceError, match="bounds of Kp are inverted"):
+        load_space(f)
+    f.write_text("Kq = [1, 2]\n")
+    with pytest.raises(SpaceError, match="unknown parameter 'Kq'"):
+        load_space(f)
+    f.write_text("Kd = [0.0, 2.0]\n")
+    with pytest.raises(SpaceError, match=r"> 0"):
+        load_space(f)
+
+
+def test_same_seed_same_design():
+    a, b = latin_hypercube(20, 12, 3), latin_hypercube(20, 12, 3)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, latin_hypercube(20, 12, 4))
+    # Latin: each of the 20 strata of every dimension holds exactly one point.
+    for d in range(12):
+        assert sorted((a[:, d] * 20).astype(int)) == list(range(20))
+
+
+def test_objective_normalisation_and_failure():
+    ref = {"status": "ok", "L": 2.0, "S": 1.0}
+    assert objective(ref, ref, 0.8) == pytest.approx(1.0)
+    assert objective({"status": "ok", "L": 1.0, "S": 2.0}, ref, 0.8) == pytest.approx(
+        0.8 * 0.5 + 0.2 * 2
+    )
+    assert objective({"status": "failed"}, ref, 0.8) == FAILED_J
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"method": "turbo"}, "unknown method 'turbo'"),
+        ({"alpha": 1.5}, r"alpha must be in \[0, 1\]"),
+        ({"n_init": 1}, "init must be >= 2"),
+        ({"fidelity": "medium"}, "unknown fidelity 'medium'"),
+    ],
+)
+def test_bad_settings(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        StudySettings(**kwargs)
+
+
+def run_study(tmp_path, name, problem=None, **kw):
+    settings = StudySettings(**{"n_init": 16, "iterations": 10, "workers": 2, "seed": 1, **kw})
+    store = StudyStore.create(tmp_path / name, {**settings.to_dict(), "problem": {}})
+    ex = LocalExecutor(settings.workers)
+    try:
+        study = Study(settings, problem or SyntheticProblem(), store, ex)
+        return study, study.run(progress=False)
+    finally:
+        ex.shutdown()
+
+
+def test_saas_finds_the_active_dimensions_and_the_optimum(tmp_path):
+    _, result = run_study(tmp_path, "map", method="saasbo-map", iterations=14)
+    # Optimum: L = 1 at x_4 = 0.2, x_8 = 0.7; reference L = 1 + 20 (0.09 + 0.04) = 3.6.
+    assert result["best"]["J"] < 0.8 / 3.6 * 1.25 + 0.2
+    assert result["best"]["x"][4] == pytest.approx(0.2, abs=0.1)
+    assert result["best"]["x"][8] == pytest.approx(0.7, abs=0.1)
+    assert (tmp_path / "map" / "result.json").exists()
+
+
+@pytest.mark.parametrize("method", ["saasbo", "saasbo-map"])
+def test_saas_surrogates_find_the_two_active_dimensions(method):
+    import torch
+
+    from tuning.surrogates import make_surrogate
+
+    problem = SyntheticProblem(fail_above=1.0)
+    X = latin_hypercube(30, 12, 0)
+    y = -np.log([problem.evaluate(x, "low")["L"] for x in X])
+    y = (y - y.mean()) / y.std(ddof=1)
+    s = make_surrogate(method, warmup=128, samples=128, thinning=8)
+    s.fit(torch.tensor(X), torch.tensor(y).unsqueeze(-1))
+    ls = s.lengthscales()
+    order = np.argsort(ls)
+    assert set(order[:2]) == {4, 8}
+    assert ls[order[2]] > 3 * ls[order[1]]  # the inactive ones are clearly longer
+
+
+def test_nuts_saas_and_vanilla_share_the_design(tmp_path):
+    _, nuts = run_study(
+        tmp_path,
+        "nuts",
+        method="saasbo",
+        iterations=3,
+        nuts_warmup=32,
+        nuts_samples=32,
+        nuts_thinning=4,
+        refit_every=2,
+    )
+    run_study(tmp_path, "van", method="vanilla", iterations=3)
+    design = lambda folder: {  # noqa: E731
+        t["key"]: t["x"]
+        for t in StudyStore.open(tmp_path / folder).trials()
+        if t["kind"] == "design"
+    }
+    assert design("nuts") == design("van") and len(design("van")) == 16
+    fits = nuts["fit_seconds"]
+    assert [f[2] for f in fits] == [True, False, True][: len(fits)]  # refit schedule
+
+
+def test_failed_trials_are_recorded_not_fatal(tmp_path):
+    _, result = run_study(
+        tmp_path, "fail", SyntheticProblem(fail_above=0.5), method="vanilla", iterations=4
+    )
+    trials = StudyStore.open(tmp_path / "fail").trials()
+    failed = [t for t in trials if t["status"] == "failed"]
+    assert len(failed) >= 6 and all(t["J"] == FAILED_J for t in failed)
+    assert all("synthetic" in t["metrics"]["reason"] for t in failed)
+    assert result["best"]["status"] == "ok"
+
+
+def test_low_high_fidelity_switch_reports_a_high_fidelity_best(tmp_path):
+    study, result = run_study(
+        tmp_path,
+        "mf",
+        method="saasbo-map",
+        fidelity="low-high",
+        iterations=12,
+        promote_after=3,
+        promote_top=3,
+    )
+    trials = study.trials
+    kinds = [(t["kind"], t["fidelity"]) for t in trials]
+    first_high = next(i for i, (_, f) in enumerate(kinds) if f == "high")
+    assert kinds[first_high] == ("reference", "high")
+    assert sum(k == ("promote", "high") for k in kinds) == 3
+    assert all(f == "high" for _, f in kinds[first_high:])  # never back down
+    assert result["best_fidelity"] == "high" and result["best"]["fidelity"] == "high"
+
+
+def test_store_torn_last_line_and_corruption(tmp_path):
+    store = StudyStore.create(tmp_path / "s", {"method": "vanilla"})
+    store.append({"key": "a", "J": 1.0})
+    store.append({"key": "b", "J": 0.5})
+    with open(store.trials_path, "a") as f:
+        f.write('{"key": "c", "J"')  # killed mid-write
+    assert [t["key"] for t in StudyStore.open(tmp_path / "s").trials()] == ["a", "b"]
+    assert store.trials_path.read_text().endswith("}\n")
+    store.trials_path.write_text('{"key": "a"}\nnot json\n{"key": "b"}\n')
+    with pytest.raises(StudyError, match=r"corrupt: trials\.jsonl line 2"):
+        StudyStore.open(tmp_path / "s")
+    with pytest.raises(StudyError, match="not found"):
+        StudyStore.open(tmp_path / "nope")
+    with pytest.raises(StudyError, match="already exists"):
+        StudyStore.create(tmp_path / "s", {})
+
+
+def test_tune_cli_bad_input(tmp_path, capsys):
+    assert (
+        main(["tune", "--problem", "synthetic", "--alpha", "2", "--study", str(tmp_path / "x")])
+        == 2
+    )
+    assert "alpha must be in [0, 1]" in capsys.readouterr().err
+    assert main(["tune", "--resume", str(tmp_path / "missing")]) == 2
+    assert "not found" in capsys.readouterr().err
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / "study.json").write_text("{")
+    assert main(["tune", "--resume", str(tmp_path / "bad")]) == 2
+    assert "corrupt" in capsys.readouterr().err
+    b = tmp_path / "b.toml"
+    b.write_text("w_pos = [1e6, 1e3]\n")
+    assert main(["tune", "--bounds", str(b), "--study", str(tmp_path / "y")]) == 2
+    assert "bounds of w_pos are inverted" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        main(["tune", "--method", "cmaes"])
+    assert e.value.code == 2
+
+
+def test_resume_after_kill_9(tmp_path):
+    study = tmp_path / "killed"
+    cmd = [
+        sys.executable,
+        "-m",
+        "twin.cli",
+        "tune",
+        "--problem",
+        "synthetic",
+        "--method",
+        "vanilla",
+        "--init",
+        "24",
+        "--iterations",
+        "8",
+        "--workers",
+        "2",
+        "--study",
+        str(study),
+        "--quiet",
+    ]
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True
+    )
+    trials = study / "trials.jsonl"
+    deadline = time.time() + 120
+    while time.time() < deadline:
+        if trials.exists() and trials.read_text().count("\n") >= 10:
+            break
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGKILL)  # the tuner and its workers, mid-study
+    proc.wait()
+    before = [json.loads(line) for line in trials.read_text().splitlines() if line.strip()]
+    assert 10 <= len(before) < 33
+    rc = main(["tune", "--resume", str(study), "--quiet"])
+    assert rc == 0
+    after = StudyStore.open(study).trials()
+    keys = [t["key"] for t in after]
+    assert len(keys) == len(set(keys)) == 1 + 24 + 8
+    assert [t["key"] for t in after[: len(before)]] == [t["key"] for t in before]
+    # What had finished before the kill is kept as it was.
+    assert after[: len(before)] == before
+
+
+def test_ray_executor(tmp_path):
+    pytest.importorskip("ray")
+    _, result = run_study(tmp_path, "ray", method="vanilla", iterations=2, n_init=6, executor="ray")
+    assert result["trials"] == 9
+
+
+def test_short_real_study_and_report(tmp_path, capsys):
+    study = tmp_path / "real"
+    rc = main(
+        [
+            "tune",
+            "--init",
+            "4",
+            "--iterations",
+            "2",
+            "--workers",
+            "2",
+            "--stop-time",
+            "1",
+            "--study",
+            str(study),
+            "--quiet",
+        ]
+    )
+    assert rc == 0
+    trials = StudyStore.open(study).trials()
+    assert len(trials) == 7 and trials[0]["kind"] == "reference" and trials[0]["J"] == 1.0
+    ref = trials[0]["metrics"]
+    assert 0.5 < ref["error_mean_mm"] < 4.0 and ref["L"] == ref["ise"] > 0
+    best = load_params(study / "best_params.toml")
+    assert main(
+        [
+            "run",
+            "--params",
+            str(study / "best_params.toml"),
+            "--stop-time",
+            "1",
+            "--out",
+            str(tmp_path / "check"),
+            "--quiet",
+        ]
+    ) in (0, 3)
+    assert best.w_lim_x == 10.0
+    capsys.readouterr()
+    assert main(["report", str(study), "--out", str(tmp_path / "rep")]) == 0
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert "| default | low | " in md and "saasbo-map (seed 0)" in md
+    for png in ("best_cost.png", "importance.png", "tracking_error.png"):
+        assert (tmp_path / "rep" / png).stat().st_size > 1000

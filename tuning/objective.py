@@ -1,0 +1,181 @@
+"""What a trial evaluates, and the objective J built from it.
+
+A *problem* maps a point of the unit cube and a fidelity name to raw metrics; the study
+turns metrics into J relative to the reference trial (the default parameters) at the
+same fidelity:
+
+    J = alpha * L / L_ref + (1 - alpha) * S / S_ref        (J = 1 for the defaults)
+
+- L, the accumulated cost. ``cost="tracking"`` (default): the integral of the squared
+  tool0 tracking error over the run, |p - p_des|^2 dt [m^2 s]. ``cost="mpc"``: the
+  paper's literal L, the sum of the MPC's optimal costs over its calls — which scales
+  with the very weights being tuned (all four weights x 0.1 gives L x 0.1 with the same
+  motion; bench/README.md), so a tuner can lower it without tracking better.
+- S, the solve-time term: the mean number of FDDP iterations per MPC call. Wall-clock
+  solve time is noisy on a shared machine; one iteration costs a near-constant time
+  (0.24 ms here, bench/README.md), so S / S_ref equals t_solve / t_solve_ref without the
+  noise, and a study is reproducible.
+- A trial that diverges, fails or cannot be simulated gets J = FAILED_J (10: ten times
+  the defaults) and status "failed"; it never stops the study.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import traceback
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from tuning.space import ParameterSpace
+from twin.friction import FrictionParams
+from twin.twin_config import TwinConfig
+
+FAILED_J = 10.0
+COSTS = ("tracking", "mpc")
+
+
+def objective(metrics: dict, reference: dict, alpha: float) -> float:
+    if metrics.get("status") != "ok":
+        return FAILED_J
+    j = alpha * metrics["L"] / reference["L"] + (1.0 - alpha) * metrics["S"] / reference["S"]
+    return float(j) if math.isfinite(j) else FAILED_J
+
+
+@dataclass(frozen=True)
+class Fidelity:
+    """A named twin: which plant, with which friction / delay / noise blocks."""
+
+    name: str
+    plant: str = "pinocchio"
+    twin: TwinConfig = field(default_factory=TwinConfig)
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "plant": self.plant, "twin": self.twin.to_dict()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Fidelity:
+        return cls(d["name"], d["plant"], TwinConfig.from_dict(d.get("twin", {})))
+
+
+# low: the ideal Pinocchio twin. high: the native FMU with joint friction (UR-compensated)
+# and a 4 ms actuation delay — what the MPC's model does not know.
+FIDELITIES: dict[str, Fidelity] = {
+    "low": Fidelity("low", "pinocchio"),
+    "high": Fidelity("high", "fmus/ur10e.fmu", TwinConfig(friction=FrictionParams(), delay=0.004)),
+}
+
+
+@dataclass(frozen=True)
+class TwinProblem:
+    """Closed-loop runs of the twin on one task."""
+
+    task: object  # controller.closed_loop.RunConfig: trajectory, duration, MPC rate, ...
+    space: ParameterSpace = field(default_factory=ParameterSpace)
+    fidelities: tuple[Fidelity, ...] = (FIDELITIES["low"], FIDELITIES["high"])
+    cost: str = "tracking"
+    mpc_threads: int = 1
+
+    @property
+    def dim(self) -> int:
+        return self.space.dim
+
+    def reference_x(self) -> np.ndarray:
+        return self.space.to_unit(self.task.params.theta())
+
+    def fidelity(self, name: str) -> Fidelity:
+        for f in self.fidelities:
+            if f.name == name:
+                return f
+        raise ValueError(f"unknown fidelity {name!r}")
+
+    def evaluate(self, x: np.ndarray, fidelity: str) -> dict:
+        from controller.closed_loop import simulate
+
+        f = self.fidelity(fidelity)
+        params = self.space.params(x)
+        cfg = replace(
+            self.task,
+            params=params,
+            plant=f.plant,
+            twin=f.twin,
+            mpc=replace(self.task.mpc, nthreads=self.mpc_threads),
+        )
+        s = simulate(cfg, out_dir=None, progress=False).summary
+        ise = s["tracking_ise"] if s["tracking_ise"] is not None else math.inf
+        return {
+            "status": "ok" if s["status"] == "ok" else "failed",
+            "reason": s["reason"],
+            "L": ise if self.cost == "tracking" else s["cost_L"],
+            "S": s["mpc"]["iterations_mean"],
+            "ise": ise,
+            "cost_mpc": s["cost_L"],
+            "error_mean_mm": s["tracking_error_mm"]["mean"],
+            "error_std_mm": s["tracking_error_mm"]["std"],
+            "error_max_mm": s["tracking_error_mm"]["max"],
+            "solve_median_ms": s["mpc"]["solve_time_ms"]["median"],
+            "iterations": s["mpc"]["iterations_mean"],
+            "simulated_time": s["simulated_time"],
+        }
+
+    def describe(self) -> dict:
+        return {
+            "kind": "twin",
+            "task": {k: v for k, v in self.task.to_dict().items() if k not in ("params",)},
+            "space": self.space.to_dict(),
+            "fidelities": [f.to_dict() for f in self.fidelities],
+            "cost": self.cost,
+        }
+
+
+@dataclass(frozen=True)
+class SyntheticProblem:
+    """A cheap stand-in with few active dimensions, for tests and for trying the tuner:
+    L = 1 + 20 ((x_a - 0.2)^2 + (x_b - 0.7)^2) over the 12-D unit cube, where only
+    ``active`` = (a, b) matter; x_0 > ``fail_above`` "diverges". The "high" fidelity is shifted
+    by ``high_shift`` along both active axes. Each call sleeps ``delay`` seconds."""
+
+    active: tuple[int, int] = (4, 8)
+    high_shift: float = 0.05
+    delay: float = 0.0
+    fail_above: float = 0.97
+    dim: int = 12
+
+    def reference_x(self) -> np.ndarray:
+        return np.full(self.dim, 0.5)
+
+    def evaluate(self, x: np.ndarray, fidelity: str) -> dict:
+        if self.delay:
+            time.sleep(self.delay)
+        x = np.asarray(x, dtype=float)
+        if x[0] > self.fail_above:
+            return {"status": "failed", "reason": f"x_0 beyond {self.fail_above} (synthetic)"}
+        a, b = self.active
+        shift = self.high_shift if fidelity == "high" else 0.0
+        L = 1.0 + 20.0 * ((x[a] - 0.2 - shift) ** 2 + (x[b] - 0.7 - shift) ** 2)
+        return {"status": "ok", "reason": None, "L": float(L), "S": 1.0}
+
+    def describe(self) -> dict:
+        return {
+            "kind": "synthetic",
+            "active": list(self.active),
+            "high_shift": self.high_shift,
+            "delay": self.delay,
+            "fail_above": self.fail_above,
+        }
+
+
+def run_trial(problem, x: list[float], fidelity: str) -> dict:
+    """What a worker runs: never raises, reports its own wall time."""
+    t0 = time.perf_counter()
+    try:
+        metrics = problem.evaluate(np.asarray(x), fidelity)
+    except Exception as e:
+        metrics = {
+            "status": "failed",
+            "reason": f"{type(e).__name__}: {e}".splitlines()[0],
+            "traceback": traceback.format_exc(limit=5),
+        }
+    metrics["wall"] = time.perf_counter() - t0
+    return metrics

@@ -1,0 +1,321 @@
+"""A tuning study: initial design + surrogate + acquisition + fidelity policy + executor
++ store, composed.
+
+Order of trials: the reference (the default parameters) at the first fidelity, n0
+Latin-hypercube points (scipy.stats.qmc, from the seed only: every method gets the same
+design), then BO trials, each proposed when a worker frees up, with the running trials
+pending. The surrogate models y = -log J (standardised); with two fidelities it gets a
+13th input, the fidelity indicator, and proposals hold it at the current fidelity.
+
+Fidelity rule (``low-high``): BO runs on the ideal twin until ``promote_after`` BO trials
+in a row bring no improvement there; then the reference and the ``promote_top`` best
+low-fidelity points are evaluated on the high-fidelity twin, and BO continues there.
+Early stop: ``patience`` BO trials in a row without improvement at the current fidelity.
+The reported best is the best trial at the highest fidelity the study used (with ``low``
+only, a low-fidelity result, said so).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+
+from tuning.acquisition import propose
+from tuning.objective import FAILED_J, objective
+from tuning.space import latin_hypercube
+from tuning.store import StudyStore
+from tuning.surrogates import METHODS, make_surrogate
+
+FIDELITY_POLICIES = {"low": ("low",), "high": ("high",), "low-high": ("low", "high")}
+IMPROVEMENT = 1e-3  # relative decrease of the best J that counts as an improvement
+
+
+@dataclass(frozen=True)
+class StudySettings:
+    method: str = "saasbo-map"
+    n_init: int = 100
+    iterations: int = 200
+    patience: int = 100
+    alpha: float = 0.8
+    seed: int = 0
+    fidelity: str = "low"
+    promote_after: int = 20
+    promote_top: int = 5
+    nuts_warmup: int = 256
+    nuts_samples: int = 128
+    nuts_thinning: int = 16
+    refit_every: int = 1
+    workers: int = 2
+    executor: str = "local"
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(f"unknown method {self.method!r}; choose one of {', '.join(METHODS)}")
+        if not (0.0 <= self.alpha <= 1.0) or math.isnan(self.alpha):
+            raise ValueError(f"alpha must be in [0, 1], got {self.alpha}")
+        if self.fidelity not in FIDELITY_POLICIES:
+            raise ValueError(
+                f"unknown fidelity {self.fidelity!r}; choose one of {', '.join(FIDELITY_POLICIES)}"
+            )
+        for name in (
+            "n_init",
+            "iterations",
+            "patience",
+            "promote_after",
+            "promote_top",
+            "nuts_warmup",
+            "nuts_samples",
+            "nuts_thinning",
+            "refit_every",
+            "workers",
+        ):
+            v = getattr(self, name)
+            low = 0 if name == "iterations" else 1
+            if not isinstance(v, int) or v < low:
+                raise ValueError(f"{name.replace('_', '-')} must be an integer >= {low}, got {v!r}")
+        if self.n_init < 2:
+            raise ValueError(f"init must be >= 2 points to fit a GP, got {self.n_init}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class Study:
+    def __init__(self, settings: StudySettings, problem, store: StudyStore, executor) -> None:
+        self.s = settings
+        self.problem = problem
+        self.store = store
+        self.executor = executor
+        self.fidelities = FIDELITY_POLICIES[settings.fidelity]
+        self.design = latin_hypercube(settings.n_init, problem.dim, settings.seed)
+        self.surrogate = make_surrogate(
+            settings.method,
+            settings.nuts_warmup,
+            settings.nuts_samples,
+            settings.nuts_thinning,
+            settings.refit_every,
+        )
+        self.trials: list[dict] = store.trials()
+        self.running: dict[object, dict] = {}
+        self.fit_seconds: list[tuple[int, float, bool]] = []
+        self._fitted_on = -1
+
+    # -- state derived from the stored trials -------------------------------------------
+    def _done(self, key: str) -> bool:
+        return any(t["key"] == key for t in self.trials) or any(
+            t["key"] == key for t in self.running.values()
+        )
+
+    def current_fidelity(self) -> str:
+        if len(self.fidelities) == 2 and any(
+            t["fidelity"] == "high" for t in self.trials + list(self.running.values())
+        ):
+            return "high"
+        return self.fidelities[0]
+
+    def reference(self, fidelity: str) -> dict | None:
+        for t in self.trials:
+            if t["key"] == f"reference:{fidelity}":
+                return t
+        return None
+
+    def _bo(self, fidelity: str | None = None) -> list[dict]:
+        return [
+            t
+            for t in self.trials
+            if t["kind"] == "bo" and (fidelity is None or t["fidelity"] == fidelity)
+        ]
+
+    def best(self, fidelity: str | None = None) -> dict | None:
+        f = fidelity or self.current_fidelity()
+        ok = [t for t in self.trials if t["fidelity"] == f and t["status"] == "ok"]
+        return min(ok, key=lambda t: t["J"]) if ok else None
+
+    def stall(self, fidelity: str) -> int:
+        """BO trials at this fidelity since the best J last improved."""
+        best = math.inf
+        since = 0
+        for t in [t for t in self.trials if t["fidelity"] == fidelity]:
+            if t["J"] < best * (1.0 - IMPROVEMENT):
+                best = t["J"]
+                since = 0
+            elif t["kind"] == "bo":
+                since += 1
+        return since
+
+    # -- what to run next ---------------------------------------------------------------
+    def next_task(self) -> dict | None:
+        f = self.current_fidelity()
+        ref_key = f"reference:{f}"
+        if self.reference(f) is None:
+            if self._done(ref_key):
+                return None
+            return self._task("reference", ref_key, self.problem.reference_x(), f)
+        if f == self.fidelities[0]:
+            for i, x in enumerate(self.design):
+                if not self._done(f"design:{i}"):
+                    return self._task("design", f"design:{i}", x, f)
+        else:
+            for t in self._promotion_sources():
+                key = f"promote:{t['key']}"
+                if not self._done(key):
+                    return self._task("promote", key, np.array(t["x"]), f)
+        if any(t["kind"] in ("design", "promote", "reference") for t in self.running.values()):
+            return None  # the surrogate waits for the whole design
+        n_bo = len(self._bo()) + sum(t["kind"] == "bo" for t in self.running.values())
+        budget_left = n_bo < self.s.iterations and not self.stopped_early()
+        switch = self.stall("low") >= self.s.promote_after or not budget_left
+        if len(self.fidelities) == 2 and f == "low" and switch:
+            if any(t["kind"] == "bo" for t in self.running.values()):
+                return None  # switch once the low-fidelity trials in flight are in
+            # Submitting the high-fidelity reference is the switch.
+            return self._task("reference", "reference:high", self.problem.reference_x(), "high")
+        if not budget_left:
+            return None
+        return self._task("bo", f"bo:{n_bo}", self._propose(f), f)
+
+    def _promotion_sources(self) -> list[dict]:
+        low = [
+            t
+            for t in self.trials
+            if t["fidelity"] == "low" and t["status"] == "ok" and t["kind"] != "reference"
+        ]
+        return sorted(low, key=lambda t: t["J"])[: self.s.promote_top]
+
+    def stopped_early(self) -> bool:
+        return (
+            len(self._bo(self.current_fidelity())) > 0
+            and self.stall(self.current_fidelity()) >= self.s.patience
+        )
+
+    def _task(self, kind: str, key: str, x: np.ndarray, fidelity: str) -> dict:
+        return {"kind": kind, "key": key, "x": [float(v) for v in x], "fidelity": fidelity}
+
+    # -- surrogate and proposals --------------------------------------------------------
+    def training_data(self) -> tuple[torch.Tensor, torch.Tensor]:
+        two = len(self.fidelities) == 2
+        X, y = [], []
+        for t in self.trials:
+            row = list(t["x"]) + ([1.0 if t["fidelity"] == "high" else 0.0] if two else [])
+            X.append(row)
+            y.append(-math.log(max(t["J"], 1e-12)))
+        X = torch.tensor(X, dtype=torch.double)
+        y = torch.tensor(y, dtype=torch.double).unsqueeze(-1)
+        std = y.std() if len(y) > 1 and y.std() > 0 else torch.tensor(1.0, dtype=torch.double)
+        return X, (y - y.mean()) / std
+
+    def _propose(self, fidelity: str) -> np.ndarray:
+        X, y = self.training_data()
+        n = len(self.trials)
+        if self._fitted_on != n:
+            self.surrogate.fit(X, y, seed=self.s.seed + n)
+            self.fit_seconds.append((n, self.surrogate.last.seconds, self.surrogate.last.full_fit))
+            self._fitted_on = n
+        two = len(self.fidelities) == 2
+        fix_val = 1.0 if fidelity == "high" else 0.0
+        cur = torch.tensor([(r[-1] == fix_val) if two else True for r in X.tolist()])
+        best_f = float(y[cur].max())
+        pending = [t["x"] + ([fix_val] if two else []) for t in self.running.values()]
+        p = torch.tensor(pending, dtype=torch.double) if pending else None
+        fixed = {X.shape[1] - 1: fix_val} if two else None
+        x = propose(self.surrogate.model, best_f, X.shape[1], p, fixed, seed=self.s.seed + n)
+        return x[: self.problem.dim].numpy()
+
+    # -- the loop -----------------------------------------------------------------------
+    def run(self, progress: bool = True) -> dict:
+        total = 1 + self.s.n_init + self.s.iterations
+        bar = None
+        if progress:
+            import sys
+
+            from tqdm import tqdm
+
+            bar = tqdm(
+                total=total,
+                initial=min(len(self.trials), total),
+                unit="trial",
+                desc=f"tune {self.s.method}",
+                file=sys.stderr,
+            )
+        try:
+            while True:
+                while len(self.running) < self.s.workers:
+                    task = self.next_task()
+                    if task is None:
+                        break
+                    task["started"] = time.time()
+                    handle = self.executor.submit(self.problem, task["x"], task["fidelity"])
+                    self.running[handle] = task
+                if not self.running:
+                    break
+                for handle, metrics in self.executor.wait(list(self.running)):
+                    task = self.running.pop(handle)
+                    self._record(task, metrics)
+                    if bar is not None:
+                        bar.update(1)
+                        best = self.best()
+                        bar.set_postfix_str(
+                            f"best J {best['J']:.4f} [{self.current_fidelity()}]" if best else ""
+                        )
+        finally:
+            if bar is not None:
+                bar.close()
+        return self.finish()
+
+    def _record(self, task: dict, metrics: dict) -> None:
+        f = task["fidelity"]
+        if task["kind"] == "reference":
+            if metrics.get("status") != "ok":
+                raise RuntimeError(
+                    f"the default parameters fail at fidelity {f!r}: {metrics.get('reason')}; "
+                    "the objective has no reference"
+                )
+            j = 1.0
+        else:
+            ref = self.reference(f)
+            j = objective(metrics, ref["metrics"], self.s.alpha) if ref else FAILED_J
+        trial = {
+            **task,
+            "index": len(self.trials),
+            "status": metrics.get("status", "failed"),
+            "J": j,
+            "theta": self._theta(task["x"]),
+            "metrics": metrics,
+            "finished": time.time(),
+        }
+        self.store.append(trial)
+        self.trials.append(trial)
+
+    def _theta(self, x: list[float]) -> list[float] | None:
+        space = getattr(self.problem, "space", None)
+        return space.from_unit(np.array(x)).tolist() if space is not None else None
+
+    def finish(self) -> dict:
+        final = (
+            self.fidelities[-1]
+            if any(t["fidelity"] == self.fidelities[-1] for t in self.trials)
+            else self.fidelities[0]
+        )
+        best = self.best(final)
+        ls = self.surrogate.lengthscales()
+        summary = {
+            "method": self.s.method,
+            "trials": len(self.trials),
+            "bo_trials": len(self._bo()),
+            "failed": sum(t["status"] != "ok" for t in self.trials),
+            "stopped_early": self.stopped_early(),
+            "best_fidelity": final,
+            "best": best,
+            "reference": self.reference(final),
+            "fit_seconds": [list(f) for f in self.fit_seconds],
+            "lengthscales": None if ls is None else ls.tolist(),
+        }
+        self.store.write_json("result.json", summary)
+        space = getattr(self.problem, "space", None)
+        if best is not None and space is not None:
+            space.params(np.array(best["x"])).save(self.store.folder / "best_params.toml")
+        return summary
