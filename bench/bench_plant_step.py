@@ -1,15 +1,15 @@
-"""Per-step cost from Python of FmuPlant (the C UR10e FMU) against PinocchioPlant: one
-2 ms communication step with 1 ms internal steps (semi-implicit Euler), a fresh small
-torque every step.
+"""Per-step cost from Python of every plant: one 2 ms communication step with 1 ms
+internal steps, a fresh small torque every step, for each integration scheme a plant
+offers, with and without friction.
 
-    .venv/bin/python bench/bench_fmu.py [--steps 2000] [--repeats 5] [--fmu PATH]
+    .venv/bin/python bench/bench_plant_step.py [--steps 2000] [--repeats 5] [--fmu PATH]
 
-Prints the median cost of one ``step`` (set inputs + doStep + get outputs; the torque
-write into the input array excluded) of each plant and the ratio, then where the FMU
-step's time goes: the three FMI calls alone (bare C pointers, as FmuPlant makes them)
-and, for comparison, fmpy's high-level ``FMU2Slave.setReal/doStep/getReal`` (lists,
-argument conversion). Blocks of the plants alternate, so that load on a shared machine
-hits both alike. Builds the FMU into a temporary folder unless --fmu is given.
+Prints the median cost of one ``step`` (the torque write excluded), its ratio to the
+Pinocchio plant with the same scheme, and the cost per simulated second (500 steps);
+then where the FMU step's time goes: the three FMI calls alone (bare C pointers, as
+FmuPlant makes them) and fmpy's high-level ``FMU2Slave`` for comparison. Blocks of the
+plants alternate, so that load on a shared machine hits all alike. Builds the FMU into a
+temporary folder unless --fmu is given.
 """
 
 from __future__ import annotations
@@ -24,7 +24,10 @@ from pathlib import Path
 import numpy as np
 
 from twin.fmu_build import build_fmu
+from twin.friction import FrictionParams
 from twin.model import Ur10eDescription
+from twin.plants.exudyn_plant import ExudynPlant
+from twin.plants.factory import friction_start_values
 from twin.plants.fmu_plant import FmuPlant
 from twin.plants.pinocchio_plant import PinocchioPlant
 
@@ -32,6 +35,7 @@ Q0 = np.array([-0.0070411, -1.66363038, 2.06674712, -1.97391307, -1.57079633, -0
 DT_NS = 2_000_000
 AMP = np.array([4.0, 4.0, 2.5, 0.8, 0.8, 0.3])
 FREQ = np.array([0.5, 0.7, 0.9, 1.1, 1.3, 1.7])
+CODES = {"semi-implicit-euler": 0, "explicit-euler": 1, "rk4": 2}
 
 
 def block(plant, steps: int, out: list[float]) -> None:
@@ -48,7 +52,7 @@ def block(plant, steps: int, out: list[float]) -> None:
         plant.teardown()
 
 
-def calls(fmu_path: Path, steps: int, repeats: int) -> dict[str, float]:
+def fmi_calls(fmu_path: Path, steps: int, repeats: int) -> dict[str, float]:
     """Median per-call cost [us] of the FMI calls, timed over blocks of ``steps`` calls."""
     fp = FmuPlant(fmu_path, Q0)
     fp.setup(0)
@@ -69,7 +73,6 @@ def calls(fmu_path: Path, steps: int, repeats: int) -> dict[str, float]:
         for _ in range(steps):
             fp._get_real(c, fp._vr_out, fp._n_out_c, fp._out)
         res["getReal(18)"].append((time.perf_counter_ns() - t0) * 1e-3 / steps)
-    # fmpy's high-level API on the same instance: lists in, lists out
     fmu = fp._fmu
     vr_in, vr_out = list(fp._vr_in), list(fp._vr_out)
     tau = [0.0] * 6
@@ -95,31 +98,44 @@ def main() -> None:
     ap.add_argument("--fmu", type=Path, default=None, help="FMU to time (default: build one)")
     args = ap.parse_args()
     robot = Ur10eDescription().build()
+    friction = FrictionParams()
     with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
         path = args.fmu or build_fmu(Path(tmp) / "ur10e.fmu")
-        if args.fmu is None:
-            print(f"built the FMU in {time.perf_counter() - t0:.2f} s")
-        friction = {"friction": True, "friction_compensation": False}
-        plants = {
-            "pinocchio": lambda: PinocchioPlant(robot, Q0),
-            "fmu": lambda: FmuPlant(path, Q0),
-            "fmu + friction": lambda: FmuPlant(path, Q0, start_values=friction),
-        }
-        times: dict[str, list[float]] = {k: [] for k in plants}
-        for _ in range(args.repeats):
-            for name, make in plants.items():
-                block(make(), args.steps, times[name])
-        med = {k: statistics.median(v) for k, v in times.items()}
+
+        def fmu(scheme: str, f: FrictionParams | None):
+            sv = {"integrator": CODES[scheme], **(friction_start_values(f) if f else {})}
+            return FmuPlant(path, Q0, start_values=sv)
+
+        def makers(scheme: str, f: FrictionParams | None) -> dict:
+            out = {
+                "pinocchio": lambda: PinocchioPlant(robot, Q0, integrator=scheme, friction=f),
+                "fmu": lambda: fmu(scheme, f),
+            }
+            if scheme != "semi-implicit-euler":  # Exudyn's solvers have no such scheme
+                out["exudyn"] = lambda: ExudynPlant(robot, Q0, integrator=scheme, friction=f)
+            return out
+
+        rows = [(s, f is not None, makers(s, f)) for s in CODES for f in (None, friction)]
         print(
-            f"one {DT_NS / 1e6:g} ms communication step, semi-implicit Euler, internal step "
-            f"1 ms, {args.repeats} x {args.steps} steps per plant; median [us]"
+            f"one 2 ms communication step, internal step 1 ms, {args.repeats} x {args.steps} "
+            "steps per plant; median us per step (ratio to pinocchio, same scheme)"
         )
-        print(f"{'plant':<22}{'step us':>10}{'pin / it':>10}{'ms per sim s':>14}")
-        for name, m in med.items():
-            print(f"{name:<22}{m:>10.2f}{med['pinocchio'] / m:>10.2f}{m * 500 / 1e3:>14.2f}")
+        print(f"{'scheme':<20}{'friction':>9}{'pinocchio':>11}{'fmu':>15}{'exudyn':>15}")
+        for scheme, fr, makers in rows:
+            times: dict[str, list[float]] = {k: [] for k in makers}
+            for make in makers.values():
+                block(make(), 200, [])  # warm-up
+            for _ in range(args.repeats):
+                for name, make in makers.items():
+                    block(make(), args.steps, times[name])
+            med = {k: statistics.median(v) for k, v in times.items()}
+            cells = [f"{med['pinocchio']:>11.1f}"]
+            for name in ("fmu", "exudyn"):
+                m = med.get(name)
+                cells.append(f"{m:>8.1f} ({med['pinocchio'] / m:4.1f}x)" if m else f"{'-':>15}")
+            print(f"{scheme:<20}{'on' if fr else 'off':>9}{''.join(cells)}")
         print("\nFMU calls alone (median per call over blocks) [us]")
-        for name, m in calls(path, args.steps, args.repeats).items():
+        for name, m in fmi_calls(path, args.steps, args.repeats).items():
             print(f"  {name:<32}{m:>8.2f}")
 
 
