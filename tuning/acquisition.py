@@ -10,20 +10,19 @@ held at fixed values.
 
 from __future__ import annotations
 
-import torch
-
 
 def propose(
     model,
     best_f: float,
     dim: int,
-    pending: torch.Tensor | None = None,
+    pending=None,
     fixed: dict[int, float] | None = None,
     seed: int = 0,
     num_restarts: int = 8,
     raw_samples: int = 256,
-) -> torch.Tensor:
-    """One candidate (dim,) maximising log EI of a maximisation problem."""
+) -> object:
+    """One candidate (dim,) tensor maximising log EI of a maximisation problem."""
+    import torch
     from botorch.acquisition.logei import qLogExpectedImprovement
     from botorch.optim import optimize_acqf
 

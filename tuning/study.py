@@ -22,7 +22,6 @@ import time
 from dataclasses import asdict, dataclass
 
 import numpy as np
-import torch
 
 from tuning.acquisition import propose
 from tuning.objective import FAILED_J, objective
@@ -196,7 +195,10 @@ class Study:
         return {"kind": kind, "key": key, "x": [float(v) for v in x], "fidelity": fidelity}
 
     # -- surrogate and proposals --------------------------------------------------------
-    def training_data(self) -> tuple[torch.Tensor, torch.Tensor]:
+    def training_data(self):
+        """(X, y) tensors: unit-cube inputs (+ fidelity), standardised -log J."""
+        import torch
+
         two = len(self.fidelities) == 2
         X, y = [], []
         for t in self.trials:
@@ -209,6 +211,8 @@ class Study:
         return X, (y - y.mean()) / std
 
     def _propose(self, fidelity: str) -> np.ndarray:
+        import torch
+
         X, y = self.training_data()
         n = len(self.trials)
         if self._fitted_on != n:

@@ -20,12 +20,13 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import torch
 
 NOISE = 1e-6
 
 
-def _yvar(y: torch.Tensor) -> torch.Tensor:
+def _yvar(y):
+    import torch
+
     return torch.full_like(y, NOISE)
 
 
@@ -42,7 +43,8 @@ class VanillaGP:
         self.last = FitInfo()
         self.model = None
 
-    def fit(self, X: torch.Tensor, y: torch.Tensor, seed: int = 0):
+    def fit(self, X, y, seed: int = 0):
+        import torch
         from botorch.fit import fit_gpytorch_mll
         from botorch.models import SingleTaskGP
         from botorch.models.utils.gpytorch_modules import get_matern_kernel_with_gamma_prior
@@ -80,7 +82,7 @@ class SaasNuts:
     _samples: dict | None = None
     _fits_since_nuts: int = 0
 
-    def fit(self, X: torch.Tensor, y: torch.Tensor, seed: int = 0):
+    def fit(self, X, y, seed: int = 0):
         import jax
         from botorch.models.fully_bayesian import SaasFullyBayesianSingleTaskGP
         from numpyro.infer import MCMC, NUTS
@@ -122,7 +124,8 @@ class SaasMap:
         self.model = None
         self.last = FitInfo()
 
-    def fit(self, X: torch.Tensor, y: torch.Tensor, seed: int = 0):
+    def fit(self, X, y, seed: int = 0):
+        import torch
         from botorch.fit import fit_gpytorch_mll
         from botorch.models.map_saas import EnsembleMapSaasSingleTaskGP
         from gpytorch.mlls import ExactMarginalLogLikelihood

@@ -8,7 +8,6 @@ Every command calls one public function (``controller.closed_loop.simulate`` for
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
@@ -279,17 +278,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _optional_commands(sub: argparse._SubParsersAction) -> None:
-    """Commands whose modules live beside this one; each registers its own parser."""
-    import importlib
+    """Commands whose modules live beside their code; each registers its own parser."""
+    from tuning.cli import add_tune_commands
+    from twin.fmu_cli import add_fmu_commands
 
-    for module, func in (("twin.fmu_cli", "add_fmu_commands"), ("tuning.cli", "add_tune_commands")):
-        try:
-            mod = importlib.import_module(module)
-        except ModuleNotFoundError as e:
-            if e.name != module:
-                raise
-            continue
-        getattr(mod, func)(sub)
+    add_fmu_commands(sub)
+    add_tune_commands(sub)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -304,14 +298,6 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"twin-cosim {a.command}: interrupted", file=sys.stderr)
         return 130
-
-
-def _json_default(o):  # pragma: no cover - helper for commands printing JSON
-    return str(o)
-
-
-def dump_json(obj) -> str:
-    return json.dumps(obj, indent=2, default=_json_default)
 
 
 if __name__ == "__main__":

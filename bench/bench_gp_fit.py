@@ -1,0 +1,73 @@
+"""Surrogate fit time by method and training-set size (12-D, the tuner's data shape).
+
+    .venv/bin/python bench/bench_gp_fit.py [--sizes 50 100 200 300] [--nuts-sizes 50 100]
+        [--nuts-warmup 256 --nuts-samples 128] [--repeats 3]
+
+Data: Latin-hypercube points of the synthetic problem (two active dimensions), y =
+-log J standardised, as the study feeds them. Prints the median fit time per method
+and size, and the ratio to NUTS where both ran; NUTS is timed once per size (it is the
+slow one; NOTES.md's figures for larger n come from the same call).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+import torch
+
+from tuning.objective import SyntheticProblem
+from tuning.space import latin_hypercube
+from tuning.surrogates import make_surrogate
+
+
+def data(n: int) -> tuple[torch.Tensor, torch.Tensor]:
+    p = SyntheticProblem(fail_above=1.0)
+    X = latin_hypercube(n, 12, n)
+    y = -np.log([p.evaluate(x, "low")["L"] for x in X])
+    y = (y - y.mean()) / y.std(ddof=1)
+    return torch.tensor(X), torch.tensor(y).unsqueeze(-1)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[50, 100, 200, 300])
+    ap.add_argument("--nuts-sizes", type=int, nargs="+", default=[50, 100])
+    ap.add_argument("--nuts-warmup", type=int, default=256)
+    ap.add_argument("--nuts-samples", type=int, default=128)
+    ap.add_argument("--repeats", type=int, default=3)
+    a = ap.parse_args()
+    torch.set_num_threads(2)
+    print(
+        f"fit time [s], median of {a.repeats} (NUTS: one fit, {a.nuts_warmup} warm-up / "
+        f"{a.nuts_samples} samples, thinning 16)"
+    )
+    print(f"{'n':>5} {'vanilla':>9} {'saasbo-map':>11} {'saasbo (NUTS)':>14} {'NUTS / MAP':>11}")
+    for n in sorted(set(a.sizes) | set(a.nuts_sizes)):
+        X, y = data(n)
+        row = {}
+        for method in ("vanilla", "saasbo-map"):
+            times = []
+            for r in range(a.repeats):
+                s = make_surrogate(method)
+                t0 = time.perf_counter()
+                s.fit(X, y, seed=r)
+                times.append(time.perf_counter() - t0)
+            row[method] = statistics.median(times)
+        if n in a.nuts_sizes:
+            s = make_surrogate("saasbo", a.nuts_warmup, a.nuts_samples, 16)
+            t0 = time.perf_counter()
+            s.fit(X, y)
+            row["saasbo"] = time.perf_counter() - t0
+        nuts = row.get("saasbo")
+        print(
+            f"{n:>5} {row['vanilla']:>9.2f} {row['saasbo-map']:>11.2f} "
+            f"{nuts if nuts is not None else float('nan'):>14.1f} "
+            f"{(nuts / row['saasbo-map']) if nuts else float('nan'):>11.0f}"
+        )
+
+
+if __name__ == "__main__":
+    main()
