@@ -468,9 +468,13 @@ def validate_fmu(path: str | Path) -> list[str]:
     import fmpy
     from fmpy.validation import validate_fmu as _validate
 
+    import zipfile
+
     path = Path(path)
     if not path.is_file():
         return [f"{path}: no such file"]
+    if not zipfile.is_zipfile(path):
+        return [f"{path}: not a zip archive (an FMU is a zip file)"]
     problems = list(_validate(str(path)))
     try:
         platforms = fmpy.supported_platforms(str(path))
@@ -483,11 +487,12 @@ def validate_fmu(path: str | Path) -> list[str]:
 
 def fmu_info(path: str | Path) -> str:
     """A human-readable summary: fmpy's model info, capabilities and all variables."""
-    from fmpy import read_model_description
     from fmpy.util import fmu_info as _info
 
+    from twin.plants.fmu_plant import read_fmu_description
+
     path = Path(path)
-    md = read_model_description(str(path), validate=False)
+    md = read_fmu_description(path)  # one-line FmuError for a missing, broken or unusable file
     lines = [_info(str(path), causalities=["input", "output", "parameter"]).rstrip(), ""]
     cs = md.coSimulation
     if cs is not None:

@@ -92,7 +92,7 @@ def _default_names(port: str, n: int) -> list[str]:
     return [f"{port}[{i + 1}]" for i in range(n)]
 
 
-def _open_fmu(path: Path):
+def read_fmu_description(path: Path):
     """The model description of an FMI 2.0 CS FMU with a binary for this platform."""
     import fmpy
     from fmpy import read_model_description
@@ -240,7 +240,7 @@ class FmuPlant(Component):
         self.v0 = np.zeros(n) if v0 is None else np.array(v0, dtype=float).ravel()
         if self.v0.size != n:
             raise FmuError(f"FMU {self.path}: v0 has {self.v0.size} values, q0 has {n}")
-        md = _open_fmu(self.path)
+        md = read_fmu_description(self.path)
         self.model_description = md
         variables = {v.name: v for v in md.modelVariables}
         self.port_names = _resolve_ports(self.path, md, variables, port_map or {}, n)
