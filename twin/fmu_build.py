@@ -465,10 +465,10 @@ def build_fmu(
 def validate_fmu(path: str | Path) -> list[str]:
     """Problems found by fmpy's validation (schema, names, structure, start values), plus
     a missing binary for this platform. Empty when clean."""
+    import zipfile
+
     import fmpy
     from fmpy.validation import validate_fmu as _validate
-
-    import zipfile
 
     path = Path(path)
     if not path.is_file():
