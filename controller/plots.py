@@ -38,12 +38,16 @@ def plot_run(
     paths.append(_save(fig, out / "path.png"))
 
     err = error * 1e3
-    fig, ax = plt.subplots(figsize=(7, 3.2))
-    ax.plot(t, err, lw=0.8)
-    ax.axhline(err.mean(), color="C1", ls="--", lw=1, label=f"mean {err.mean():.2f} mm")
+    p_des, _ = traj.sample(t)
+    comp = (p - p_des) * 1e3
+    fig, ax = plt.subplots(figsize=(7, 3.4))
+    ax.plot(t, err, lw=1.0, color="k", label="|e|")
+    for k, axis in enumerate("xyz"):
+        ax.plot(t, comp[:, k], lw=0.6, alpha=0.8, label=f"e_{axis}")
+    ax.axhline(err.mean(), color="k", ls="--", lw=0.8, label=f"mean |e| {err.mean():.2f} mm")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("tracking error [mm]")
-    ax.legend()
+    ax.legend(fontsize=8, ncol=5, loc="upper center")
     ax.grid(alpha=0.3)
     paths.append(_save(fig, out / "tracking_error.png"))
 
