@@ -175,7 +175,10 @@ class Study:
             return self._task("reference", "reference:high", self.problem.reference_x(), "high")
         if not budget_left:
             return None
-        return self._task("bo", f"bo:{n_bo}", self._propose(f), f)
+        i = n_bo  # after a crash the trials in flight may have finished out of order
+        while self._done(f"bo:{i}"):
+            i += 1
+        return self._task("bo", f"bo:{i}", self._propose(f), f)
 
     def _promotion_sources(self) -> list[dict]:
         low = [
