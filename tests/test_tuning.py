@@ -99,7 +99,8 @@ def test_bad_settings(kwargs, message):
 
 
 def run_study(tmp_path, name, problem=None, **kw):
-    settings = StudySettings(**{"n_init": 16, "iterations": 10, "workers": 2, "seed": 1, **kw})
+    kw = {"n_init": 16, "iterations": 10, "workers": 2, "seed": 1, "fidelity": "low", **kw}
+    settings = StudySettings(**kw)
     store = StudyStore.create(tmp_path / name, {**settings.to_dict(), "problem": {}})
     ex = LocalExecutor(settings.workers)
     try:
@@ -237,6 +238,8 @@ def test_resume_after_kill_9(tmp_path):
         "synthetic",
         "--method",
         "vanilla",
+        "--fidelity",
+        "low",
         "--init",
         "24",
         "--iterations",
@@ -285,6 +288,8 @@ def test_short_real_study_and_report(tmp_path, capsys):
             "4",
             "--iterations",
             "2",
+            "--promote-top",
+            "1",
             "--workers",
             "2",
             "--stop-time",
@@ -296,9 +301,15 @@ def test_short_real_study_and_report(tmp_path, capsys):
     )
     assert rc == 0
     trials = StudyStore.open(study).trials()
-    assert len(trials) == 7 and trials[0]["kind"] == "reference" and trials[0]["J"] == 1.0
+    # reference, 4 design, 2 BO at low; then the high-fidelity reference and 1 promotion.
+    assert [t["kind"] for t in trials].count("design") == 4 and len(trials) == 9
+    assert trials[0]["kind"] == "reference" and trials[0]["J"] == 1.0
     ref = trials[0]["metrics"]
     assert 0.5 < ref["error_mean_mm"] < 4.0 and ref["L"] == ref["ise"] > 0
+    high = [t for t in trials if t["fidelity"] == "high"]
+    assert [t["kind"] for t in high] == ["reference", "promote"]
+    result = json.loads((study / "result.json").read_text())
+    assert result["best"]["fidelity"] == "high"
     best = load_params(study / "best_params.toml")
     assert main(
         [
@@ -316,6 +327,6 @@ def test_short_real_study_and_report(tmp_path, capsys):
     capsys.readouterr()
     assert main(["report", str(study), "--out", str(tmp_path / "rep")]) == 0
     md = (tmp_path / "rep" / "report.md").read_text()
-    assert "| default | low | " in md and "saasbo-map (seed 0)" in md
+    assert "| default | high | " in md and "saasbo-map (seed 0) | high" in md
     for png in ("best_cost.png", "importance.png", "tracking_error.png"):
         assert (tmp_path / "rep" / png).stat().st_size > 1000

@@ -106,7 +106,8 @@ def add_tune_commands(sub: argparse._SubParsersAction) -> None:
         choices=sorted(FIDELITY_POLICIES),
         default=None,
         help="low: ideal Pinocchio twin; high: FMU with friction and delay; "
-        f"low-high: low until it stalls, then high (default {d.fidelity})",
+        "low-high: low until it stalls, then high, reporting a high-fidelity best "
+        f"(default {d.fidelity})",
     )
     p.add_argument(
         "--promote-after",

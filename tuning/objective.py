@@ -29,6 +29,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from tuning.space import ParameterSpace
+from twin.fmu_build import DEFAULT_OUTPUT as DEFAULT_FMU
 from twin.friction import FrictionParams
 from twin.twin_config import TwinConfig
 
@@ -63,7 +64,7 @@ class Fidelity:
 # and a 4 ms actuation delay — what the MPC's model does not know.
 FIDELITIES: dict[str, Fidelity] = {
     "low": Fidelity("low", "pinocchio"),
-    "high": Fidelity("high", "fmus/ur10e.fmu", TwinConfig(friction=FrictionParams(), delay=0.004)),
+    "high": Fidelity("high", str(DEFAULT_FMU), TwinConfig(friction=FrictionParams(), delay=0.004)),
 }
 
 

@@ -12,7 +12,9 @@ in a row bring no improvement there; then the reference and the ``promote_top`` 
 low-fidelity points are evaluated on the high-fidelity twin, and BO continues there.
 Early stop: ``patience`` BO trials in a row without improvement at the current fidelity.
 The reported best is the best trial at the highest fidelity the study used (with ``low``
-only, a low-fidelity result, said so).
+only, a low-fidelity result, said so). The default is ``low-high``: on the ideal twin the
+MPC's model is exact, and its optimum (stiffest weights) can diverge once friction and
+delay are in (bench/README.md).
 """
 
 from __future__ import annotations
@@ -41,7 +43,7 @@ class StudySettings:
     patience: int = 100
     alpha: float = 0.8
     seed: int = 0
-    fidelity: str = "low"
+    fidelity: str = "low-high"
     promote_after: int = 20
     promote_top: int = 5
     nuts_warmup: int = 256
