@@ -330,3 +330,28 @@ def test_short_real_study_and_report(tmp_path, capsys):
     assert "| default | high | " in md and "saasbo-map (seed 0) | high" in md
     for png in ("best_cost.png", "importance.png", "tracking_error.png"):
         assert (tmp_path / "rep" / png).stat().st_size > 1000
+
+
+@pytest.mark.parametrize("method", ["vanilla", "saasbo-map"])
+def test_refit_schedule_holds_hyperparameters_between_fits(method):
+    import torch
+
+    from tuning.surrogates import make_surrogate
+
+    problem = SyntheticProblem(fail_above=1.0)
+    X = latin_hypercube(25, 12, 1)
+    y = -np.log([problem.evaluate(x, "low")["L"] for x in X])
+    y = torch.tensor((y - y.mean()) / y.std(ddof=1)).unsqueeze(-1)
+    X = torch.tensor(X)
+    s = make_surrogate(method, refit_every=3)
+    s.fit(X[:20], y[:20])
+    ls = s.lengthscales()
+    s.fit(X[:22], y[:22])
+    assert not s.last.full_fit
+    np.testing.assert_array_equal(s.lengthscales(), ls)  # held...
+    assert s.model.train_inputs[0].shape[-2] == 22  # ...on the new data
+    post = s.model.posterior(X[21:22]).mean.detach().numpy().reshape(-1)
+    assert abs(post.mean() - float(y[21])) < 1e-2  # the GP interpolates the new point
+    s.fit(X[:23], y[:23])
+    s.fit(X, y)
+    assert s.last.full_fit

@@ -144,7 +144,8 @@ def add_tune_commands(sub: argparse._SubParsersAction) -> None:
         "--refit-every",
         type=int,
         default=None,
-        help="saasbo: run NUTS on every k-th fit, reuse its samples in between "
+        help="infer the GP hyperparameters on every k-th fit only (NUTS samples or MAP "
+        "values), holding them in between while the GP takes the new data "
         f"(default {d.refit_every}: every fit, as the paper)",
     )
     p.add_argument(

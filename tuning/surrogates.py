@@ -12,6 +12,9 @@ the twin is near-deterministic) and a Matern-5/2 kernel.
   conditioning, hyperparameters held): a refit schedule that keeps the SAAS posterior.
 - ``SaasMap``: ``EnsembleMapSaasSingleTaskGP`` — SAAS priors, MAP fits for a few global
   shrinkage values, ensembled; tens of times cheaper than NUTS.
+
+``refit_every`` k applies to every method: hyperparameters are inferred on every k-th fit
+and held, with the GP conditioned on the new data, in between.
 """
 
 from __future__ import annotations
@@ -36,33 +39,60 @@ class FitInfo:
     full_fit: bool = True
 
 
-class VanillaGP:
-    name = "vanilla"
+class _MarginalLikelihoodGP:
+    """A GP fitted by maximising its (MAP) marginal likelihood. With ``refit_every`` k > 1
+    the hyperparameters are fitted on every k-th call only; in between, a GP over the new
+    data takes the last fitted ones (exact conditioning, hyperparameters held)."""
 
-    def __init__(self) -> None:
-        self.last = FitInfo()
+    name = "mll"
+
+    def __init__(self, refit_every: int = 1) -> None:
+        self.refit_every = refit_every
         self.model = None
+        self.last = FitInfo()
+        self._state: dict | None = None
+        self._since = 0
+
+    def _build(self, X, y):
+        raise NotImplementedError
 
     def fit(self, X, y, seed: int = 0):
         import torch
         from botorch.fit import fit_gpytorch_mll
-        from botorch.models import SingleTaskGP
-        from botorch.models.utils.gpytorch_modules import get_matern_kernel_with_gamma_prior
         from gpytorch.mlls import ExactMarginalLogLikelihood
 
         t0 = time.perf_counter()
         torch.manual_seed(seed)
-        model = SingleTaskGP(
+        model = self._build(X, y)
+        full = self._state is None or self._since + 1 >= self.refit_every
+        if full:
+            fit_gpytorch_mll(ExactMarginalLogLikelihood(model.likelihood, model))
+            # The fixed noise is per data point: everything else carries over.
+            self._state = {k: v for k, v in model.state_dict().items() if "noise" not in k}
+            self._since = 0
+        else:
+            model.load_state_dict(self._state, strict=False)
+            self._since += 1
+        model.eval()
+        self.model = model
+        self.last = FitInfo(time.perf_counter() - t0, full)
+        return model
+
+
+class VanillaGP(_MarginalLikelihoodGP):
+    name = "vanilla"
+
+    def _build(self, X, y):
+        from botorch.models import SingleTaskGP
+        from botorch.models.utils.gpytorch_modules import get_matern_kernel_with_gamma_prior
+
+        return SingleTaskGP(
             X,
             y,
             train_Yvar=_yvar(y),
             covar_module=get_matern_kernel_with_gamma_prior(ard_num_dims=X.shape[-1]),
             outcome_transform=None,
         )
-        fit_gpytorch_mll(ExactMarginalLogLikelihood(model.likelihood, model))
-        self.model = model
-        self.last = FitInfo(time.perf_counter() - t0, True)
-        return model
 
     def lengthscales(self) -> np.ndarray | None:
         if self.model is None:
@@ -116,29 +146,19 @@ class SaasNuts:
         return self.model.median_lengthscale.detach().numpy().reshape(-1)
 
 
-class SaasMap:
+class SaasMap(_MarginalLikelihoodGP):
     name = "saasbo-map"
 
-    def __init__(self, num_taus: int = 4) -> None:
+    def __init__(self, num_taus: int = 4, refit_every: int = 1) -> None:
+        super().__init__(refit_every)
         self.num_taus = num_taus
-        self.model = None
-        self.last = FitInfo()
 
-    def fit(self, X, y, seed: int = 0):
-        import torch
-        from botorch.fit import fit_gpytorch_mll
+    def _build(self, X, y):
         from botorch.models.map_saas import EnsembleMapSaasSingleTaskGP
-        from gpytorch.mlls import ExactMarginalLogLikelihood
 
-        t0 = time.perf_counter()
-        torch.manual_seed(seed)
-        model = EnsembleMapSaasSingleTaskGP(
+        return EnsembleMapSaasSingleTaskGP(
             X, y, train_Yvar=_yvar(y), num_taus=self.num_taus, outcome_transform=None
         )
-        fit_gpytorch_mll(ExactMarginalLogLikelihood(model.likelihood, model))
-        self.model = model
-        self.last = FitInfo(time.perf_counter() - t0, True)
-        return model
 
     def lengthscales(self) -> np.ndarray | None:
         if self.model is None:
@@ -154,9 +174,9 @@ def make_surrogate(
     method: str, warmup: int = 256, samples: int = 128, thinning: int = 16, refit_every: int = 1
 ):
     if method == "vanilla":
-        return VanillaGP()
+        return VanillaGP(refit_every=refit_every)
     if method == "saasbo":
         return SaasNuts(warmup=warmup, samples=samples, thinning=thinning, refit_every=refit_every)
     if method == "saasbo-map":
-        return SaasMap()
+        return SaasMap(refit_every=refit_every)
     raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
