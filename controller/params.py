@@ -19,11 +19,12 @@ from __future__ import annotations
 
 import json
 import math
-import tomllib
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
+
+from twin.config_files import read_mapping
 
 TUNED_KEYS = ("w_pos", "w_rot", "w_tau", "w_v", "Kp", "Kd", "Kp_c", "Kd_c")
 FIXED_KEYS = ("w_lim_tau", "w_lim_x")
@@ -131,22 +132,8 @@ def _number(name: str, value: object) -> float:
 
 def load_params(path: str | Path) -> MpcParams:
     """Read a parameter file (TOML, YAML or JSON by extension)."""
-    path = Path(path)
-    if not path.is_file():
-        raise ParamsError(f"params file {str(path)!r} not found")
-    text = path.read_text()
     try:
-        if path.suffix in (".yaml", ".yml"):
-            import yaml
-
-            data = yaml.safe_load(text) or {}
-        elif path.suffix == ".json":
-            data = json.loads(text)
-        else:
-            data = tomllib.loads(text)
-    except Exception as e:
-        first = str(e).splitlines()[0] if str(e) else type(e).__name__
-        raise ParamsError(f"params file {str(path)!r} is not valid: {first}") from None
-    if not isinstance(data, dict):
-        raise ParamsError(f"params file {str(path)!r} must hold key = value pairs")
+        data = read_mapping(path, "params file")
+    except ValueError as e:
+        raise ParamsError(str(e)) from None
     return MpcParams.from_dict(data, source=f"params file {str(path)!r}")

@@ -9,13 +9,13 @@ Optimisers work in the unit cube: u = (log x - log lo) / (log hi - log lo).
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from controller.params import MpcParams
+from twin.config_files import read_mapping
 
 
 class SpaceError(ValueError):
@@ -102,14 +102,11 @@ class ParameterSpace:
 
 
 def load_space(path: str | Path) -> ParameterSpace:
-    """Bounds file (TOML): ``name = [low, high]`` for any of the 12 names."""
-    path = Path(path)
-    if not path.is_file():
-        raise SpaceError(f"bounds file {str(path)!r} not found")
+    """Bounds file (TOML, or YAML/JSON): ``name = [low, high]`` for any of the 12 names."""
     try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise SpaceError(f"bounds file {str(path)!r} is not valid TOML: {e}") from None
+        data = read_mapping(path, "bounds file")
+    except ValueError as e:
+        raise SpaceError(str(e)) from None
     return ParameterSpace.from_dict(data)
 
 

@@ -21,10 +21,10 @@ A twin file (``--twin FILE``, TOML); a table turns its block on, its keys are op
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
+from twin.config_files import read_mapping
 from twin.friction import FrictionParams
 
 
@@ -108,11 +108,5 @@ def _known(table: object, cls, where: str, names: set[str] | None = None) -> dic
 
 
 def load_twin_config(path: str | Path) -> TwinConfig:
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"twin file {str(path)!r} not found")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"twin file {str(path)!r} is not valid TOML: {e}") from None
-    return TwinConfig.from_dict(data, source=f"twin file {str(path)!r}")
+    """A twin file (TOML, or YAML/JSON by extension)."""
+    return TwinConfig.from_dict(read_mapping(path, "twin file"), source=f"twin file {str(path)!r}")
