@@ -71,6 +71,7 @@ def test_runs_are_bit_identical(tmp_path):
         (["--duration", "-3"], "duration must be > 0 s"),
         (["--center", "2.5,0,0.2"], "out of reach of the UR10e"),
         (["--center", "1,2"], "--center must be 3 finite numbers"),
+        (["--center", "-0.6", "nan", "0.4"], "--center must be 3 finite numbers"),
         (["--params", "nowhere.toml"], "params file 'nowhere.toml' not found"),
         (["--start-value", "delay"], "--start-value expects NAME=VALUE"),
     ],

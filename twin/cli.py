@@ -72,9 +72,11 @@ def add_task_arguments(p: argparse.ArgumentParser, defaults: bool = True) -> Non
     )
     p.add_argument(
         "--center",
-        default=d(",".join(f"{c:g}" for c in DEFAULT_CENTER)),
-        help="centre of the path in the robot's base frame, 'x,y,z' [m] "
-        f"(default {','.join(f'{c:g}' for c in DEFAULT_CENTER)})",
+        nargs="+",
+        metavar="X Y Z",
+        default=d([f"{c:g}" for c in DEFAULT_CENTER]),
+        help="centre of the path in the robot's base frame [m], as 'X Y Z' or 'X,Y,Z' "
+        f"(default {' '.join(f'{c:g}' for c in DEFAULT_CENTER)})",
     )
     p.add_argument(
         "--plane",
@@ -185,7 +187,7 @@ def task_fields(a: argparse.Namespace) -> dict:
         "plant": a.plant,
         "trajectory": a.trajectory,
         "size": a.size,
-        "center": None if a.center is None else _floats(a.center, 3, "--center"),
+        "center": None if a.center is None else _floats(",".join(a.center), 3, "--center"),
         "duration": a.duration,
         "stop_time": a.stop_time,
         "plane": a.plane,
