@@ -301,13 +301,14 @@ def test_short_real_study_and_report(tmp_path, capsys):
     )
     assert rc == 0
     trials = StudyStore.open(study).trials()
-    # reference, 4 design, 2 BO at low; then the high-fidelity reference and 1 promotion.
+    # reference, 4 design, 1 BO at low (half the budget); then the high-fidelity
+    # reference, 1 promotion and the other BO trial.
     assert [t["kind"] for t in trials].count("design") == 4 and len(trials) == 9
     assert trials[0]["kind"] == "reference" and trials[0]["J"] == 1.0
     ref = trials[0]["metrics"]
     assert 0.5 < ref["error_mean_mm"] < 4.0 and ref["L"] == ref["ise"] > 0
     high = [t for t in trials if t["fidelity"] == "high"]
-    assert [t["kind"] for t in high] == ["reference", "promote"]
+    assert [t["kind"] for t in high] == ["reference", "promote", "bo"]
     result = json.loads((study / "result.json").read_text())
     assert result["best"]["fidelity"] == "high"
     best = load_params(study / "best_params.toml")

@@ -23,6 +23,7 @@ SETTING_FLAGS = {
     "fidelity": "fidelity",
     "promote_after": "promote_after",
     "promote_top": "promote_top",
+    "high_share": "high_share",
     "nuts_warmup": "nuts_warmup",
     "nuts_samples": "nuts_samples",
     "nuts_thinning": "nuts_thinning",
@@ -121,6 +122,13 @@ def add_tune_commands(sub: argparse._SubParsersAction) -> None:
         type=int,
         default=None,
         help=f"low-high: best low-fidelity points re-run at high (default {d.promote_top})",
+    )
+    p.add_argument(
+        "--high-share",
+        type=float,
+        default=None,
+        help="low-high: share of the BO iterations kept for the high fidelity "
+        f"(default {d.high_share})",
     )
     p.add_argument(
         "--nuts-warmup",

@@ -8,8 +8,9 @@ pending. The surrogate models y = -log J (standardised); with two fidelities it 
 13th input, the fidelity indicator, and proposals hold it at the current fidelity.
 
 Fidelity rule (``low-high``): BO runs on the ideal twin until ``promote_after`` BO trials
-in a row bring no improvement there; then the reference and the ``promote_top`` best
-low-fidelity points are evaluated on the high-fidelity twin, and BO continues there.
+in a row bring no improvement there, or until it has used its share of the BO budget
+(1 - ``high_share``); then the reference and the ``promote_top`` best low-fidelity points
+are evaluated on the high-fidelity twin, and BO continues there with the rest.
 Early stop: ``patience`` BO trials in a row without improvement at the current fidelity.
 The reported best is the best trial at the highest fidelity the study used (with ``low``
 only, a low-fidelity result, said so). The default is ``low-high``: on the ideal twin the
@@ -46,6 +47,7 @@ class StudySettings:
     fidelity: str = "low-high"
     promote_after: int = 20
     promote_top: int = 5
+    high_share: float = 0.5
     nuts_warmup: int = 256
     nuts_samples: int = 128
     nuts_thinning: int = 16
@@ -78,6 +80,8 @@ class StudySettings:
             low = 0 if name == "iterations" else 1
             if not isinstance(v, int) or v < low:
                 raise ValueError(f"{name.replace('_', '-')} must be an integer >= {low}, got {v!r}")
+        if not (0.0 < self.high_share < 1.0):
+            raise ValueError(f"high-share must be in (0, 1), got {self.high_share}")
         if self.n_init < 2:
             raise ValueError(f"init must be >= 2 points to fit a GP, got {self.n_init}")
 
@@ -169,7 +173,8 @@ class Study:
             return None  # the surrogate waits for the whole design
         n_bo = len(self._bo()) + sum(t["kind"] == "bo" for t in self.running.values())
         budget_left = n_bo < self.s.iterations and not self.stopped_early()
-        switch = self.stall("low") >= self.s.promote_after or not budget_left
+        low_budget = self.s.iterations - round(self.s.iterations * self.s.high_share)
+        switch = self.stall("low") >= self.s.promote_after or n_bo >= low_budget or not budget_left
         if len(self.fidelities) == 2 and f == "low" and switch:
             if any(t["kind"] == "bo" for t in self.running.values()):
                 return None  # switch once the low-fidelity trials in flight are in
