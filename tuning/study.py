@@ -214,7 +214,9 @@ class Study:
         for t in self.trials:
             row = list(t["x"]) + ([1.0 if t["fidelity"] == "high" else 0.0] if two else [])
             X.append(row)
-            y.append(-math.log(max(t["J"], 1e-12)))
+            # A run worse than a failure is modelled as a failure: one bad outlier
+            # (J in the thousands) would otherwise flatten the standardised surface.
+            y.append(-math.log(min(max(t["J"], 1e-12), FAILED_J)))
         X = torch.tensor(X, dtype=torch.double)
         y = torch.tensor(y, dtype=torch.double).unsqueeze(-1)
         std = y.std() if len(y) > 1 and y.std() > 0 else torch.tensor(1.0, dtype=torch.double)
