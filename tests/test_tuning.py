@@ -111,7 +111,8 @@ def run_study(tmp_path, name, problem=None, **kw):
 
 
 def test_saas_finds_the_active_dimensions_and_the_optimum(tmp_path):
-    _, result = run_study(tmp_path, "map", method="saasbo-map", iterations=14)
+    # One worker: proposals do not depend on which trial finishes first (deterministic).
+    _, result = run_study(tmp_path, "map", method="saasbo-map", iterations=14, workers=1)
     # Optimum: L = 1 at x_4 = 0.2, x_8 = 0.7; reference L = 1 + 20 (0.09 + 0.04) = 3.6.
     assert result["best"]["J"] < 0.8 / 3.6 * 1.25 + 0.2
     assert result["best"]["x"][4] == pytest.approx(0.2, abs=0.1)
