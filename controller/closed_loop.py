@@ -36,8 +36,8 @@ MPC_RATES = (125.0, 250.0, 500.0)
 FEEDBACK_RATE = 500.0
 BASE_STEP = 0.002
 
-# Exit codes of a run (the CLI returns them).
-EXIT_OK, EXIT_BAD_INPUT, EXIT_DIVERGED, EXIT_ERROR, EXIT_INTERRUPTED = 0, 2, 3, 4, 130
+# Exit codes of a run (the CLI returns them; bad input, 2, never reaches a run).
+EXIT_OK, EXIT_DIVERGED, EXIT_ERROR, EXIT_INTERRUPTED = 0, 3, 4, 130
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,7 @@ class PlanHolder:
 class MpcComponent(Component):
     name = "mpc"
 
-    def __init__(self, mpc: TorqueMpc, expected_calls: int = 0) -> None:
+    def __init__(self, mpc: TorqueMpc) -> None:
         super().__init__()
         nq = mpc.robot.nq
         self.mpc = mpc

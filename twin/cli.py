@@ -230,13 +230,10 @@ def run_config_from_args(a: argparse.Namespace):
 
 
 def cmd_run(a: argparse.Namespace) -> int:
-    from controller.closed_loop import simulate, start_configuration, validate
-    from twin.model import Ur10eDescription
+    from controller.closed_loop import simulate
 
-    config = run_config_from_args(a)
-    traj = validate(config)
-    start_configuration(Ur10eDescription(payload_mass=config.payload_mass).build(), traj)
-    result = simulate(config, out_dir=a.out, progress=not a.quiet)
+    # simulate() checks every input (and IK along the path) before it writes anything.
+    result = simulate(run_config_from_args(a), out_dir=a.out, progress=not a.quiet)
     print_summary(result.summary, a.out)
     return result.exit_code
 
