@@ -141,7 +141,8 @@ class TorqueMpc:
         i0 = np.minimum(s.astype(int), n - 2)
         frac = (s - i0)[:, None]
         us = list(sol.us[i0] + frac * (sol.us[i0 + 1] - sol.us[i0]))
-        # (Shifting the states too, unrolled, needs ~2x the iterations: bench/README.md.)
+        # (Shifting the states too, without the rollout, measured: ~2x the iterations and a
+        # p99 solve of 40-55 ms on a 5 s hexagon.)
         return self.problem.rollout(us), us
 
     def solve(self, t: float, x: np.ndarray) -> MpcSolution:
