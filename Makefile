@@ -22,7 +22,7 @@ fmu: setup
 		$(BIN)/twin-cosim fmu build --output fmus/ur10e.fmu; fi
 
 run: setup fmu
-	$(BIN)/twin-cosim run $(if $(wildcard fmus/ur10e.fmu),--plant fmus/ur10e.fmu,) --out $(OUT)
+	$(BIN)/twin-cosim run $(if $(wildcard fmus/ur10e.fmu),--plant fmus/ur10e.fmu,) --out $(OUT) --overwrite
 
 test: setup fmu
 	$(BIN)/python -m pytest

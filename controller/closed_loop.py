@@ -1,90 +1,52 @@
 """One closed-loop run on the twin: the Python function behind ``twin-cosim run``.
 
-Assembles the execution (base step 2 ms): MPC at its rate, feedback at 500 Hz, the plant
-at 500 Hz (its own internal step inside), a recorder at 500 Hz and a divergence monitor;
-runs it; computes the metrics; writes the artefacts. ``simulate`` validates every input
-before anything is created on disk.
+``assemble`` checks the configuration (``controller.run_config.validate``), solves the
+start pose (``controller.preflight``) and wires the execution (base step 2 ms): optional
+sensor noise, the MPC at its rate, the feedback at 500 Hz, optional actuation delay, the
+plant at 500 Hz (its own internal step inside); a recorder just before the plant steps
+(row t holds the state at t and the command computed from it) and a divergence monitor
+after it. ``simulate`` runs it and writes the result folder whole (``twin.outputs``):
+every input, the FMU's loading included, is checked before the first byte is written.
 """
 
 from __future__ import annotations
 
 import json
-import platform
 import sys
-from dataclasses import asdict, dataclass, field
-from importlib import metadata
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pinocchio as pin
 
 from controller.components import FeedbackComponent, MpcComponent
 from controller.feedback import FeedbackLaw
-from controller.ik import solve_ik
-from controller.mpc import MpcConfig, TorqueMpc
-from controller.params import MpcParams
-from controller.trajectories import DEFAULT_CENTER, Trajectory, make_trajectory
+from controller.metrics import summarize, tool_positions, tracking_error
+from controller.mpc import TorqueMpc
+from controller.preflight import start_configuration
+from controller.run_config import BASE_STEP, FEEDBACK_RATE, MPC_RATES, RunConfig, validate
+from controller.trajectories import Trajectory
 from twin.blocks import DelayBlock, NoiseBlock
-from twin.master import Execution, RunOutcome
+from twin.component import Component, StopSimulation
+from twin.master import Execution
 from twin.model import RobotModel, Ur10eDescription
 from twin.observers import DivergenceMonitor, TimeSeriesRecorder
-from twin.plants.factory import check_plant_spec, describe_plant, make_plant
-from twin.timebase import period_steps, to_ns
-from twin.twin_config import TwinConfig
+from twin.outcome import InputError, deferred_signals
+from twin.outputs import ResultFolder
+from twin.plants.factory import make_plant
+from twin.versions import versions
 
-MPC_RATES = (125.0, 250.0, 500.0)
-FEEDBACK_RATE = 500.0
-BASE_STEP = 0.002
-
-# Exit codes of a run (the CLI returns them; bad input, 2, never reaches a run).
-EXIT_OK, EXIT_DIVERGED, EXIT_ERROR, EXIT_INTERRUPTED = 0, 3, 4, 130
-
-
-@dataclass(frozen=True)
-class RunConfig:
-    plant: str = "pinocchio"
-    trajectory: str = "hexagon"
-    size: float = 0.10
-    center: tuple[float, float, float] = DEFAULT_CENTER
-    duration: float = 30.0
-    # Simulated time [s]; None: the whole trajectory (= duration).
-    stop_time: float | None = None
-    plane: str = "xy"
-    tilt_deg: float = 0.0
-    mpc_rate: float = 250.0
-    plan_mode: str = "interpolate"
-    params: MpcParams = field(default_factory=MpcParams)
-    mpc: MpcConfig = field(default_factory=MpcConfig)
-    plant_step: float = 0.001
-    integrator: str | None = None  # None: the plant's default
-    start_values: tuple[tuple[str, float], ...] = ()
-    payload_mass: float = 0.0
-    twin: TwinConfig = field(default_factory=TwinConfig)
-    seed: int = 0
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["params"] = self.params.to_dict()
-        d["center"] = list(self.center)
-        d["start_values"] = dict(self.start_values)
-        d["twin"] = self.twin.to_dict()
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict) -> RunConfig:
-        """Inverse of ``to_dict`` (for resuming a study from its study.json)."""
-        d = dict(d)
-        if "params" in d:
-            d["params"] = MpcParams.from_dict(d["params"])
-        if "mpc" in d:
-            d["mpc"] = MpcConfig(**d["mpc"])
-        if "center" in d:
-            d["center"] = tuple(d["center"])
-        if "start_values" in d:
-            d["start_values"] = tuple(d["start_values"].items())
-        if "twin" in d:
-            d["twin"] = TwinConfig.from_dict(d["twin"])
-        return cls(**d)
+__all__ = [
+    "BASE_STEP",
+    "FEEDBACK_RATE",
+    "MPC_RATES",
+    "ClosedLoop",
+    "RunConfig",
+    "RunResult",
+    "assemble",
+    "simulate",
+    "validate",
+    "versions",
+]
 
 
 @dataclass
@@ -97,61 +59,22 @@ class RunResult:
     error: np.ndarray  # tracking error [m] at each recorded sample
 
 
-def versions() -> dict[str, str]:
-    out = {"python": platform.python_version()}
-    for pkg in ("twin-cosim", "pin", "crocoddyl", "numpy", "fmpy", "exudyn"):
-        try:
-            out[pkg] = metadata.version(pkg)
-        except metadata.PackageNotFoundError:
-            out[pkg] = "not installed"
-    return out
+@dataclass
+class ClosedLoop:
+    """A run assembled and checked, not started: the execution and the parts a caller
+    reads after it."""
+
+    config: RunConfig
+    trajectory: Trajectory
+    robot: RobotModel
+    execution: Execution
+    plant: Component
+    mpc: MpcComponent
+    recorder: TimeSeriesRecorder
 
 
-def validate(config: RunConfig) -> Trajectory:
-    """Check everything a run needs; raise ValueError with a one-line reason."""
-    if config.mpc_rate not in MPC_RATES:
-        raise ValueError(
-            f"MPC rate {config.mpc_rate:g} Hz is not supported; choose 125, 250 or 500"
-        )
-    check_plant_spec(config.plant)
-    traj = make_trajectory(
-        config.trajectory,
-        config.size,
-        config.center,
-        config.duration,
-        config.plane,
-        config.tilt_deg,
-    )
-    period_steps(config.mpc_rate, to_ns(BASE_STEP))
-    steps = config.twin.delay * FEEDBACK_RATE
-    if abs(steps - round(steps)) > 1e-9:
-        raise ValueError(
-            f"delay {config.twin.delay:g} s is not a whole number of 2 ms control periods"
-        )
-    if config.stop_time is not None and not (0.0 < config.stop_time < 1e6):
-        raise ValueError(f"stop time must be > 0 s, got {config.stop_time}")
-    if not (0.0 < config.plant_step <= BASE_STEP):
-        raise ValueError(f"plant step must be in (0, {BASE_STEP}] s, got {config.plant_step}")
-    return traj
-
-
-def start_configuration(robot: RobotModel, traj: Trajectory) -> np.ndarray:
-    """IK at the path's start, then along it: every point must be reachable."""
-    n_check = 12 if traj.circle_radius > 0 else len(traj.vertices) - 1
-    ts = np.linspace(0.0, traj.duration, n_check, endpoint=False)
-    p, r = traj.sample(ts)
-    q0 = solve_ik(robot, p[0], r[0])
-    q = q0
-    for i in range(1, n_check):
-        q = solve_ik(robot, p[i], r[i], q_seed=q)
-    return q0
-
-
-def simulate(
-    config: RunConfig,
-    out_dir: str | Path | None = None,
-    progress: bool = True,
-) -> RunResult:
+def assemble(config: RunConfig) -> ClosedLoop:
+    """Check the configuration and wire the execution; raises ``InputError``."""
     traj = validate(config)
     robot = Ur10eDescription(payload_mass=config.payload_mass).build()
     q0 = start_configuration(robot, traj)
@@ -164,10 +87,8 @@ def simulate(
         dict(config.start_values),
         config.twin.friction,
     )
-    mpc = TorqueMpc(robot, traj, config.params, config.mpc)
-    law = FeedbackLaw(robot, config.params, config.plan_mode)
-    mpc_c = MpcComponent(mpc)
-    fb_c = FeedbackComponent(law)
+    mpc_c = MpcComponent(TorqueMpc(robot, traj, config.params, config.mpc))
+    fb_c = FeedbackComponent(FeedbackLaw(robot, config.params, config.plan_mode))
 
     # Order within a base step: measure, plan, feed back, delay, then advance the plant.
     ex = Execution(BASE_STEP)
@@ -191,24 +112,8 @@ def simulate(
     ex.connect(mpc_c, "plan", fb_c, "plan")
     ex.connect(*actuator, plant, "tau")
 
-    out = Path(out_dir) if out_dir is not None else None
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "config.json").write_text(
-            json.dumps({"config": config.to_dict(), "versions": versions()}, indent=2) + "\n"
-        )
-        config.params.save(out / "params.toml")
-    names = [n.replace("_joint", "") for n in robot.joint_names]
-    signals = {
-        "q": (plant.outputs["q"], [f"q_{n}" for n in names]),
-        "v": (plant.outputs["v"], [f"v_{n}" for n in names]),
-        "u": (fb_c.outputs["u"], [f"u_{n}" for n in names]),
-        "tau": (fb_c.outputs["tau"], [f"tau_{n}" for n in names]),
-        "p": (fb_c.outputs["p"], ["p_x", "p_y", "p_z"]),
-        "sat": (fb_c.outputs["saturated"], ["saturated"]),
-    }
-    recorder = TimeSeriesRecorder(signals, out / "timeseries.parquet" if out else None)
-    ex.observe(recorder, FEEDBACK_RATE)
+    recorder = _recorder(robot, traj, plant, fb_c, measured_is_true=config.twin.noise is None)
+    ex.observe(recorder, FEEDBACK_RATE, before=plant)
     ex.observe(
         DivergenceMonitor(
             plant.outputs["q"],
@@ -217,46 +122,129 @@ def simulate(
             robot.q_max,
             fb_c.outputs["saturated"],
             sample_period=1.0 / FEEDBACK_RATE,
+            # Twice UR's joint speed limits: beyond them the simulation has blown up.
+            v_max=2.0 * robot.v_max,
         ),
         FEEDBACK_RATE,
     )
+    return ClosedLoop(config, traj, robot, ex, plant, mpc_c, recorder)
 
-    stop_time = config.stop_time if config.stop_time is not None else config.duration
-    bar = None
-    if progress:
+
+def _recorder(
+    robot: RobotModel,
+    traj: Trajectory,
+    plant: Component,
+    fb_c: FeedbackComponent,
+    measured_is_true: bool,
+) -> TimeSeriesRecorder:
+    """Columns: t, the true q and v at t, u and tau computed from them (or from their
+    noisy measurement), the true tool0 position p and the reference p_des at t."""
+    names = [n.replace("_joint", "") for n in robot.joint_names]
+    signals = {
+        "q": (plant.outputs["q"], [f"q_{n}" for n in names]),
+        "v": (plant.outputs["v"], [f"v_{n}" for n in names]),
+        "u": (fb_c.outputs["u"], [f"u_{n}" for n in names]),
+        "tau": (fb_c.outputs["tau"], [f"tau_{n}" for n in names]),
+    }
+    p_cols = ["p_x", "p_y", "p_z"]
+    derived = {}
+    if measured_is_true:
+        # The feedback measured the true state: its tool0 position is the true one.
+        signals["p"] = (fb_c.outputs["p"], p_cols)
+    else:
+        derived["p"] = (p_cols, lambda rows: tool_positions(robot, rows[:, 1 : 1 + robot.nq]))
+    signals["sat"] = (fb_c.outputs["saturated"], ["saturated"])
+    derived["p_des"] = (["p_des_x", "p_des_y", "p_des_z"], lambda rows: traj.sample(rows[:, 0])[0])
+    return TimeSeriesRecorder(signals, derived=derived)
+
+
+def simulate(
+    config: RunConfig,
+    out_dir: str | Path | None = None,
+    progress: bool = True,
+    overwrite: bool = False,
+) -> RunResult:
+    """Run ``config``; with ``out_dir``, write its result folder whole (an earlier run
+    there is replaced only with ``overwrite``). Bad input raises ``InputError`` before
+    anything is written; a run that diverges, fails or is interrupted returns normally
+    with its status, exit code and everything recorded up to its end."""
+    loop = assemble(config)
+    folder = ResultFolder(out_dir, overwrite) if out_dir is not None else None
+    try:
+        loop.execution.initialize()  # an FMU is loaded here, before anything is written
+    except StopSimulation as e:
+        raise InputError(f"the plant cannot start: {e}") from None
+    try:
+        staging = folder.open() if folder is not None else None
+        if staging is not None:
+            _write_inputs(staging, config)
+            loop.recorder.path = staging / "timeseries.parquet"
+        bar = _ProgressBar(config) if progress else None
+        outcome = loop.execution.run(_stop_time(config), progress=bar)
+        if bar is not None:
+            bar.close(outcome.t_end_ns)
+        if folder is None:
+            return _results(loop, outcome, None)
+        with deferred_signals():
+            result = _results(loop, outcome, staging)
+            folder.commit()
+        return result
+    except BaseException:
+        loop.execution.close()
+        if folder is not None:
+            folder.discard()
+        raise
+
+
+def _stop_time(config: RunConfig) -> float:
+    return config.stop_time if config.stop_time is not None else config.duration
+
+
+def _write_inputs(folder: Path, config: RunConfig) -> None:
+    (folder / "config.json").write_text(
+        json.dumps({"config": config.to_dict(), "versions": versions()}, indent=2) + "\n"
+    )
+    config.params.save(folder / "params.toml")
+
+
+class _ProgressBar:
+    """The master's progress callback (base steps) as a bar of simulated seconds."""
+
+    def __init__(self, config: RunConfig) -> None:
         from tqdm import tqdm
 
-        bar = tqdm(
-            total=round(stop_time, 3),
+        self.bar = tqdm(
+            total=round(_stop_time(config), 3),
             unit="sim s",
             desc=f"run {config.trajectory}",
             file=sys.stderr,
             bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s [{elapsed}<{remaining}]",
         )
 
-    def tick(k: int) -> None:
-        bar.n = round(k * BASE_STEP, 3)
-        bar.refresh()
+    def __call__(self, k: int) -> None:
+        self.bar.n = round(k * BASE_STEP, 3)
+        self.bar.refresh()
 
-    outcome = ex.run(stop_time, progress=tick if bar else None)
-    if bar is not None:
-        bar.n = round(outcome.t_end_ns * 1e-9, 3)
-        bar.close()
+    def close(self, t_end_ns: int) -> None:
+        self.bar.n = round(t_end_ns * 1e-9, 3)
+        self.bar.close()
 
-    ts = recorder.array()
-    calls = np.array(mpc_c.calls) if mpc_c.calls else np.empty((0, 4))
-    t = ts[:, 0]
-    p = true_tool_positions(robot, ts, recorder.columns, measured=config.twin.noise is None)
-    err = tracking_error(traj, t, p)
-    summary = summarize(config, traj, ts, recorder.columns, calls, outcome, err)
-    if out is not None:
-        write_calls(out / "mpc_calls.parquet", calls)
-        (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+
+def _results(loop: ClosedLoop, outcome, folder: Path | None) -> RunResult:
+    ts = loop.recorder.array()
+    cols = loop.recorder.columns
+    calls = np.array(loop.mpc.calls) if loop.mpc.calls else np.empty((0, 4))
+    summary = summarize(loop.config, loop.trajectory, ts, cols, calls, outcome)
+    err = tracking_error(ts, cols)
+    if folder is not None:
+        write_calls(folder / "mpc_calls.parquet", calls)
+        (folder / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         if len(ts) > 1:
             from controller.plots import plot_run
 
-            plot_run(out, traj, t, p, err, calls)
-    return RunResult(summary, ts, recorder.columns, calls, summary["exit_code"], err)
+            i = cols.index("p_x")
+            plot_run(folder, loop.trajectory, ts[:, 0], ts[:, i : i + 3], err, calls)
+    return RunResult(summary, ts, cols, calls, summary["exit_code"], err)
 
 
 def write_calls(path: Path, calls: np.ndarray) -> None:
@@ -265,99 +253,3 @@ def write_calls(path: Path, calls: np.ndarray) -> None:
 
     cols = ["t", "solve_time", "iterations", "cost"]
     pq.write_table(pa.table({c: calls[:, i] for i, c in enumerate(cols)}), path)
-
-
-def true_tool_positions(
-    robot: RobotModel, ts: np.ndarray, columns: list[str], measured: bool
-) -> np.ndarray:
-    """tool0 positions of the true state. Without sensor noise they are the ones the
-    feedback measured (recorded as p_*); with noise, forward kinematics of the true q."""
-    i = columns.index("p_x")
-    if measured or len(ts) == 0:
-        return ts[:, i : i + 3]
-    j = columns.index("q_shoulder_pan")
-    data = robot.create_data()
-    out = np.empty((len(ts), 3))
-    for k, q in enumerate(ts[:, j : j + robot.nq]):
-        pin.framesForwardKinematics(robot.model, data, q)
-        out[k] = data.oMf[robot.tool_id].translation
-    return out
-
-
-def tracking_error(traj: Trajectory, t: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """|p(q(t)) - p_des(t)| [m] at every recorded sample."""
-    if len(t) == 0:
-        return np.zeros(0)
-    p_des, _ = traj.sample(t)
-    return np.linalg.norm(p - p_des, axis=1)
-
-
-def summarize(
-    config: RunConfig,
-    traj: Trajectory,
-    ts: np.ndarray,
-    columns: list[str],
-    calls: np.ndarray,
-    outcome: RunOutcome,
-    error: np.ndarray,
-) -> dict:
-    err = error * 1e3
-    solve = calls[:, 1] * 1e3 if len(calls) else np.zeros(0)
-    t_end = outcome.t_end_ns * 1e-9
-    if outcome.interrupted:
-        status, code = "interrupted", EXIT_INTERRUPTED
-    elif outcome.stopped is not None:
-        status = "diverged" if outcome.stopped.code == "diverged" else "error"
-        code = EXIT_DIVERGED if status == "diverged" else EXIT_ERROR
-    else:
-        status, code = "ok", EXIT_OK
-
-    def stat(x: np.ndarray, f) -> float | None:
-        return float(f(x)) if len(x) else None
-
-    return {
-        "status": status,
-        "exit_code": code,
-        "reason": outcome.stopped.reason if outcome.stopped else None,
-        "stopped_at": t_end if status != "ok" else None,
-        "simulated_time": t_end,
-        "wall_time": outcome.wall_time,
-        "real_time_factor": t_end / outcome.wall_time if outcome.wall_time > 0 else None,
-        "wall_time_by_component": outcome.component_time,
-        "tracking_error_mm": {
-            "mean": stat(err, np.mean),
-            "std": stat(err, np.std),
-            "max": stat(err, np.max),
-            "samples": len(err),
-            "rate_hz": FEEDBACK_RATE,
-        },
-        "cost_L": float(calls[:, 3].sum()) if len(calls) else None,
-        # Integral of the squared tracking error [m^2 s] (the tuner's default L).
-        "tracking_ise": float(np.sum(error**2) / FEEDBACK_RATE) if len(error) else None,
-        "mpc": {
-            "calls": len(calls),
-            "solve_time_ms": {
-                "mean": stat(solve, np.mean),
-                "median": stat(solve, np.median),
-                "p99": stat(solve, lambda x: np.percentile(x, 99)),
-                "max": stat(solve, np.max),
-            },
-            "iterations_mean": stat(calls[:, 2], np.mean) if len(calls) else None,
-            "rate_hz": config.mpc_rate,
-        },
-        "saturated_fraction": stat(ts[:, columns.index("saturated")], np.mean) if len(ts) else None,
-        "plant": describe_plant(config.plant),
-        "twin": config.twin.to_dict(),
-        "trajectory": {
-            "kind": traj.name,
-            "size": config.size,
-            "center": list(config.center),
-            "duration": config.duration,
-            "plane": config.plane,
-            "length": traj.closed_length,
-        },
-        "params": config.params.to_dict(),
-        "seed": config.seed,
-        "versions": versions(),
-        "pinocchio_compiled_with": pin.__version__,
-    }

@@ -8,11 +8,13 @@ and outputs ``tau`` (the command, gravity excluded), ``u`` (the saturated u~), `
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from controller.feedback import FeedbackLaw
 from controller.mpc import MpcSolution, TorqueMpc
-from twin.component import Component, StopSimulation
+from twin.component import Component, ComponentError, StopSimulation
 
 
 class PlanHolder:
@@ -43,9 +45,9 @@ class MpcComponent(Component):
         t = t_ns * 1e-9
         sol = self.mpc.solve(t, self._x)
         if not (np.isfinite(sol.cost) and np.isfinite(sol.us).all()):
-            raise StopSimulation(
-                f"MPC returned a non-finite solution at t = {t:.3f} s", t_ns, "diverged"
-            )
+            # The state it was given is finite (the monitor stops a run on the first
+            # non-finite state): a non-finite plan is the solver's failure.
+            raise ComponentError(f"mpc returned a non-finite solution at t = {t:.3f} s", t_ns)
         self.calls.append((t, sol.solve_time, sol.iterations, sol.cost))
         self._plan.solution = sol
 
@@ -75,6 +77,10 @@ class FeedbackComponent(Component):
         if sol is None:
             raise StopSimulation("feedback ran before the first MPC solution", t_ns, "error")
         terms = self.law.evaluate(sol, t_ns * 1e-9, self._q, self._v)
+        if not math.isfinite(terms.tau @ terms.tau):
+            raise ComponentError(
+                f"feedback computed a non-finite torque at t = {t_ns * 1e-9:.3f} s", t_ns
+            )
         self._tau[:] = terms.tau
         self._u[:] = terms.u_sat
         self._p[:] = terms.p

@@ -9,7 +9,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from twin.cli import main
+from twin_cosim.cli import main
 
 QUICK = ["--stop-time", "1.5", "--quiet"]
 
@@ -30,10 +30,13 @@ def test_run_end_to_end(tmp_path, capsys):
     assert s["simulated_time"] == pytest.approx(1.5)
     e = s["tracking_error_mm"]
     assert e["samples"] == 750
-    assert 0.5 < e["mean"] < 3.5 and e["max"] < 5.0  # paper: 2.29 / 3.81 mm on this task
+    # The first 1.5 s of the paper's task, as measured before the outcome/recorder rework
+    # (commit c63219e): a change of the loop that moves these numbers changed the method.
+    assert e["mean"] == pytest.approx(2.5862939782260925, rel=1e-9)
+    assert e["max"] == pytest.approx(3.786232421074684, rel=1e-9)
     m = s["mpc"]
     assert m["calls"] == 375 and m["rate_hz"] == 250.0
-    assert 1.0 <= m["iterations_mean"] <= 10.0
+    assert m["iterations_mean"] == pytest.approx(1.0693333333333332, rel=1e-12)
     assert m["solve_time_ms"]["median"] > 0 and s["cost_L"] > 0
     assert s["params"]["w_pos"] == 1e5 and "crocoddyl" in s["versions"]
     for name in (
@@ -47,7 +50,12 @@ def test_run_end_to_end(tmp_path, capsys):
     ):
         assert (out / name).stat().st_size > 0, name
     ts = pq.read_table(out / "timeseries.parquet").to_pandas()
-    assert len(ts) == 750 and {"q_elbow", "u_wrist_3", "p_z"} <= set(ts.columns)
+    assert len(ts) == 750 and {"q_elbow", "u_wrist_3", "p_z", "p_des_z"} <= set(ts.columns)
+    # The error of summary.json is the recorded p against the recorded reference.
+    err = np.linalg.norm(
+        ts[["p_x", "p_y", "p_z"]].to_numpy() - ts.filter(like="p_des").to_numpy(), axis=1
+    )
+    assert err.mean() * 1e3 == pytest.approx(e["mean"], rel=1e-12)
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["config"]["seed"] == 0 and cfg["versions"]["pin"] == "4.0.0"
 
@@ -116,25 +124,38 @@ def test_divergence_stops_with_exit_3_and_keeps_the_log(tmp_path, capsys):
     assert "status: diverged" in run.out
 
 
-def test_ctrl_c_keeps_partial_results(tmp_path):
+def _interrupt_a_run(tmp_path, sig):
+    """Start a 30 s run, send ``sig`` once it is recording, return (rc, stdout, out)."""
     out = tmp_path / "run"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(
-        [sys.executable, "-m", "twin.cli", "run", "--out", str(out), "--quiet"],
+        [sys.executable, "-m", "twin_cosim", "run", "--out", str(out), "--quiet"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
         env=env,
     )
+    staging = tmp_path / f"run.partial-{proc.pid}"
     deadline = time.time() + 60
-    while not (out / "config.json").exists() and time.time() < deadline:
+    while not (staging / "config.json").exists() and time.time() < deadline:
         time.sleep(0.05)
+    assert not out.exists()  # results appear whole, at the end
     time.sleep(1.5)
-    proc.send_signal(signal.SIGINT)
-    stdout, _ = proc.communicate(timeout=60)
-    assert proc.returncode == 130
+    proc.send_signal(sig)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert not staging.exists()
+    return proc.returncode, stdout, stderr, out
+
+
+@pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_ctrl_c_and_sigterm_keep_partial_results(tmp_path, sig, code):
+    rc, stdout, stderr, out = _interrupt_a_run(tmp_path, sig)
+    assert rc == code
     s = json.loads((out / "summary.json").read_text())
-    assert s["status"] == "interrupted" and 0 < s["simulated_time"] < 30
+    assert s["status"] == "interrupted" and s["exit_code"] == code
+    assert 0 < s["simulated_time"] < 30
+    # The parquet file has its footer: it reads back whole.
     ts = pq.read_table(out / "timeseries.parquet").to_pandas()
-    assert len(ts) == s["tracking_error_mm"]["samples"]
+    assert len(ts) == s["tracking_error_mm"]["samples"] > 0
     assert "status: interrupted" in stdout
+    assert stderr.strip().splitlines()[-1].startswith("twin-cosim run: interrupted")

@@ -4,7 +4,15 @@ an algorithm that advances it, and observers beside the loop.
 Time is an integer count of nanoseconds; each component runs every ``period`` base
 steps. Within one base step, due components step in the order they were added
 (Gauss-Seidel: sensors and controllers before the plant they drive), then the due
-observers record.
+observers record. An observer added with ``before=component`` records just before that
+component steps instead: a recorder placed before the plant logs, in the row of time t,
+the state at t beside the command computed from it.
+
+Failures: a component or observer that raises ``StopSimulation`` ends the run with its
+reason; any other exception it raises is wrapped into ``ComponentError`` naming it and
+the time (the exception is chained), so that no failure inside a run escapes
+unclassified. Ctrl-C and SIGTERM (``twin.outcome.Terminated``) end the run as
+interrupted. Teardown always runs.
 """
 
 from __future__ import annotations
@@ -13,7 +21,8 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from twin.component import Component, StopSimulation
+from twin.component import Component, ComponentError, StopSimulation
+from twin.outcome import interrupt_code, one_line
 from twin.timebase import period_steps, to_ns
 
 
@@ -36,6 +45,8 @@ class RunOutcome:
     wall_time: float
     stopped: StopSimulation | None = None
     interrupted: bool = False
+    # 130 (Ctrl-C) or 143 (SIGTERM) when interrupted.
+    interrupt_code: int = 0
     # Wall time spent in each component's step and in all observers [s].
     component_time: dict[str, float] | None = None
 
@@ -45,16 +56,54 @@ class Execution:
         self.base_step_ns = to_ns(base_step)
         self.components: list[Component] = []
         self.observers: list[Observer] = []
+        self._before: dict[int, list[Observer]] = {}
+        self._initialized = False
 
     def add(self, component: Component, rate_hz: float) -> Component:
         component.period = period_steps(rate_hz, self.base_step_ns)
         self.components.append(component)
         return component
 
-    def observe(self, observer: Observer, rate_hz: float) -> Observer:
+    def observe(
+        self, observer: Observer, rate_hz: float, before: Component | None = None
+    ) -> Observer:
+        """Record at ``rate_hz``: after each due base step, or just before ``before``
+        steps."""
         observer.period = period_steps(rate_hz, self.base_step_ns)
         self.observers.append(observer)
+        if before is not None:
+            if before not in self.components:
+                raise KeyError(f"observe(before={before.name}): add the component first")
+            self._before.setdefault(id(before), []).append(observer)
         return observer
+
+    def initialize(self, t0_ns: int = 0) -> None:
+        """Set up every component (an FMU is loaded and instantiated here), so that a
+        caller can find out that a component cannot start before it writes anything. An
+        exception other than ``StopSimulation`` or a ``ValueError`` (bad input: a broken
+        FMU file) becomes a ``ComponentError`` naming the component."""
+        for c in self.components:
+            try:
+                c.setup(t0_ns)
+            except (StopSimulation, ValueError):
+                self._teardown_components()
+                raise
+            except Exception as e:
+                self._teardown_components()
+                raise ComponentError(
+                    f"{c.name} failed to start: {type(e).__name__}: {one_line(e)}", t0_ns
+                ) from e
+        self._initialized = True
+
+    def _teardown_components(self) -> None:
+        for c in self.components:
+            c.teardown()
+
+    def close(self) -> None:
+        """Release what ``initialize`` set up, when the run will not happen."""
+        if self._initialized:
+            self._teardown_components()
+            self._initialized = False
 
     @staticmethod
     def connect(src: Component, output: str, dst: Component, input: str) -> None:
@@ -75,37 +124,59 @@ class Execution:
         component or observer ends the run cleanly; Ctrl-C too. Teardown always runs."""
         n_steps = round(to_ns(stop_time) / self.base_step_ns)
         base = self.base_step_ns
-        schedule = [(i, c, c.period, c.period * base) for i, c in enumerate(self.components)]
-        observers = [(o, o.period) for o in self.observers]
+        schedule = [
+            (
+                i,
+                c,
+                c.period,
+                c.period * base,
+                [(o, o.period) for o in self._before.get(id(c), ())],
+            )
+            for i, c in enumerate(self.components)
+        ]
+        pre = {id(o) for obs in self._before.values() for o in obs}
+        observers = [(o, o.period) for o in self.observers if id(o) not in pre]
         outcome = RunOutcome(t_end_ns=0, steps=0, wall_time=0.0)
         spent = [0.0] * (len(self.components) + 1)
         clock = time.perf_counter
         wall0 = clock()
         k = 0
         try:
-            for c in self.components:
-                c.setup(0)
+            if not self._initialized:
+                self.initialize(0)
             for o in self.observers:
                 o.setup(0)
             for k in range(n_steps):
                 t = k * base
-                for i, c, period, dt in schedule:
+                for i, c, period, dt, before in schedule:
+                    if before:
+                        t0 = clock()
+                        for o, o_period in before:
+                            if k % o_period == 0:
+                                _observe(o, t)
+                        spent[-1] += clock() - t0
                     if k % period == 0:
                         t0 = clock()
-                        c.step(t, dt)
+                        try:
+                            c.step(t, dt)
+                        except StopSimulation:
+                            raise
+                        except Exception as e:
+                            raise _wrap(c.name, e, t) from e
                         spent[i] += clock() - t0
                 t0 = clock()
                 for o, period in observers:
                     if k % period == 0:
-                        o.observe(t)
+                        _observe(o, t)
                 spent[-1] += clock() - t0
                 if progress is not None and k % progress_every == 0:
                     progress(k)
             k = n_steps
         except StopSimulation as stop:
             outcome.stopped = stop
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as e:
             outcome.interrupted = True
+            outcome.interrupt_code = int(interrupt_code(e))
         finally:
             outcome.wall_time = clock() - wall0
             names = [c.name for c in self.components] + ["observers"]
@@ -114,6 +185,24 @@ class Execution:
             outcome.steps = k
             for o in self.observers:
                 o.teardown()
-            for c in self.components:
-                c.teardown()
+            self._teardown_components()
+            self._initialized = False
         return outcome
+
+
+def _wrap(name: str, e: Exception, t_ns: int) -> ComponentError:
+    return ComponentError(
+        f"{name} failed at t = {t_ns * 1e-9:.3f} s: {type(e).__name__}: {one_line(e)}", t_ns
+    )
+
+
+def _observe(o: Observer, t: int) -> None:
+    try:
+        o.observe(t)
+    except StopSimulation:
+        raise
+    except Exception as e:
+        raise _wrap(type(o).__name__, e, t) from e
+
+
+__all__ = ["Execution", "Observer", "RunOutcome"]

@@ -8,12 +8,15 @@ is not finite, leaves the joint limits, or saturates the torque for too long.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from twin.component import StopSimulation
 from twin.master import Observer
+
+Derived = tuple[list[str], Callable[[np.ndarray], np.ndarray]]
 
 
 class TimeSeriesRecorder(Observer):
@@ -22,14 +25,22 @@ class TimeSeriesRecorder(Observer):
         signals: dict[str, tuple[np.ndarray, list[str]]],
         path: str | Path | None = None,
         chunk_rows: int = 5000,
+        derived: dict[str, Derived] | None = None,
     ) -> None:
         """signals: name -> (buffer, column names); the buffer is read at each sample.
-        path: .parquet or .csv; None keeps the samples in memory only."""
+        derived: name -> (column names, f), columns computed from a whole chunk of the
+        raw columns at once (f(rows) -> (len(rows), len(names))), so that values that
+        cost a Python loop per sample (a reference, a forward kinematics) are vectorised
+        and never computed in the loop. path: .parquet or .csv; None keeps the samples in
+        memory only (it may be set until the run starts)."""
         self.signals = list(signals.values())
-        self.columns = ["t"] + [c for _, cols in self.signals for c in cols]
+        self.derived = list((derived or {}).values())
+        raw = ["t"] + [c for _, cols in self.signals for c in cols]
+        self.raw_columns = raw
+        self.columns = raw + [c for cols, _ in self.derived for c in cols]
         self.path = Path(path) if path is not None else None
         self.chunk_rows = chunk_rows
-        self._buf = np.empty((chunk_rows, len(self.columns)))
+        self._buf = np.empty((chunk_rows, len(raw)))
         self._n = 0
         self._chunks: list[np.ndarray] = []
         self._writer = None
@@ -54,10 +65,16 @@ class TimeSeriesRecorder(Observer):
         if self._n == self.chunk_rows:
             self._flush()
 
+    def _complete(self, raw: np.ndarray) -> np.ndarray:
+        """Raw rows plus the derived columns."""
+        if not self.derived or len(raw) == 0:
+            return raw if not self.derived else np.empty((0, len(self.columns)))
+        return np.hstack([raw, *(f(raw) for _, f in self.derived)])
+
     def _flush(self) -> None:
         if self._n == 0:
             return
-        chunk = self._buf[: self._n].copy()
+        chunk = self._complete(self._buf[: self._n].copy())
         self._chunks.append(chunk)
         self._n = 0
         if self.path is None:
@@ -85,13 +102,18 @@ class TimeSeriesRecorder(Observer):
 
     def array(self) -> np.ndarray:
         """Everything recorded so far, (rows, columns)."""
-        parts = [*self._chunks, self._buf[: self._n]]
+        parts = [*self._chunks, self._complete(self._buf[: self._n])]
         return np.concatenate(parts) if parts else np.empty((0, len(self.columns)))
 
 
 class DivergenceMonitor(Observer):
-    """Stops the run (code ``diverged``) on a non-finite state, a joint beyond its limits
-    (plus ``limit_margin``) or torque saturation lasting ``max_saturation`` seconds."""
+    """Stops the run (code ``diverged``) on a non-finite state, a joint beyond its position
+    limits (plus ``limit_margin``) or far beyond its velocity limit (``v_max``, e.g. twice
+    the robot's: a blow-up that is still finite; the default task's start-up transient
+    reaches 1.19 times the wrist limit, so the limit itself would be too tight for a
+    divergence judge — the robot's own protective stop is the deploy watchdog's job), or
+    torque saturation lasting ``max_saturation`` seconds. The one judge of divergence for
+    every plant: plants report their state, whatever it is."""
 
     def __init__(
         self,
@@ -103,8 +125,10 @@ class DivergenceMonitor(Observer):
         max_saturation: float = 0.2,
         limit_margin: float = 0.0,
         sample_period: float = 0.002,
+        v_max: np.ndarray | None = None,
     ) -> None:
         self.q, self.v, self.saturated = q, v, saturated
+        self.v_max = None if v_max is None else np.asarray(v_max, dtype=float)
         self.q_lo, self.q_hi = q_min - limit_margin, q_max + limit_margin
         self.max_sat_samples = max(1, round(max_saturation / sample_period))
         self._sat_run = 0
@@ -118,6 +142,14 @@ class DivergenceMonitor(Observer):
             j = int(np.argmax(np.maximum(self.q_lo - q, q - self.q_hi)))
             raise StopSimulation(
                 f"joint {j + 1} left its position limits at t = {t:.3f} s (q = {q[j]:.3f} rad)",
+                t_ns,
+                "diverged",
+            )
+        if self.v_max is not None and np.any(np.abs(v) > self.v_max):
+            j = int(np.argmax(np.abs(v) - self.v_max))
+            raise StopSimulation(
+                f"joint {j + 1} is far beyond its velocity limit at t = {t:.3f} s "
+                f"(|v| = {abs(v[j]):.3g} rad/s > the bound {self.v_max[j]:.3g} rad/s)",
                 t_ns,
                 "diverged",
             )

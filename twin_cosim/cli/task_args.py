@@ -1,22 +1,16 @@
-"""``twin-cosim``: a thin command-line shell over the Python API.
-
-Every command calls one public function (``controller.closed_loop.simulate`` for
-``run``, ``twin.fmu_build`` for ``fmu``, ...). Exit codes: 0 success, 2 bad input,
-3 the run diverged, 4 a component failed, 130 interrupted (partial results kept).
-"""
+"""The flags that describe a closed-loop task, shared by ``run``, ``tune`` (and later
+``deploy``), and their translation into ``RunConfig`` fields."""
 
 from __future__ import annotations
 
 import argparse
 import math
-import sys
+from collections.abc import Callable
 from pathlib import Path
 
-EXIT_BAD_INPUT = 2
-
-
-class CliError(Exception):
-    """Bad input: printed as one line, exit code 2."""
+from controller.trajectories import MAX_TILT_DEG
+from twin.outcome import InputError
+from twin.twin_config import MAX_DELAY
 
 
 def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
@@ -24,23 +18,82 @@ def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
     try:
         vals = tuple(float(p) for p in parts)
     except ValueError:
-        raise CliError(f"{what} must be {n} numbers like 'x,y,z', got {text!r}") from None
+        raise InputError(f"{what} must be {n} numbers like 'x,y,z', got {text!r}") from None
     if len(vals) != n or not all(math.isfinite(v) for v in vals):
-        raise CliError(f"{what} must be {n} finite numbers like 'x,y,z', got {text!r}")
+        raise InputError(f"{what} must be {n} finite numbers like 'x,y,z', got {text!r}")
     return vals
 
 
 def _start_values(items: list[str]) -> tuple[tuple[str, float], ...]:
-    out = []
+    out: dict[str, float] = {}
     for item in items:
         name, sep, value = item.partition("=")
+        name = name.strip()
         if not sep or not name:
-            raise CliError(f"--start-value expects NAME=VALUE, got {item!r}")
+            raise InputError(f"--start-value expects NAME=VALUE, got {item!r}")
         try:
-            out.append((name.strip(), float(value)))
+            number = float(value)
         except ValueError:
-            raise CliError(f"--start-value {name}: {value!r} is not a number") from None
-    return tuple(out)
+            raise InputError(f"--start-value {name}: {value!r} is not a number") from None
+        if not math.isfinite(number):
+            raise InputError(f"--start-value {name}: must be a finite number, got {value!r}")
+        if name in out:
+            # The FMU would silently take the last one; the user meant one of them.
+            raise InputError(f"--start-value {name} is given twice; give each name once")
+        out[name] = number
+    return tuple(out.items())
+
+
+# (flag, Namespace attribute, the test a finite value must pass, the rule, an example).
+# argparse's float() takes 'nan', 'inf' and any sign; a NaN would only show up later as a
+# diverged run, a tilt of 400 degrees not at all.
+NUMBER_RULES: tuple[tuple[str, str, Callable[[float], bool], str, str], ...] = (
+    ("--size", "size", lambda x: x > 0,
+     "trajectory size must be > 0 m (side of a square or hexagon, radius of a circle)", "0.10"),
+    ("--duration", "duration", lambda x: x > 0,
+     "duration must be > 0 s (one lap of the path)", "30"),
+    ("--stop-time", "stop_time", lambda x: x > 0, "stop time must be > 0 s", "5"),
+    ("--payload", "payload", lambda x: x >= 0, "payload mass must be >= 0 kg", "2.5"),
+    ("--tilt", "tilt", lambda x: abs(x) < MAX_TILT_DEG,
+     f"tilt must be between -{MAX_TILT_DEG:g} and {MAX_TILT_DEG:g} degrees "
+     "(neighbouring vertices differ by twice it)", "10"),
+    ("--delay", "delay", lambda x: 0 <= x <= MAX_DELAY,
+     f"delay must be in [0, {MAX_DELAY:g}] s", "0.004"),
+)  # fmt: skip
+
+
+def check_task_numbers(a: argparse.Namespace) -> None:
+    """Range checks of the numeric task flags that were given, naming the flag."""
+    for flag, attribute, test, rule, example in NUMBER_RULES:
+        value = getattr(a, attribute)
+        if value is not None and not (math.isfinite(value) and test(value)):
+            raise InputError(f"{flag}: {rule}, got {value:g}; e.g. {flag} {example}")
+    if a.trajectory == "circle" and a.tilt:
+        # A circle has no vertices to alternate the orientation at: it would do nothing.
+        raise InputError("--tilt applies to the vertices of a square or hexagon; a circle has none")
+
+
+def _check_delay_period(delay: float, source: str) -> None:
+    """The delay block holds whole 2 ms control periods; anything else would be rounded."""
+    from controller.run_config import FEEDBACK_RATE
+
+    periods = delay * FEEDBACK_RATE
+    if abs(periods - round(periods)) > 1e-9:
+        raise InputError(
+            f"{source}: delay {delay:g} s is not a whole number of "
+            f"{1e3 / FEEDBACK_RATE:g} ms control periods; e.g. 0.004"
+        )
+
+
+def _check_start_values_plant(plant: str | None, start_values: tuple) -> None:
+    """Start values set an FMU's parameters; the other plants have none to set."""
+    from twin.plants.factory import PLANT_NAMES
+
+    if start_values and plant in PLANT_NAMES:
+        raise InputError(
+            f"--start-value sets parameters of an FMU plant; the {plant} plant has none, so it "
+            "would have no effect: use --plant fmus/ur10e.fmu, or leave --start-value out"
+        )
 
 
 def add_task_arguments(p: argparse.ArgumentParser, defaults: bool = True) -> None:
@@ -88,7 +141,8 @@ def add_task_arguments(p: argparse.ArgumentParser, defaults: bool = True) -> Non
         "--tilt",
         type=float,
         default=d(0.0),
-        help="alternate the tool orientation at the vertices by +-TILT degrees",
+        help="alternate the tool orientation at the vertices of a square or hexagon by "
+        f"+-TILT degrees (|TILT| < {MAX_TILT_DEG:g})",
     )
     p.add_argument(
         "--duration",
@@ -145,44 +199,17 @@ def add_task_arguments(p: argparse.ArgumentParser, defaults: bool = True) -> Non
         action="append",
         default=[],
         metavar="NAME=VALUE",
-        help="FMU start value (repeatable), e.g. --start-value internal_step=0.0005",
+        help="start value of a parameter of an FMU plant (repeatable; FMU plants only), "
+        "e.g. --start-value internal_step=0.0005",
     )
-
-
-def add_run_command(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
-        "run",
-        help="simulate the torque MPC on the twin and report tracking and solve times",
-        description=(
-            "Track a task-space trajectory with the torque MPC (Crocoddyl FDDP) and the "
-            "500 Hz feedback on a plant of the twin. Writes timeseries.parquet, "
-            "mpc_calls.parquet, summary.json, config.json, params.toml and PNG plots into "
-            "--out."
-        ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-    )
-    add_task_arguments(p)
-    p.add_argument(
-        "--params",
-        type=Path,
-        default=None,
-        help="controller parameters (TOML/YAML/JSON; the file `tune` writes)",
-    )
-    p.add_argument(
-        "--out",
-        "--output-dir",
-        dest="out",
-        type=Path,
-        default=Path("runs/latest"),
-        help="output folder",
-    )
-    p.add_argument("--seed", type=int, default=0, help="seed for every random block")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=cmd_run)
 
 
 def task_fields(a: argparse.Namespace) -> dict:
-    """RunConfig fields for the task flags that were given (None means not given)."""
+    """RunConfig fields for the task flags that were given (None means not given).
+    Raises InputError, naming the flag, for a value no run can use."""
+    check_task_numbers(a)
+    start_values = _start_values(a.start_value)
+    _check_start_values_plant(a.plant, start_values)
     raw = {
         "plant": a.plant,
         "trajectory": a.trajectory,
@@ -194,7 +221,7 @@ def task_fields(a: argparse.Namespace) -> dict:
         "tilt_deg": a.tilt,
         "mpc_rate": a.mpc_rate,
         "plan_mode": a.plan_mode,
-        "start_values": _start_values(a.start_value) or None,
+        "start_values": start_values or None,
         "payload_mass": a.payload,
         "twin": twin_config_from_args(a),
     }
@@ -217,6 +244,8 @@ def twin_config_from_args(a: argparse.Namespace):
         cfg = replace(cfg, delay=a.delay)
     if a.noise and cfg.noise is None:
         cfg = replace(cfg, noise=NoiseParams())
+    source = "--delay" if a.delay is not None else f"twin file {str(a.twin)!r} [delay]"
+    _check_delay_period(cfg.delay, source)
     return cfg
 
 
@@ -225,79 +254,12 @@ def run_config_from_args(a: argparse.Namespace):
     from controller.closed_loop import RunConfig
     from controller.params import MpcParams, load_params
 
+    check_seed(a.seed)
     params = load_params(a.params) if a.params is not None else MpcParams()
     return RunConfig(**task_fields(a), params=params, seed=a.seed)
 
 
-def cmd_run(a: argparse.Namespace) -> int:
-    from controller.closed_loop import simulate
-
-    # simulate() checks every input (and IK along the path) before it writes anything.
-    result = simulate(run_config_from_args(a), out_dir=a.out, progress=not a.quiet)
-    print_summary(result.summary, a.out)
-    return result.exit_code
-
-
-def print_summary(s: dict, out: Path) -> None:
-    e, m = s["tracking_error_mm"], s["mpc"]
-    st = m["solve_time_ms"]
-    lines = [f"status: {s['status']}" + (f" ({s['reason']})" if s["reason"] else "")]
-    if e["mean"] is not None:
-        lines.append(
-            f"tracking error: {e['mean']:.2f} +- {e['std']:.2f} mm average, {e['max']:.2f} mm max"
-            "   (paper, default parameters: 2.29 +- 0.15 / 3.81 mm)"
-        )
-    if st["median"] is not None:
-        lines.append(
-            f"MPC: {m['calls']} calls at {m['rate_hz']:g} Hz, solve median {st['median']:.3f} ms, "
-            f"p99 {st['p99']:.3f} ms, {m['iterations_mean']:.3f} iterations per call"
-        )
-    if s["real_time_factor"]:
-        lines.append(
-            f"simulated {s['simulated_time']:.2f} s in {s['wall_time']:.2f} s "
-            f"(real-time factor {s['real_time_factor']:.1f})"
-        )
-    lines.append(f"results: {out}/summary.json")
-    print("\n".join(lines))
-
-
-def build_parser() -> argparse.ArgumentParser:
-    from twin import __version__
-
-    parser = argparse.ArgumentParser(
-        prog="twin-cosim",
-        description="Co-simulation digital twin of a UR10e for torque-level MPC.",
-    )
-    parser.add_argument("--version", action="version", version=f"twin-cosim {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    sub.required = True
-    add_run_command(sub)
-    _optional_commands(sub)
-    return parser
-
-
-def _optional_commands(sub: argparse._SubParsersAction) -> None:
-    """Commands whose modules live beside their code; each registers its own parser."""
-    from tuning.cli import add_tune_commands
-    from twin.fmu_cli import add_fmu_commands
-
-    add_fmu_commands(sub)
-    add_tune_commands(sub)
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    a = parser.parse_args(argv)
-    try:
-        return int(a.func(a) or 0)
-    except (CliError, ValueError, FileNotFoundError) as e:
-        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
-        print(f"twin-cosim {a.command}: error: {msg}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        print(f"twin-cosim {a.command}: interrupted", file=sys.stderr)
-        return 130
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+def check_seed(seed: int | None, flag: str = "--seed") -> None:
+    """numpy refuses a negative seed deep inside a run, without naming the flag."""
+    if seed is not None and seed < 0:
+        raise InputError(f"{flag} must be a non-negative integer, got {seed}; e.g. {flag} 0")

@@ -1,54 +1,58 @@
-"""``twin-cosim fmu build | validate | info``: the FMU commands, over ``twin.fmu_build``."""
+"""``twin-cosim fmu build | validate | info``: the FMU commands, over ``twin.fmu``.
+
+Exit codes (``twin.outcome.ExitCode``): 0 done / valid; 1 problems found (``validate``,
+or the build's own check of what it built, or the build failed: compiler, model); 2 bad
+input: a missing path, a folder given as the FMU, an output path that cannot be written
+(raised as ``InputError`` and printed as one line by ``twin_cosim.cli.main``).
+"""
 
 from __future__ import annotations
 
 import argparse
 import sys
 
-MAX_EXIT_PROBLEMS = 125
+from twin.outcome import ExitCode
 
 
 def _build(args: argparse.Namespace) -> int:
-    from twin.fmu_build import FmuBuildError, build_fmu, validate_fmu
+    from twin.fmu import FmuBuildError
+    from twin.fmu.inspection import validate_fmu
+    from twin.fmu.pack import build_fmu
 
     try:
         path = build_fmu(args.output)
-    except FmuBuildError as e:
+    except FmuBuildError as e:  # multi-line (the compiler's output): printed whole
         print(f"twin-cosim fmu build: error: {e}", file=sys.stderr)
-        return 1
+        return ExitCode.PROBLEMS
     problems = validate_fmu(path)
     for p in problems:
         print(f"problem: {p}", file=sys.stderr)
     print(f"built {path}")
-    return min(len(problems), MAX_EXIT_PROBLEMS)
+    return ExitCode.PROBLEMS if problems else ExitCode.OK
 
 
 def _validate(args: argparse.Namespace) -> int:
-    from twin.fmu_build import validate_fmu
+    from twin.fmu.inspection import validate_fmu
 
-    problems = validate_fmu(args.path)
+    problems = validate_fmu(args.path)  # InputError (exit 2) for a missing path, a folder
     for p in problems:
         print(f"problem: {p}")
     print(f"{args.path}: {len(problems)} problem(s)" if problems else f"{args.path}: valid")
-    return min(len(problems), MAX_EXIT_PROBLEMS)
+    return ExitCode.PROBLEMS if problems else ExitCode.OK
 
 
 def _info(args: argparse.Namespace) -> int:
-    from pathlib import Path
+    from twin.fmu.inspection import fmu_info
 
-    from twin.fmu_build import fmu_info
-
-    if not Path(args.path).is_file():
-        raise FileNotFoundError(f"{args.path}: no such file")
-    print(fmu_info(args.path))
-    return 0
+    print(fmu_info(args.path))  # FmuError (exit 2) for a missing, broken or unusable file
+    return ExitCode.OK
 
 
 def add_fmu_commands(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Register ``fmu build [--output PATH]``, ``fmu validate PATH``, ``fmu info PATH``.
     Each sub-command sets ``func`` (called with the parsed namespace, returns the exit
     code)."""
-    from twin.fmu_build import DEFAULT_OUTPUT
+    from twin.fmu.locations import DEFAULT_OUTPUT
 
     p = subparsers.add_parser(
         "fmu",
@@ -60,13 +64,16 @@ def add_fmu_commands(subparsers: argparse._SubParsersAction) -> argparse.Argumen
     b = sub.add_parser(
         "build",
         help="generate the headers from the model, compile with gcc, pack the .fmu",
+        description="Build the UR10e FMU. The default output is fmus/ur10e.fmu in a "
+        "checkout, ~/.cache/twin-cosim/ur10e.fmu (XDG_CACHE_HOME) in an installed package.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     b.add_argument("--output", default=str(DEFAULT_OUTPUT), help="FMU file to write")
     b.set_defaults(func=_build)
     v = sub.add_parser(
         "validate",
-        help="check an FMU with fmpy's validation; exit code = number of problems",
+        help="check an FMU (archive, description, binary: loaded in a child process); "
+        "exit 0 valid, 1 problems found, 2 bad input",
     )
     v.add_argument("path", help="the .fmu file")
     v.set_defaults(func=_validate)
@@ -74,17 +81,3 @@ def add_fmu_commands(subparsers: argparse._SubParsersAction) -> argparse.Argumen
     i.add_argument("path", help="the .fmu file")
     i.set_defaults(func=_info)
     return p
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Stand-alone entry (``python -m twin.fmu_cli fmu validate X.fmu``)."""
-    parser = argparse.ArgumentParser(prog="twin-cosim")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    sub.required = True
-    add_fmu_commands(sub)
-    args = parser.parse_args(argv)
-    return int(args.func(args) or 0)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,0 +1,118 @@
+"""What a closed-loop run measured: tracking error, costs, solve times, and its status.
+
+Every number of ``summary.json`` comes from here, computed from the recorded time series
+(row t: the true state at t, the command computed from it, the true tool0 position and
+the reference) and the MPC's per-call log.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from controller.run_config import FEEDBACK_RATE, RunConfig
+from controller.trajectories import Trajectory
+from twin.master import RunOutcome
+from twin.model import RobotModel
+from twin.outcome import ExitCode
+from twin.plants.factory import describe_plant
+from twin.versions import versions
+
+STATUS_CODES = {
+    "ok": ExitCode.OK,
+    "diverged": ExitCode.DIVERGED,
+    "error": ExitCode.COMPONENT_FAILED,
+}
+
+
+def run_status(outcome: RunOutcome) -> tuple[str, ExitCode]:
+    """(status, exit code) of a run: the one place a run's end becomes an exit code."""
+    if outcome.interrupted:
+        return "interrupted", ExitCode(outcome.interrupt_code or ExitCode.INTERRUPTED)
+    if outcome.stopped is not None:
+        status = "diverged" if outcome.stopped.code == "diverged" else "error"
+        return status, STATUS_CODES[status]
+    return "ok", ExitCode.OK
+
+
+def tool_positions(robot: RobotModel, q: np.ndarray) -> np.ndarray:
+    """tool0 positions (n, 3) of joint configurations q (n, nq)."""
+    data = robot.create_data()
+    out = np.empty((len(q), 3))
+    for k, qk in enumerate(q):
+        pin.framesForwardKinematics(robot.model, data, qk)
+        out[k] = data.oMf[robot.tool_id].translation
+    return out
+
+
+def tracking_error(ts: np.ndarray, columns: list[str]) -> np.ndarray:
+    """|p(q(t)) - p_des(t)| [m] at every recorded sample."""
+    if len(ts) == 0:
+        return np.zeros(0)
+    i, j = columns.index("p_x"), columns.index("p_des_x")
+    return np.linalg.norm(ts[:, i : i + 3] - ts[:, j : j + 3], axis=1)
+
+
+def summarize(
+    config: RunConfig,
+    traj: Trajectory,
+    ts: np.ndarray,
+    columns: list[str],
+    calls: np.ndarray,
+    outcome: RunOutcome,
+) -> dict:
+    error = tracking_error(ts, columns)
+    err = error * 1e3
+    solve = calls[:, 1] * 1e3 if len(calls) else np.zeros(0)
+    t_end = outcome.t_end_ns * 1e-9
+    status, code = run_status(outcome)
+
+    def stat(x: np.ndarray, f) -> float | None:
+        return float(f(x)) if len(x) else None
+
+    return {
+        "status": status,
+        "exit_code": int(code),
+        "reason": outcome.stopped.reason if outcome.stopped else None,
+        "stopped_at": t_end if status != "ok" else None,
+        "simulated_time": t_end,
+        "wall_time": outcome.wall_time,
+        "real_time_factor": t_end / outcome.wall_time if outcome.wall_time > 0 else None,
+        "wall_time_by_component": outcome.component_time,
+        "tracking_error_mm": {
+            "mean": stat(err, np.mean),
+            "std": stat(err, np.std),
+            "max": stat(err, np.max),
+            "samples": len(err),
+            "rate_hz": FEEDBACK_RATE,
+        },
+        "cost_L": float(calls[:, 3].sum()) if len(calls) else None,
+        # Integral of the squared tracking error [m^2 s] (the tuner's default L).
+        "tracking_ise": float(np.sum(error**2) / FEEDBACK_RATE) if len(error) else None,
+        "mpc": {
+            "calls": len(calls),
+            "solve_time_ms": {
+                "mean": stat(solve, np.mean),
+                "median": stat(solve, np.median),
+                "p99": stat(solve, lambda x: np.percentile(x, 99)),
+                "max": stat(solve, np.max),
+            },
+            "iterations_mean": stat(calls[:, 2], np.mean) if len(calls) else None,
+            "rate_hz": config.mpc_rate,
+        },
+        "saturated_fraction": stat(ts[:, columns.index("saturated")], np.mean) if len(ts) else None,
+        "plant": describe_plant(config.plant),
+        "twin": config.twin.to_dict(),
+        "trajectory": {
+            "kind": traj.name,
+            "size": config.size,
+            "center": list(config.center),
+            "duration": config.duration,
+            "plane": config.plane,
+            "length": traj.closed_length,
+        },
+        "params": config.params.to_dict(),
+        "seed": config.seed,
+        "versions": versions(),
+        "pinocchio_compiled_with": pin.__version__,
+    }

@@ -1,0 +1,105 @@
+"""What one closed-loop run is given (``RunConfig``), and the check of it.
+
+``validate`` raises ``InputError`` (one line, exit 2) for anything a run cannot use; it
+runs before anything is built or written.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+from controller.mpc import MpcConfig
+from controller.params import MpcParams
+from controller.trajectories import DEFAULT_CENTER, Trajectory, make_trajectory
+from twin.outcome import InputError
+from twin.plants.factory import check_plant_spec
+from twin.timebase import period_steps, to_ns
+from twin.twin_config import TwinConfig
+
+MPC_RATES = (125.0, 250.0, 500.0)
+FEEDBACK_RATE = 500.0
+BASE_STEP = 0.002
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    plant: str = "pinocchio"
+    trajectory: str = "hexagon"
+    size: float = 0.10
+    center: tuple[float, float, float] = DEFAULT_CENTER
+    duration: float = 30.0
+    # Simulated time [s]; None: the whole trajectory (= duration).
+    stop_time: float | None = None
+    plane: str = "xy"
+    tilt_deg: float = 0.0
+    mpc_rate: float = 250.0
+    plan_mode: str = "interpolate"
+    params: MpcParams = field(default_factory=MpcParams)
+    mpc: MpcConfig = field(default_factory=MpcConfig)
+    plant_step: float = 0.001
+    integrator: str | None = None  # None: the plant's default
+    start_values: tuple[tuple[str, float], ...] = ()
+    payload_mass: float = 0.0
+    twin: TwinConfig = field(default_factory=TwinConfig)
+    seed: int = 0
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["params"] = self.params.to_dict()
+        d["center"] = list(self.center)
+        d["start_values"] = dict(self.start_values)
+        d["twin"] = self.twin.to_dict()
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> RunConfig:
+        """Inverse of ``to_dict`` (for resuming a study from its study.json)."""
+        d = dict(d)
+        if "params" in d:
+            d["params"] = MpcParams.from_dict(d["params"])
+        if "mpc" in d:
+            d["mpc"] = MpcConfig(**d["mpc"])
+        if "center" in d:
+            d["center"] = tuple(d["center"])
+        if "start_values" in d:
+            d["start_values"] = tuple(d["start_values"].items())
+        if "twin" in d:
+            d["twin"] = TwinConfig.from_dict(d["twin"])
+        return cls(**d)
+
+
+def validate(config: RunConfig) -> Trajectory:
+    """Check everything a run needs; raise InputError with a one-line reason."""
+    try:
+        return _validate(config)
+    except InputError:
+        raise
+    except ValueError as e:  # the checks of trajectories, plants, time base
+        raise InputError(str(e)) from None
+
+
+def _validate(config: RunConfig) -> Trajectory:
+    if config.mpc_rate not in MPC_RATES:
+        raise ValueError(
+            f"MPC rate {config.mpc_rate:g} Hz is not supported; choose 125, 250 or 500"
+        )
+    check_plant_spec(config.plant)
+    traj = make_trajectory(
+        config.trajectory,
+        config.size,
+        config.center,
+        config.duration,
+        config.plane,
+        config.tilt_deg,
+    )
+    period_steps(config.mpc_rate, to_ns(BASE_STEP))
+    steps = config.twin.delay * FEEDBACK_RATE
+    if abs(steps - round(steps)) > 1e-9:
+        raise ValueError(
+            f"delay {config.twin.delay:g} s is not a whole number of 2 ms control periods"
+        )
+    if config.stop_time is not None and not (0.0 < config.stop_time < 1e6):
+        raise ValueError(f"stop time must be > 0 s, got {config.stop_time}")
+    if not (0.0 < config.plant_step <= BASE_STEP):
+        raise ValueError(f"plant step must be in (0, {BASE_STEP}] s, got {config.plant_step}")
+    return traj

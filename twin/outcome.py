@@ -1,0 +1,114 @@
+"""How a command ended: one exit-code table and one classifier, for every command.
+
+Exit codes (the README lists the same table):
+
+====  =====================  ==========================================================
+ 0    ``OK``                 done
+ 1    ``PROBLEMS``           a check ran and found problems (``fmu validate``), or an
+                             internal error (a bug: the message says so)
+ 2    ``BAD_INPUT``          bad input: one line on stderr, nothing written
+ 3    ``DIVERGED``           the simulated robot diverged (non-finite state, a joint
+                             beyond its limits, torque saturated too long); log kept
+ 4    ``COMPONENT_FAILED``   a component failed (an FMU returned fmi2Error, a solver
+                             raised); the message names the component; log kept
+130   ``INTERRUPTED``        Ctrl-C (SIGINT); partial results kept
+143   ``TERMINATED``         SIGTERM, handled like Ctrl-C; partial results kept
+====  =====================  ==========================================================
+
+``InputError`` is the one exception type that means "bad input"; everything a user
+gives is checked, and raises it, before the first byte is written. A ``ValueError`` from
+deep inside a run is *not* bad input: the master wraps every exception a component raises
+into ``ComponentError`` (exit 4) naming the component.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import enum
+import signal
+import threading
+from collections.abc import Iterator
+
+
+class ExitCode(enum.IntEnum):
+    OK = 0
+    PROBLEMS = 1
+    BAD_INPUT = 2
+    DIVERGED = 3
+    COMPONENT_FAILED = 4
+    INTERRUPTED = 130
+    TERMINATED = 143
+
+
+class InputError(ValueError):
+    """Bad input (a flag, a file, a value): printed as one line, exit code 2."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where Ctrl-C would raise KeyboardInterrupt, so that every path
+    that keeps partial results on Ctrl-C keeps them on SIGTERM too."""
+
+
+def raise_terminated(signum: int, frame: object) -> None:
+    raise Terminated()
+
+
+def install_sigterm_handler() -> None:
+    """SIGTERM behaves like Ctrl-C in this process (main thread only)."""
+    signal.signal(signal.SIGTERM, raise_terminated)
+
+
+def interrupt_code(exc: BaseException | None) -> ExitCode:
+    """The exit code of an interruption: 143 for SIGTERM, 130 for Ctrl-C."""
+    return ExitCode.TERMINATED if isinstance(exc, Terminated) else ExitCode.INTERRUPTED
+
+
+def one_line(exc: BaseException) -> str:
+    """The first line of an exception's message, or its type's name."""
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+def classify(exc: BaseException) -> tuple[ExitCode, str]:
+    """(exit code, one-line message) for an exception that reached a command's top."""
+    from twin.component import StopSimulation
+
+    if isinstance(exc, KeyboardInterrupt):
+        return interrupt_code(exc), "interrupted" + (
+            " (SIGTERM)" if isinstance(exc, Terminated) else ""
+        )
+    if isinstance(exc, InputError):
+        return ExitCode.BAD_INPUT, one_line(exc)
+    if isinstance(exc, StopSimulation):
+        code = ExitCode.DIVERGED if exc.code == "diverged" else ExitCode.COMPONENT_FAILED
+        return code, one_line(exc)
+    if isinstance(exc, OSError) and exc.filename is not None:
+        # A file the user named that cannot be read or written (checked paths raise
+        # InputError; this is the net for the rest).
+        return ExitCode.BAD_INPUT, f"{exc.filename}: {exc.strerror or one_line(exc)}"
+    return ExitCode.PROBLEMS, (
+        f"internal error: {type(exc).__name__}: {one_line(exc)} "
+        "(a bug: please report it with the command line; TWIN_COSIM_DEBUG=1 shows the traceback)"
+    )
+
+
+@contextlib.contextmanager
+def deferred_signals() -> Iterator[None]:
+    """Hold Ctrl-C and SIGTERM while a short critical section (writing a result folder
+    whole) runs, then deliver them: a result is never cut in half by an interrupt."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending: list[int] = []
+
+    def hold(signum: int, frame: object) -> None:
+        pending.append(signum)
+
+    old = {s: signal.signal(s, hold) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+    if pending:
+        raise Terminated() if pending[0] == signal.SIGTERM else KeyboardInterrupt()
