@@ -1,7 +1,9 @@
 """The controller's parameters: the 12 tuned values of the paper and the fixed ones.
 
 The same file format is read by ``twin-cosim run --params``, written by the tuner and
-read by deploy. TOML or YAML, flat keys, any subset (missing keys keep their defaults)::
+read by deploy. TOML, YAML or JSON, flat keys, any subset (missing keys keep their
+defaults); every value a number (YAML reads ``1e5`` as one too), never a string or a
+boolean::
 
     w_pos = 1e5        # running and terminal position weight (w_pos_N = w_pos)
     w_rot = 1e-4
@@ -24,15 +26,16 @@ from pathlib import Path
 
 import numpy as np
 
-from twin.config_files import read_mapping
+from twin.config_files import describe, is_number, read_mapping
+from twin.outcome import InputError
 
 TUNED_KEYS = ("w_pos", "w_rot", "w_tau", "w_v", "Kp", "Kd", "Kp_c", "Kd_c")
 FIXED_KEYS = ("w_lim_tau", "w_lim_x")
 VECTOR_KEYS = ("Kp_c", "Kd_c")
 
 
-class ParamsError(ValueError):
-    """A parameter file or value that cannot be used."""
+class ParamsError(InputError):
+    """A parameter file or value that cannot be used (bad input: exit code 2)."""
 
 
 @dataclass(frozen=True)
@@ -53,11 +56,16 @@ class MpcParams:
             value = getattr(self, f.name)
             if f.name in VECTOR_KEYS:
                 if not isinstance(value, (list, tuple, np.ndarray)) or len(value) != 3:
-                    raise ParamsError(f"{f.name} must be a list of 3 numbers, got {value!r}")
-                vals = tuple(_number(f.name, x) for x in value)
+                    raise ParamsError(
+                        f"{f.name} must be a list of 3 numbers, got {describe(value)}; "
+                        f"write e.g. {f.name} = [1.0, 1.0, 1.0]"
+                    )
+                example = f"{f.name} = [1.0, 1.0, 1.0]"
+                vals = tuple(_number(f"{f.name}[{i}]", x, example) for i, x in enumerate(value))
                 object.__setattr__(self, f.name, vals)
             else:
-                object.__setattr__(self, f.name, _number(f.name, value))
+                example = f"{f.name} = {f.default:g}"
+                object.__setattr__(self, f.name, _number(f.name, value, example))
 
     def theta(self) -> np.ndarray:
         """The paper's 12-vector [w_pos, w_rot, w_tau, w_v, Kp, Kd, Kp_c(3), Kd_c(3)]."""
@@ -91,7 +99,8 @@ class MpcParams:
     @classmethod
     def from_dict(cls, data: dict, source: str = "parameters") -> MpcParams:
         known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
+        # str(): a YAML file may have keys that are numbers, which do not sort with str.
+        unknown = sorted(str(k) for k in set(data) - known)
         if unknown:
             raise ParamsError(
                 f"{source}: unknown key {unknown[0]!r}; known keys: {', '.join(sorted(known))}"
@@ -121,9 +130,14 @@ class MpcParams:
         tmp.replace(path)
 
 
-def _number(name: str, value: object) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise ParamsError(f"{name} must be a number, got {value!r}")
+def _number(name: str, value: object, example: str) -> float:
+    """``value`` as a finite float >= 0; ``example`` shows how to write it."""
+    # Booleans are ints to Python and numeric strings convert with float(): both are
+    # refused rather than guessed, with the spelling that works.
+    if not is_number(value):
+        raise ParamsError(
+            f"{name} must be a number, got {describe(value)}; write e.g. {example} (no quotes)"
+        )
     x = float(value)
     if not math.isfinite(x) or x < 0.0:
         raise ParamsError(f"{name} must be finite and >= 0, got {value!r}")
@@ -134,6 +148,6 @@ def load_params(path: str | Path) -> MpcParams:
     """Read a parameter file (TOML, YAML or JSON by extension)."""
     try:
         data = read_mapping(path, "params file")
-    except ValueError as e:
+    except InputError as e:
         raise ParamsError(str(e)) from None
     return MpcParams.from_dict(data, source=f"params file {str(path)!r}")

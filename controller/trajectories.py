@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from twin.outcome import InputError
+
 # tool0 z axis pointing down, x along base y: the UR10e's usual "tool down" pose.
 TOOL_DOWN = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 
@@ -22,6 +24,10 @@ TOOL_DOWN = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 DEFAULT_CENTER = (-0.69, -0.17, 0.45)
 
 PLANES = {"xy": (0, 1), "xz": (0, 2), "yz": (1, 2)}
+
+# Neighbouring vertices differ by 2 * tilt; the slerp between them (log_so3) is defined
+# for angles below 180 degrees, so |tilt| must stay below 90.
+MAX_TILT_DEG = 90.0
 
 
 def _skew(w: np.ndarray) -> np.ndarray:
@@ -115,6 +121,31 @@ class Trajectory:
 TRAJECTORY_KINDS = ("square", "hexagon", "circle")
 
 
+def check_trajectory_arguments(
+    kind: str, size: float, duration: float, plane: str, tilt_deg: float
+) -> None:
+    """Raise InputError (one line) for arguments no trajectory can be made of."""
+    if kind not in TRAJECTORY_KINDS:
+        raise InputError(
+            f"unknown trajectory {kind!r}; choose one of {', '.join(TRAJECTORY_KINDS)}"
+        )
+    if not (math.isfinite(size) and size > 0.0):
+        raise InputError(f"trajectory size must be > 0 m, got {size}")
+    if not (math.isfinite(duration) and duration > 0.0):
+        raise InputError(f"duration must be > 0 s, got {duration}")
+    if plane not in PLANES:
+        raise InputError(f"unknown plane {plane!r}; choose one of {', '.join(PLANES)}")
+    if not (math.isfinite(tilt_deg) and abs(tilt_deg) < MAX_TILT_DEG):
+        raise InputError(
+            f"tilt must be a finite angle between -{MAX_TILT_DEG:g} and {MAX_TILT_DEG:g} "
+            f"degrees (neighbouring vertices differ by twice it), got {tilt_deg}"
+        )
+    if kind == "circle" and tilt_deg != 0.0:
+        # A circle has no vertices to alternate the orientation at: the tilt would be
+        # accepted and do nothing.
+        raise InputError("tilt applies to the vertices of a square or hexagon; a circle has none")
+
+
 def make_trajectory(
     kind: str = "hexagon",
     size: float = 0.10,
@@ -128,19 +159,10 @@ def make_trajectory(
     circle. ``tilt_deg``: vertex orientations alternate by +-tilt about the plane's first
     axis (0: constant orientation). The path starts at the first vertex (angle 0 from the
     centre along the plane's first axis), so the reference is continuous at t = 0."""
-    if kind not in TRAJECTORY_KINDS:
-        raise ValueError(
-            f"unknown trajectory {kind!r}; choose one of {', '.join(TRAJECTORY_KINDS)}"
-        )
-    if not (math.isfinite(size) and size > 0.0):
-        raise ValueError(f"trajectory size must be > 0 m, got {size}")
-    if not (math.isfinite(duration) and duration > 0.0):
-        raise ValueError(f"duration must be > 0 s, got {duration}")
-    if plane not in PLANES:
-        raise ValueError(f"unknown plane {plane!r}; choose one of {', '.join(PLANES)}")
+    check_trajectory_arguments(kind, size, duration, plane, tilt_deg)
     c = np.asarray(center, dtype=float)
     if c.shape != (3,) or not np.all(np.isfinite(c)):
-        raise ValueError(f"centre must be 3 finite numbers in metres, got {center}")
+        raise InputError(f"centre must be 3 finite numbers in metres, got {center}")
     i, j = PLANES[plane]
     n = {"square": 4, "hexagon": 6, "circle": 1}[kind]
     if kind == "circle":

@@ -1,3 +1,5 @@
+import re
+
 import numpy as np
 import pytest
 
@@ -53,3 +55,54 @@ def test_bad_files(tmp_path, text, message):
 def test_missing_file(tmp_path):
     with pytest.raises(ParamsError, match="not found"):
         load_params(tmp_path / "nope.toml")
+
+
+def test_params_error_is_bad_input():
+    # The CLI maps InputError to exit code 2 with one line; a ParamsError must be one.
+    from twin.outcome import InputError
+
+    assert issubclass(ParamsError, InputError)
+
+
+@pytest.mark.parametrize("text", ["w_pos: 1e5\n", "w_pos: 1E+5\n", "w_pos: 100000\n"])
+def test_yaml_reads_exponents_without_a_dot_as_numbers(tmp_path, text):
+    # PyYAML alone (YAML 1.1) reads 1e5 as the string '1e5'; YAML 1.2, TOML and JSON
+    # read a number, and so does the params reader.
+    path = tmp_path / "p.yaml"
+    path.write_text(text + "w_rot: 1e-4\nKp_c: [1e1, 2, 3.5]\n")
+    p = load_params(path)
+    assert (p.w_pos, p.w_rot, p.Kp_c) == (1e5, 1e-4, (10.0, 2.0, 3.5))
+
+
+def test_yaml_keeps_strings_and_special_floats(tmp_path):
+    # The 1.2 float rule must not turn words into numbers, nor lose .inf/.nan.
+    from twin.config_files import read_mapping
+
+    path = tmp_path / "x.yaml"
+    path.write_text("a: e5\nb: 1e\nc: .inf\nd: -.5\ne: '1e5'\n")
+    data = read_mapping(path, "test file")
+    assert data["a"] == "e5" and data["b"] == "1e" and data["e"] == "1e5"
+    assert data["c"] == float("inf") and data["d"] == -0.5
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("Kp = true\n", "Kp must be a number, got true (a boolean)"),
+        ('w_pos = "1e5"\n', "write e.g. w_pos = 100000 (no quotes)"),
+        ("Kd_c = [1.0, 1.0, false]\n", "Kd_c[2] must be a number"),
+        ("Kp_c = 1.0\n", "write e.g. Kp_c = [1.0, 1.0, 1.0]"),
+    ],
+)
+def test_booleans_and_strings_are_not_numbers(tmp_path, text, message):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(ParamsError, match=re.escape(message)):
+        load_params(path)
+
+
+def test_binary_file_names_the_file(tmp_path):
+    path = tmp_path / "p.toml"
+    path.write_bytes(b"\xff\xfe\x00garbage")
+    with pytest.raises(ParamsError, match=re.escape(f"params file '{path}' is not a UTF-8")):
+        load_params(path)

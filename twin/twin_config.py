@@ -1,9 +1,12 @@
 """How realistic the twin is: friction, actuation delay and sensor noise, each optional.
 
 The same configuration applies to every plant. Friction lives inside the plant (it must
-be integrated with the dynamics: implicitly in the semi-implicit scheme); delay and noise
-are blocks of the co-simulation between controller and plant (``twin.blocks``), so the
+be integrated with the dynamics: implicitly, by ``twin.friction.implicit_velocity``, in
+the semi-implicit scheme); delay and noise are blocks of the co-simulation between
+controller and plant (``twin.blocks``, where their one semantics is defined: the FMU's
+own ``delay`` / ``noise`` parameters, for other FMI tools, mean the same), so the
 recorded state is the true one and only the controller sees the noisy measurement.
+``NoiseParams`` holds the noise defaults, the only copy of them.
 
 A twin file (``--twin FILE``, TOML); a table turns its block on, its keys are optional::
 
@@ -12,7 +15,7 @@ A twin file (``--twin FILE``, TOML); a table turns its block on, its keys are op
     coulomb = [10.0, 10.0, 6.0, 2.0, 2.0, 2.0]
     compensation = true   # the UR controller cancels viscous_scale / coulomb_scale of it
     [delay]
-    seconds = 0.004       # command applied this long after it was computed
+    seconds = 0.004       # shifts the command by round(seconds / period) periods
     [noise]
     q_std = 2e-5          # rad
     v_std = 1e-3          # rad/s
@@ -20,12 +23,16 @@ A twin file (``--twin FILE``, TOML); a table turns its block on, its keys are op
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
-from twin.config_files import read_mapping
+from twin.config_files import describe, flag, is_number, number, read_mapping
 from twin.friction import FrictionParams
+from twin.outcome import InputError
+
+TABLES = ("friction", "delay", "noise")
+MAX_DELAY = 1.0  # s: anything longer is a typo (ms for s), not an actuator
+FRICTION_VECTORS = ("viscous", "coulomb", "viscous_scale", "coulomb_scale")
 
 
 @dataclass(frozen=True)
@@ -34,10 +41,10 @@ class NoiseParams:
     v_std: float = 1e-3
 
     def __post_init__(self) -> None:
-        for name in ("q_std", "v_std"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"noise {name} must be a number >= 0, got {v!r}")
+        for f in fields(self):
+            value = getattr(self, f.name)
+            example = f"{f.name} = {f.default:g}"
+            object.__setattr__(self, f.name, number(value, f"noise {f.name}", example))
 
 
 @dataclass(frozen=True)
@@ -47,12 +54,7 @@ class TwinConfig:
     noise: NoiseParams | None = None
 
     def __post_init__(self) -> None:
-        if not (
-            isinstance(self.delay, (int, float))
-            and math.isfinite(self.delay)
-            and 0 <= self.delay <= 1
-        ):
-            raise ValueError(f"delay must be in [0, 1] s, got {self.delay!r}")
+        object.__setattr__(self, "delay", _delay_seconds(self.delay, "delay"))
 
     @property
     def ideal(self) -> bool:
@@ -72,38 +74,89 @@ class TwinConfig:
 
     @classmethod
     def from_dict(cls, d: dict, source: str = "twin config") -> TwinConfig:
-        unknown = sorted(set(d) - {"friction", "delay", "noise"})
+        """Every key checked before use, so a misspelt or mistyped value is refused with
+        one line naming ``source``, the table and the key; never guessed."""
+        if not isinstance(d, dict):
+            raise InputError(f"{source} must hold tables [friction], [delay], [noise]")
+        unknown = sorted(str(k) for k in set(d) - set(TABLES))
         if unknown:
-            raise ValueError(f"{source}: unknown table {unknown[0]!r}; use friction, delay, noise")
-        try:
-            friction = noise = None
-            if "friction" in d:
-                friction = FrictionParams(
-                    **_known(d["friction"], FrictionParams, f"{source} [friction]")
-                )
-            if "noise" in d:
-                noise = NoiseParams(**_known(d["noise"], NoiseParams, f"{source} [noise]"))
-            delay = 0.0
-            if "delay" in d:
-                delay_tab = d["delay"]
-                if isinstance(delay_tab, dict):
-                    _known(delay_tab, None, f"{source} [delay]", {"seconds"})
-                    delay = delay_tab.get("seconds", 0.0)
-                else:
-                    delay = delay_tab
-            return cls(friction=friction, delay=float(delay), noise=noise)
-        except (TypeError, ValueError) as e:
-            msg = str(e)
-            raise ValueError(msg if msg.startswith(source) else f"{source}: {msg}") from None
+            raise InputError(f"{source}: unknown table {unknown[0]!r}; use friction, delay, noise")
+        friction = _friction(d["friction"], f"{source} [friction]") if "friction" in d else None
+        noise = _noise(d["noise"], f"{source} [noise]") if "noise" in d else None
+        delay = _delay_table(d["delay"], f"{source} [delay]") if "delay" in d else 0.0
+        return cls(friction=friction, delay=delay, noise=noise)
 
 
-def _known(table: object, cls, where: str, names: set[str] | None = None) -> dict:
+def _delay_seconds(value: object, where: str) -> float:
+    seconds = number(value, where, "seconds = 0.004")
+    if seconds > MAX_DELAY:
+        raise InputError(f"{where} must be at most {MAX_DELAY:g} s, got {value!r}")
+    return seconds
+
+
+def _delay_table(table: object, where: str) -> float:
+    if is_number(table):  # `delay = 0.004`, the short form of the table
+        return _delay_seconds(table, where)
     if not isinstance(table, dict):
-        raise ValueError(f"{where} must be a table")
-    allowed = names if names is not None else {f.name for f in fields(cls)}
-    bad = sorted(set(table) - allowed)
+        raise InputError(
+            f"{where} must be a table like seconds = 0.004 (or a number), got {describe(table)}"
+        )
+    _known(table, where, {"seconds"})
+    if "seconds" not in table:
+        # An empty [delay] table would turn the block "on" with no delay at all.
+        raise InputError(f"{where} needs seconds, e.g. seconds = 0.004; or leave the table out")
+    return _delay_seconds(table["seconds"], f"{where} seconds")
+
+
+def _noise(table: object, where: str) -> NoiseParams:
+    checked = {
+        name: number(value, f"{where} {name}", f"{name} = {_default(NoiseParams, name):g}")
+        for name, value in _known(table, where, _names(NoiseParams)).items()
+    }
+    return NoiseParams(**checked)
+
+
+def _friction(table: object, where: str) -> FrictionParams:
+    checked: dict = {}
+    for name, value in _known(table, where, _names(FrictionParams)).items():
+        key = f"{where} {name}"
+        if name in FRICTION_VECTORS:
+            checked[name] = _six_numbers(value, key, _default(FrictionParams, name))
+        elif name == "compensation":
+            checked[name] = flag(value, key, "compensation = true")
+        else:  # smoothing: a tanh width, so 0 would be a step
+            checked[name] = number(value, key, "smoothing = 1e-3")
+            if checked[name] <= 0.0:
+                raise InputError(
+                    f"{key} must be > 0 rad/s, got {value!r}; write e.g. smoothing = 1e-3"
+                )
+    return FrictionParams(**checked)
+
+
+def _six_numbers(value: object, where: str, default: tuple) -> tuple[float, ...]:
+    example = f"{where.rsplit(' ', 1)[-1]} = [{', '.join(f'{x:g}' for x in default)}]"
+    if not isinstance(value, (list, tuple)) or len(value) != 6:
+        raise InputError(
+            f"{where} must be a list of 6 numbers, one per joint, got {describe(value)}; "
+            f"write e.g. {example}"
+        )
+    return tuple(number(x, f"{where}[{i}]", example) for i, x in enumerate(value))
+
+
+def _names(cls: type) -> set[str]:
+    return {f.name for f in fields(cls)}
+
+
+def _default(cls: type, name: str) -> object:
+    return next(f.default for f in fields(cls) if f.name == name)
+
+
+def _known(table: object, where: str, allowed: set[str]) -> dict:
+    if not isinstance(table, dict):
+        raise InputError(f"{where} must be a table of keys, got {describe(table)}")
+    bad = sorted(str(k) for k in set(table) - allowed)
     if bad:
-        raise ValueError(f"{where}: unknown key {bad[0]!r}; known: {', '.join(sorted(allowed))}")
+        raise InputError(f"{where}: unknown key {bad[0]!r}; known: {', '.join(sorted(allowed))}")
     return dict(table)
 
 
