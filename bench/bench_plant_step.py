@@ -25,6 +25,7 @@ import numpy as np
 
 from twin.fmu_build import build_fmu
 from twin.friction import FrictionParams
+from twin.integrators import INTEGRATORS
 from twin.model import Ur10eDescription
 from twin.plants.exudyn_plant import ExudynPlant
 from twin.plants.factory import friction_start_values
@@ -35,7 +36,7 @@ Q0 = np.array([-0.0070411, -1.66363038, 2.06674712, -1.97391307, -1.57079633, -0
 DT_NS = 2_000_000
 AMP = np.array([4.0, 4.0, 2.5, 0.8, 0.8, 0.3])
 FREQ = np.array([0.5, 0.7, 0.9, 1.1, 1.3, 1.7])
-CODES = {"semi-implicit-euler": 0, "explicit-euler": 1, "rk4": 2}
+CODES = {n: r.fmu_code for n, r in INTEGRATORS.items()}
 
 
 def block(plant, steps: int, out: list[float]) -> None:

@@ -5,7 +5,6 @@ import pytest
 
 from tests.conftest import Q_START
 from twin.blocks import DelayBlock, NoiseBlock
-from twin.cli import main
 from twin.component import Component
 from twin.friction import FrictionParams
 from twin.master import Execution
@@ -13,6 +12,7 @@ from twin.plants.factory import friction_start_values
 from twin.plants.fmu_plant import FmuPlant
 from twin.plants.pinocchio_plant import PinocchioPlant
 from twin.twin_config import TwinConfig, load_twin_config
+from twin_cosim.cli import main
 
 
 class TorqueSource(Component):
@@ -176,3 +176,53 @@ def test_twin_file_and_cli_flags(tmp_path, capsys):
     )
     assert "not a whole number of 2 ms" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+# ---- one delay and noise semantics: the master's blocks and the FMU's parameters --------
+
+
+@pytest.mark.parametrize("delay", [0.001, 0.003, 0.004, 0.007])
+def test_fmu_delay_means_what_the_delay_block_means(robot, fmu_path, delay):
+    """A delay d shifts the command by round(d / period) periods (half to even: 1 ms at
+    2 ms is no delay, 3 ms is two periods), zeros before: block and FMU parameter alike."""
+    blocked = drive(PinocchioPlant(robot, Q_START), delay=delay)
+    fmu = FmuPlant(fmu_path, Q_START, start_values={"delay": delay})
+    own = drive(fmu)
+    fmu.teardown()
+    np.testing.assert_allclose(own, blocked, rtol=0, atol=1e-12)
+    shift = round(delay / 0.002)
+    plain = drive(PinocchioPlant(robot, Q_START))
+    if shift:
+        np.testing.assert_allclose(own[shift:], plain[:-shift], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(own[:shift], np.tile(Q_START, (shift, 1)), atol=1e-14)
+    else:
+        np.testing.assert_allclose(own, plain, rtol=0, atol=1e-12)
+
+
+def test_noise_defaults_are_one_set(fmu_path):
+    """The FMU's noise_q_std / noise_v_std start values are twin.twin_config.NoiseParams'."""
+    from fmpy import read_model_description
+
+    from twin.twin_config import NoiseParams
+
+    start = {v.name: v.start for v in read_model_description(str(fmu_path)).modelVariables}
+    assert float(start["noise_q_std"]) == NoiseParams().q_std
+    assert float(start["noise_v_std"]) == NoiseParams().v_std
+    assert start["noise"] == "false"  # off unless asked for, as in the master
+
+
+def test_fmu_noise_is_on_the_measured_q_and_v_only(fmu_path):
+    """Like NoiseBlock: q and v outputs carry N(0, std^2), fresh each step; the dynamics
+    (tau_applied, the tool position) see the true state."""
+    sv = {"noise": True, "noise_q_std": 1e-3, "noise_v_std": 1e-2, "seed": 5}
+    noisy, clean = FmuPlant(fmu_path, Q_START, start_values=sv), FmuPlant(fmu_path, Q_START)
+    rows = []
+    for p in (noisy, clean):
+        p.setup(0)
+        for k in range(200):
+            p.step(k * 2_000_000, 2_000_000)
+        rows.append({k: v.copy() for k, v in p.outputs.items()})
+        p.teardown()
+    n, c = rows
+    assert np.abs(n["q"] - c["q"]).max() > 1e-4 and np.abs(n["v"] - c["v"]).max() > 1e-3
+    np.testing.assert_array_equal(n["tau_applied"], c["tau_applied"])

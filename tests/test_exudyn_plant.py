@@ -120,19 +120,30 @@ def test_gravity_compensation_holds_the_arm_still(robot, scheme):
     np.testing.assert_allclose(ex.outputs["tau_applied"], g, rtol=0, atol=1e-9)
 
 
-def test_nan_torque_raises_a_component_error_naming_plant_and_time(robot):
-    ex = ExudynPlant(robot, Q0)
+@pytest.mark.parametrize("friction", [None, FrictionParams()])
+def test_nan_torque_is_reported_as_a_non_finite_state_not_raised(robot, friction):
+    """The plant reports what it computed; the run's DivergenceMonitor judges it."""
+    ex = ExudynPlant(robot, Q0, friction=friction)
     ex.setup(0)
     ex.step(0, DT_NS)
+    assert np.isfinite(ex.outputs["q"]).all()
     ex.inputs["tau"][:] = [0.0, math.nan, 0.0, 0.0, 0.0, 0.0]
+    ex.step(DT_NS, DT_NS)  # no exception
+    assert not np.isfinite(ex.outputs["q"] @ ex.outputs["q"] + ex.outputs["v"] @ ex.outputs["v"])
+
+
+def test_exudyn_failure_still_raises_a_component_error_naming_plant_and_time(robot):
+    ex = ExudynPlant(robot, Q0)
+    ex.setup(0)
+
+    def fail(*_):
+        raise RuntimeError("Exudyn SolveSteps reported failure")
+
+    ex._advance = fail  # what a failing Exudyn solve does
     with pytest.raises(ComponentError) as err:
-        for k in range(1, 10):
-            ex.step(k * DT_NS, DT_NS)
-    assert err.value.code == "error"
+        ex.step(DT_NS, DT_NS)
     assert err.value.t_ns == 2 * DT_NS
-    assert "exudyn" in str(err.value)
-    assert "not finite" in str(err.value)
-    assert "t = 0.002000 s" in str(err.value)
+    assert "exudyn" in str(err.value) and "t = 0.002000 s" in str(err.value)
 
 
 def test_semi_implicit_euler_is_refused(robot):

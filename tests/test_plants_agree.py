@@ -6,6 +6,9 @@ import numpy as np
 import pytest
 
 from controller.closed_loop import RunConfig, simulate
+from tests.conftest import Q_START
+from twin.integrators import DEFAULT_INTEGRATOR, INTEGRATORS, find_integrator
+from twin.plants.factory import make_plant
 
 TASK = RunConfig(stop_time=2.0)
 
@@ -30,3 +33,46 @@ def test_closed_loop_exudyn_equals_pinocchio_with_the_same_scheme():
     exu = simulate(replace(TASK, plant="exudyn", integrator="rk4"), progress=False)
     a, b = pin_rk4.summary["tracking_error_mm"], exu.summary["tracking_error_mm"]
     assert abs(a["mean"] - b["mean"]) < 1e-6 and abs(a["max"] - b["max"]) < 1e-6
+
+
+# ---- one table of integrators: every plant reads its scheme from twin.integrators ----------
+
+
+def _open_loop(plant, steps=200):
+    amp = np.array([4.0, 4.0, 2.5, 0.8, 0.8, 0.3])
+    plant.setup(0)
+    try:
+        for k in range(steps):
+            plant.inputs["tau"][:] = amp * np.sin(2 * np.pi * 0.002 * k + np.arange(6))
+            plant.step(k * 2_000_000, 2_000_000)
+        return plant.outputs["q"].copy()
+    finally:
+        plant.teardown()
+
+
+@pytest.mark.parametrize("name", list(INTEGRATORS))
+def test_every_integrator_name_means_the_same_scheme_in_every_plant(robot, fmu_path, name):
+    q_pin = _open_loop(make_plant("pinocchio", robot, Q_START, integrator=name))
+    q_fmu = _open_loop(make_plant(str(fmu_path), robot, Q_START, integrator=name))
+    assert np.max(np.abs(q_fmu - q_pin)) < 1e-12
+    if INTEGRATORS[name].exudyn_solver is not None:
+        q_exu = _open_loop(make_plant("exudyn", robot, Q_START, integrator=name))
+        assert np.max(np.abs(q_exu - q_pin)) < 1e-9
+    # The schemes differ from each other, so agreement is not by accident.
+    other = next(n for n in INTEGRATORS if n != name)
+    assert (
+        np.max(
+            np.abs(_open_loop(make_plant("pinocchio", robot, Q_START, integrator=other)) - q_pin)
+        )
+        > 1e-9
+    )
+
+
+def test_default_integrators_and_refusals(robot):
+    assert make_plant("pinocchio", robot, Q_START).integrator == DEFAULT_INTEGRATOR["pinocchio"]
+    assert make_plant("exudyn", robot, Q_START).integrator == DEFAULT_INTEGRATOR["exudyn"]
+    with pytest.raises(ValueError, match=r"choose one of .*rk4"):
+        find_integrator("leapfrog")
+    with pytest.raises(ValueError, match="Exudyn has no semi-implicit Euler"):
+        find_integrator("semi-implicit-euler", "exudyn")
+    assert sorted(r.fmu_code for r in INTEGRATORS.values()) == [0, 1, 2]  # the FMU's range

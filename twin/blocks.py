@@ -1,10 +1,22 @@
 """Blocks between controller and plant: actuation delay and sensor noise.
 
-``DelayBlock``: its output is its input of ``delay`` seconds ago, on the block's own
-period (a delay of d shifts the command by round(d / period) periods); before that it
-outputs zeros — zero command, which the gravity-compensating robot holds still on.
-``NoiseBlock``: q and v plus independent Gaussian noise, from a seeded generator, so
-that runs stay reproducible.
+This docstring is the one definition of both; fmus/ur10e's own ``delay`` and ``noise``
+parameters (for FMI tools other than our master, which always uses these blocks with the
+FMU's set off) implement the same, checked by tests/test_blocks.py.
+
+Delay (``DelayBlock``; FMU ``delay``): a delay of d seconds shifts the command by
+round(d / period) periods (Python's round, half to even), the period being the block's
+(the FMU's: its communication step); before the first delayed command arrives the
+output is zero, the command that the gravity-compensating robot holds still on. A
+command holds over its whole period (the FMU does not switch it between its internal
+steps).
+
+Noise (``NoiseBlock``; FMU ``noise``, ``noise_q_std``, ``noise_v_std``, ``seed``): the
+measured q and v only, plus independent Gaussian noise N(0, q_std^2) and N(0, v_std^2)
+drawn afresh every period from a seeded generator (runs stay reproducible; the FMU's
+generator is its own, so the draws differ, not their law). The true state, the applied
+torque and everything the dynamics use stay noise-free. Off unless asked for; the
+default standard deviations are ``twin.twin_config.NoiseParams``'.
 """
 
 from __future__ import annotations

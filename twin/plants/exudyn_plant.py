@@ -10,14 +10,9 @@ is an ``ObjectGenericODE2`` with a constant diagonal mass matrix on the tree's n
 
 Integration (Exudyn's ``MainSolverExplicit``, no step-size control), with a = M(q)^-1
 (tau - c(q, v)) computed by Exudyn, the internal step h dividing the communication step:
-
-``explicit-euler``  Exudyn ``ExplicitEuler``: q += h v; v += h a(q, v), both from the
-                    start of the step (PinocchioPlant's ``explicit-euler``).
-``rk4``             Exudyn ``RK44``: classic Runge-Kutta 4 on (q, v), Butcher tableau
-                    c = (0, 1/2, 1/2, 1), b = (1/6, 1/3, 1/3, 1/6) (PinocchioPlant's ``rk4``).
-
-Exudyn has no semi-implicit (symplectic) Euler: PinocchioPlant's default scheme is not
-offered here.
+``explicit-euler`` (Exudyn ``ExplicitEuler``) or ``rk4`` (``RK44``, the default), the
+formulas of ``twin.integrators``. Exudyn has no semi-implicit (symplectic) Euler: that
+scheme is not offered here.
 
 Gravity. Like the UR controller, the plant adds g(q) to the command at every internal
 step, from its own state, and gravity acts on the arm: M a + c + g(q) = tau + g(q), which
@@ -35,18 +30,19 @@ term is unstable: its slope b_c / v_eps (~0.4e3-1e4 N m s/rad) is far beyond the
 limit ~2 M_ii / h (~200 N m s/rad with the default armature at h = 1 ms). So the friction
 torque of each internal step is computed implicitly and then *held* over Exudyn's
 explicit step: from the step's start (q, v), with M(q) and tau - c(q, v) from the
-simulated tree, solve the implicit-Euler step M (v* - v) = h (tau - c + tau_f(v*)) (Newton
-with a line search on its convex potential, globally convergent) and apply
+simulated tree, solve the implicit-Euler step M (v* - v) = h (tau - c + tau_f(v*))
+(``twin.friction.implicit_velocity``, as the Pinocchio plant does) and apply
 tau + tau_f(v*) as the tree's joint torque for the step. Stable for any coefficients; a
 stuck joint stays stuck (the held friction balances the load, no creep); with
 ``explicit-euler`` the velocity update is exactly implicit Euler, with ``rk4`` it agrees
 with it to O(h^2). The friction part is first order in h whatever the integrator, and
 costs one extra Exudyn evaluation, a 6x6 Newton solve and one ``SolveSteps`` call per
-internal step.
+internal step. A non-finite state or command gives a non-finite friction torque.
 
-The plant checks its state after every step: Exudyn's explicit solvers report success
-on NaN. A non-finite state, an Exudyn error or a failed solve raises ``ComponentError``
-naming the plant and the time.
+The plant reports its state as it is, a non-finite one included (Exudyn's explicit
+solvers report success on NaN): the run's one ``DivergenceMonitor`` judges divergence
+for every plant. An Exudyn error or a failed solve raises ``ComponentError`` naming the
+plant and the time.
 """
 
 from __future__ import annotations
@@ -57,19 +53,18 @@ import exudyn as exu
 import numpy as np
 from exudyn.itemInterface import ObjectGenericODE2, SensorKinematicTree
 from exudyn.robotics import Robot, RobotBase, RobotLink, RobotTool
-from scipy.linalg.lapack import dposv
 
 from twin.component import Component, ComponentError
-from twin.friction import FrictionParams
+from twin.friction import FrictionParams, implicit_velocity
+from twin.integrators import DEFAULT_INTEGRATOR, find_integrator
 from twin.model import RobotModel
 
-INTEGRATORS = {
-    "explicit-euler": exu.DynamicSolverType.ExplicitEuler,
-    "rk4": exu.DynamicSolverType.RK44,
-}
-
 _CURRENT = exu.ConfigurationType.Current
-_LOG2 = math.log(2.0)
+
+
+def _solver_type(integrator: str) -> exu.DynamicSolverType:
+    """Exudyn's solver for a ``twin.integrators`` name (ValueError naming the choices)."""
+    return getattr(exu.DynamicSolverType, find_integrator(integrator, "exudyn").exudyn_solver)
 
 
 def _build_tree(mbs: exu.MainSystem, robot: RobotModel, gravity) -> tuple[int, int]:
@@ -137,15 +132,11 @@ class ExudynPlant(Component):
         q0: np.ndarray,
         v0: np.ndarray | None = None,
         internal_step: float = 0.001,
-        integrator: str = "rk4",
+        integrator: str = DEFAULT_INTEGRATOR["exudyn"],
         friction: FrictionParams | None = None,
     ) -> None:
         super().__init__()
-        if integrator not in INTEGRATORS:
-            raise ValueError(
-                f"unknown integrator {integrator!r} for the Exudyn plant; choose one of "
-                f"{tuple(INTEGRATORS)} (Exudyn has no semi-implicit Euler)"
-            )
+        solver_type = _solver_type(integrator)
         if not (math.isfinite(internal_step) and internal_step > 0.0):
             raise ValueError(f"internal step must be > 0 s, got {internal_step}")
         self.robot = robot
@@ -167,7 +158,7 @@ class ExudynPlant(Component):
         self._mbs.SetNodeParameter(self._nkt, "initialCoordinates", self.q0.tolist())
         self._mbs.SetNodeParameter(self._nkt, "initialCoordinates_t", self.v0.tolist())
         self._mbs.Assemble()
-        self._ss = _settings(INTEGRATORS[integrator], self.h)
+        self._ss = _settings(solver_type, self.h)
         self._solver = exu.MainSolverExplicit()
         if not self._solver.InitializeSolver(self._mbs, self._ss):
             raise RuntimeError("Exudyn could not initialise the explicit solver")
@@ -195,13 +186,9 @@ class ExudynPlant(Component):
         )
         self._probe.Assemble()
         self._probe_solver = exu.MainSolverExplicit()
-        self._probe_solver.InitializeSolver(self._probe, _settings(INTEGRATORS["rk4"], self.h))
+        self._probe_solver.InitializeSolver(self._probe, _settings(_solver_type("rk4"), self.h))
         self._psd = self._probe.systemData
         self._n = nv
-
-        if friction is not None:
-            bv, bc = friction.effective()
-            self._bv, self._bc, self._eps = bv, bc, float(friction.smoothing)
         self._dt_ns = -1
         self._n_int, self._h_int = 1, self.h
         self._q, self._v = self.outputs["q"], self.outputs["v"]
@@ -282,13 +269,7 @@ class ExudynPlant(Component):
             raise ComponentError(
                 f"{self.name} plant failed in the step from t = {t0:.6f} s: {exc}", t_ns + dt_ns
             ) from exc
-        # NaN or inf anywhere makes this sum non-finite (as would |x| > 1e154: no state).
-        if not math.isfinite(q @ q + v @ v):
-            raise ComponentError(
-                f"{self.name} plant state is not finite after the step from t = {t0:.6f} s "
-                f"to {t1:.6f} s (q = {q.tolist()}, v = {v.tolist()})",
-                t_ns + dt_ns,
-            )
+        # A non-finite state is reported, not judged: the run's DivergenceMonitor stops it.
 
     # -- friction: implicit-Euler friction torque, held over each internal step --------
     def _friction_torque(self, tau: np.ndarray, h: float) -> None:
@@ -302,64 +283,6 @@ class ExudynPlant(Component):
         rhs = solver.GetSystemResidual()
         solver.ComputeMassMatrix(mbs)
         M = solver.GetSystemMassMatrix()
-        if not (np.isfinite(v).all() and np.isfinite(rhs).all() and np.isfinite(M).all()):
-            return  # left to the finiteness check of step(), which names the time
-        v_free = v + h * _spd_solve(M, rhs)
-        v_new = self._implicit_friction(M, v_free, h, v)
-        tau_f = -self._bv * v_new - self._bc * np.tanh(v_new / self._eps)
-        mbs.SetObjectParameter(self._okt, "jointForceVector", tau + tau_f)
-
-    def _implicit_friction(
-        self, M: np.ndarray, vs: np.ndarray, h: float, start: np.ndarray
-    ) -> np.ndarray:
-        """v solving M (v - vs) = h tau_f(v): the minimum of the strictly convex
-        1/2 (v - vs)' M (v - vs) + h sum(1/2 b_v v^2 + b_c v_eps logcosh(v / v_eps)),
-        by Newton with an Armijo line search (globally convergent), from ``start``."""
-        eps = self._eps
-        hbv, hbc = h * self._bv, h * self._bc
-        hbc_eps = hbc / eps
-
-        def potential(v: np.ndarray) -> float:
-            d = v - vs
-            x = abs(v / eps)
-            logcosh = x + np.log1p(np.exp(-2.0 * x)) - _LOG2
-            return 0.5 * d @ M @ d + 0.5 * hbv @ (v * v) + eps * hbc @ logcosh
-
-        v = start.copy()
-        phi = None
-        for _ in range(60):
-            th = np.tanh(v / eps)
-            grad = M @ (v - vs) + hbv * v + hbc * th
-            hess = M.copy()
-            hess.flat[:: len(v) + 1] += hbv + hbc_eps * (1.0 - th * th)
-            dv = _spd_solve(hess, -grad)
-            size = abs(dv).max()
-            if size <= 1e-4 * eps:
-                # tanh is near linear over the step: full Newton steps converge quadratically
-                v = v + dv
-                phi = None
-                if size <= 1e-13 * (1.0 + abs(v).max()):
-                    return v
-                continue
-            if phi is None:
-                phi = potential(v)
-            slope = grad @ dv
-            alpha = 1.0
-            while True:  # backtracking (Armijo) on the convex potential
-                cand = v + alpha * dv
-                phi_c = potential(cand)
-                if phi_c <= phi + 1e-4 * alpha * slope:
-                    break
-                alpha *= 0.5
-                if alpha < 1e-8:
-                    return v  # no decrease representable: v is the minimum to rounding
-            v, phi = cand, phi_c
-        raise RuntimeError("the implicit friction update did not converge in 60 Newton steps")
-
-
-def _spd_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a^-1 b for symmetric positive definite a (LAPACK dposv: Cholesky)."""
-    _, x, info = dposv(a, b)
-    if info != 0:
-        raise RuntimeError(f"matrix not positive definite (LAPACK dposv info = {info})")
-    return x
+        f = self.friction
+        v_new = implicit_velocity(M, rhs, v, h, f)
+        mbs.SetObjectParameter(self._okt, "jointForceVector", tau + f.torque(v_new))

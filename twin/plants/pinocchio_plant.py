@@ -1,18 +1,16 @@
 """The UR10e integrated with Pinocchio's ABA from Python.
 
 Like the UR controller in direct-torque mode, the plant adds g(q) to the commanded
-torque; it does so at every internal step, from the plant's own state. Integration:
-``semi-implicit-euler`` (symplectic: v += h a(q, v); q += h v, the default),
-``explicit-euler`` (q += h v; v += h a(q, v), Exudyn's ExplicitEuler) or ``rk4`` (classic
-Runge-Kutta 4), with a = aba(q, v, tau + g(q)) and the internal step h dividing the
-communication step. ``tau_applied`` is tau + g(q) at the start of the step.
+torque; it does so at every internal step, from the plant's own state. Integration: one
+of ``twin.integrators`` (semi-implicit Euler by default, explicit Euler, RK4), with
+a = aba(q, v, tau + g(q)) and the internal step h dividing the communication step.
+``tau_applied`` is tau + g(q) at the start of the step.
 
 Friction (optional, ``twin.friction``): in the semi-implicit scheme the velocity update
 is implicit in the friction, M (v+ - v) = h (tau - C(q, v) v + tau_f(v+)), solved by
-Newton's method (its first iterate is the linearised (M + h D) dv = h (...)); stable for
-any coefficients, and a joint held below its breakaway torque stays (up to the smoothing
-velocity's creep). In the explicit schemes friction is an explicit force, stable only for
-mild coefficients.
+``twin.friction.implicit_velocity``; stable for any coefficients, and a joint held below
+its breakaway torque stays (up to the smoothing velocity's creep). In the explicit
+schemes friction is an explicit force, stable only for mild coefficients.
 """
 
 from __future__ import annotations
@@ -20,11 +18,10 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from twin.component import Component, ComponentError
-from twin.friction import FrictionParams
+from twin.component import Component
+from twin.friction import FrictionParams, implicit_velocity
+from twin.integrators import DEFAULT_INTEGRATOR, find_integrator
 from twin.model import RobotModel
-
-INTEGRATORS = ("semi-implicit-euler", "explicit-euler", "rk4")
 
 
 class PinocchioPlant(Component):
@@ -36,12 +33,11 @@ class PinocchioPlant(Component):
         q0: np.ndarray,
         v0: np.ndarray | None = None,
         internal_step: float = 0.001,
-        integrator: str = "semi-implicit-euler",
+        integrator: str = DEFAULT_INTEGRATOR["pinocchio"],
         friction: FrictionParams | None = None,
     ) -> None:
         super().__init__()
-        if integrator not in INTEGRATORS:
-            raise ValueError(f"unknown integrator {integrator!r}; choose one of {INTEGRATORS}")
+        find_integrator(integrator, "pinocchio")  # ValueError naming the choices
         self.robot = robot
         self.model = robot.model
         self.data = robot.create_data()
@@ -69,20 +65,13 @@ class PinocchioPlant(Component):
         return pin.aba(self.model, self.data, q, v, tau + g)
 
     def _implicit_friction_velocity(self, q, v, tau, h) -> np.ndarray:
-        """v+ solving M (v+ - v) = h (tau - C v + tau_f(v+)), by Newton's method."""
-        m, d, f = self.model, self.data, self.friction
+        """v+ solving M (v+ - v) = h (tau - C v + tau_f(v+))."""
+        m, d = self.model, self.data
         M = pin.crba(m, d, q)
         M = np.triu(M) + np.triu(M, 1).T
         # With gravity compensated, tau + g - nle(q, v) = tau - C(q, v) v.
         r = tau + pin.computeGeneralizedGravity(m, d, q) - pin.nonLinearEffects(m, d, q, v)
-        x = v.copy()
-        for _ in range(50):
-            F = M @ (x - v) - h * (r + f.torque(x))
-            dx = np.linalg.solve(M + h * np.diag(f.damping(x)), -F)
-            x += dx
-            if np.max(np.abs(dx)) < 1e-13:
-                break
-        return x
+        return implicit_velocity(M, r, v, h, self.friction)
 
     def step(self, t_ns: int, dt_ns: int) -> None:
         n = max(1, round(dt_ns * 1e-9 / self.h))
@@ -114,5 +103,4 @@ class PinocchioPlant(Component):
                 a4 = self._accel(q4, v4, tau)
                 q[:] = q1 + h / 6.0 * (v1 + 2 * v2 + 2 * v3 + v4)
                 v[:] = v1 + h / 6.0 * (a1 + 2 * a2 + 2 * a3 + a4)
-        if not (np.isfinite(q).all() and np.isfinite(v).all()):
-            raise ComponentError(f"{self.name} plant state is not finite", t_ns + dt_ns)
+        # A non-finite state is reported, not judged: the DivergenceMonitor stops the run.
