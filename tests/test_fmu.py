@@ -17,10 +17,10 @@ from fmpy.fmi2 import FMU2Slave
 
 from twin.component import ComponentError
 from twin.fmu_build import build_fmu, fmu_info, validate_fmu
-from twin.fmu_cli import add_fmu_commands
 from twin.model import Ur10eDescription, dh_forward_kinematics
-from twin.plants.fmu_plant import FmuError, FmuPlant, load_port_map
+from twin.plants.fmu_plant import NON_FINITE_MESSAGE, FmuError, FmuPlant, load_port_map
 from twin.plants.pinocchio_plant import PinocchioPlant
+from twin_cosim.cli.fmu import add_fmu_commands
 
 Q_START = np.array([-0.0070411, -1.66363038, 2.06674712, -1.97391307, -1.57079633, -0.0070411])
 DT_NS = 2_000_000  # 2 ms communication step
@@ -261,18 +261,21 @@ def test_delay_shifts_the_response(fmu_path):
 
 
 def test_delay_between_communication_points(fmu_path):
-    """A delay of 1 ms with 2 ms steps: the command switches mid-step (internal steps)."""
+    """A delay that is not a whole number of 2 ms steps rounds to the nearest one (the
+    convention of twin/blocks.py's DelayBlock, which the FMU shares): 0.9 ms is no delay,
+    1.1 ms is one step. (Exact halves are avoided: 0.003 / 0.002 is 1.4999999999999998.)"""
     step_at = 10
     cmd = lambda k: np.full(6, 1.0) if k >= step_at else np.zeros(6)  # noqa: E731
-    _, v0, _ = run(FmuPlant(fmu_path, Q_START), 30, tau=cmd)
-    _, v1, _ = run(FmuPlant(fmu_path, Q_START, start_values={"delay": 0.001}), 30, tau=cmd)
-    _, v2, _ = run(FmuPlant(fmu_path, Q_START, start_values={"delay": 0.002}), 30, tau=cmd)
-    # with 1 ms the first step after the switch sees the new torque for one of its two
-    # internal steps: its velocity change lies between no delay and a full step's delay
-    k = step_at
-    assert np.all(np.abs(v2[k]) < 1e-12) and np.all(np.abs(v1[k]) > 1e-6)
-    assert np.all(np.abs(v1[k]) < np.abs(v0[k]))
-    np.testing.assert_allclose(v2[k + 1 :], v0[k:-1], atol=1e-12)
+
+    def v_with(delay):
+        return run(FmuPlant(fmu_path, Q_START, start_values={"delay": delay}), 30, tau=cmd)[1]
+
+    v0 = v_with(0.0)
+    assert np.array_equal(v_with(0.0009), v0)
+    v_step = v_with(0.002)
+    assert np.array_equal(v_with(0.0011), v_step)
+    assert np.all(np.abs(v_step[step_at]) < 1e-12) and np.all(np.abs(v0[step_at]) > 1e-6)
+    np.testing.assert_allclose(v_step[step_at + 1 :], v0[step_at:-1], atol=1e-12)
 
 
 def test_noise_is_deterministic_given_the_seed(fmu_path):
@@ -360,10 +363,20 @@ def test_stiff_friction_stays_bounded(fmu_light):
     _, v1, _ = run(fp, 1000, tau=zero)
     assert np.isfinite(v1).all() and np.abs(v1).max() < 1.1
     assert np.abs(v1[-100:, 5]).min() > 0.05
-    # Explicit Euler on the same problem diverges: the FMU stops with fmi2Error.
+    # Explicit Euler on the same problem diverges: the FMU says so (fmi2Error, "not
+    # finite") and the plant reports a non-finite state, as every plant does, for the
+    # run's divergence monitor to judge.
     fp = FmuPlant(fmu_light, Q_START, v0=np.full(6, 1.0), start_values={**sv, "integrator": 1})
-    with pytest.raises(ComponentError, match=r"fmi2DoStep returned fmi2Error at t = .*not finite"):
-        run(fp, 1000, tau=zero)
+    fp.setup(0)
+    try:
+        for k in range(1000):
+            fp.step(k * DT_NS, DT_NS)
+            if not np.isfinite(fp.outputs["q"]).all():
+                break
+    finally:
+        fp.teardown()
+    assert k < 999 and np.isnan(fp.outputs["q"]).all() and np.isnan(fp.outputs["v"]).all()
+    assert any(NON_FINITE_MESSAGE in m and "fmi2Error" in m for m in fp.messages)
 
 
 # ---- FMU state -----------------------------------------------------------------------------
@@ -512,21 +525,21 @@ def _rezip(src, dst, drop=(), replace=None):
 
 def test_fmu_plant_errors(fmu_path, tmp_path):
     missing = tmp_path / "nope.fmu"
-    with pytest.raises(FmuError, match=r"nope\.fmu: no such file; build it with"):
+    with pytest.raises(FmuError, match=r"nope\.fmu' not found; build it with"):
         FmuPlant(missing, Q_START)
     text = tmp_path / "text.fmu"
     text.write_text("not a zip")
-    with pytest.raises(FmuError, match=r"text\.fmu: not a zip archive"):
+    with pytest.raises(FmuError, match=r"text\.fmu': not a zip archive"):
         FmuPlant(text, Q_START)
     no_md = _rezip(fmu_path, tmp_path / "nomd.fmu", drop=("modelDescription.xml",))
-    with pytest.raises(FmuError, match=r"nomd\.fmu: no modelDescription\.xml"):
+    with pytest.raises(FmuError, match=r"nomd\.fmu': no modelDescription\.xml"):
         FmuPlant(no_md, Q_START)
     v3 = _rezip(
         fmu_path,
         tmp_path / "v3.fmu",
         replace=lambda s: s.replace('fmiVersion="2.0"', 'fmiVersion="3.0"'),
     )
-    with pytest.raises(FmuError, match=r"v3\.fmu: is FMI 3\.0; .* export it as FMI 2\.0"):
+    with pytest.raises(FmuError, match=r"v3\.fmu': is FMI 3\.0; .* export it as FMI 2\.0"):
         FmuPlant(v3, Q_START)
     me = _rezip(
         fmu_path,
@@ -535,10 +548,10 @@ def test_fmu_plant_errors(fmu_path, tmp_path):
             "</CoSimulation>", "</ModelExchange>"
         ),
     )
-    with pytest.raises(FmuError, match=r"me\.fmu: is Model Exchange only"):
+    with pytest.raises(FmuError, match=r"me\.fmu': is Model Exchange only"):
         FmuPlant(me, Q_START)
     nobin = _rezip(fmu_path, tmp_path / "nobin.fmu", drop=("binaries/",))
-    with pytest.raises(FmuError, match=r"nobin\.fmu: has no binary for linux64 .*fmpy compile"):
+    with pytest.raises(FmuError, match=r"nobin\.fmu': has no binary for linux64 .*fmpy compile"):
         FmuPlant(nobin, Q_START)
     with pytest.raises(
         FmuError, match=r"missing port variables joint_1, joint_2, .* give a port_map"

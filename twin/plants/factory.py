@@ -8,6 +8,7 @@ import numpy as np
 
 from twin.component import Component
 from twin.friction import FrictionParams
+from twin.integrators import DEFAULT_INTEGRATOR, find_integrator
 from twin.model import RobotModel
 
 PLANT_NAMES = ("pinocchio", "exudyn")
@@ -18,14 +19,14 @@ def describe_plant(spec: str) -> str:
 
 
 def check_plant_spec(spec: str) -> None:
-    """Reject a plant name before anything is built or written."""
+    """Reject a plant name before anything is built or written. An FMU gets the full
+    check of ``require_fmu`` (archive, description, a binary that loads here)."""
     if spec in PLANT_NAMES:
         return
     if spec.endswith(".fmu"):
-        if not Path(spec).is_file():
-            raise ValueError(
-                f"plant FMU {spec!r} not found; build it with `twin-cosim fmu build` or `make fmu`"
-            )
+        from twin.plants.fmu_plant import require_fmu
+
+        require_fmu(Path(spec), "plant FMU")
         return
     raise ValueError(
         f"unknown plant {spec!r}; use pinocchio, exudyn or the path of an FMI 2.0 CS .fmu"
@@ -41,8 +42,8 @@ def make_plant(
     start_values: dict | None = None,
     friction: FrictionParams | None = None,
 ) -> Component:
-    """``integrator`` None: the plant's own default (semi-implicit Euler for Pinocchio
-    and the FMU, RK4 for Exudyn, whose solvers have no semi-implicit scheme)."""
+    """``integrator`` None: the plant's own default (``twin.integrators.DEFAULT_INTEGRATOR``:
+    semi-implicit Euler for Pinocchio and the FMU, RK4 for Exudyn)."""
     check_plant_spec(spec)
     if spec == "pinocchio":
         from twin.plants.pinocchio_plant import PinocchioPlant
@@ -51,7 +52,7 @@ def make_plant(
             robot,
             q0,
             internal_step=internal_step,
-            integrator=integrator or "semi-implicit-euler",
+            integrator=integrator or DEFAULT_INTEGRATOR["pinocchio"],
             friction=friction,
         )
     if spec == "exudyn":
@@ -61,16 +62,15 @@ def make_plant(
             robot,
             q0,
             internal_step=internal_step,
-            integrator=integrator or "rk4",
+            integrator=integrator or DEFAULT_INTEGRATOR["exudyn"],
             friction=friction,
         )
     from twin.plants.fmu_plant import FmuPlant
 
     # Our FMU's own integrator settings follow the master's, like the other plants'.
-    codes = {"semi-implicit-euler": 0, "explicit-euler": 1, "rk4": 2}
     defaults: dict = {"internal_step": internal_step}
     if integrator is not None:
-        defaults["integrator"] = codes[integrator]
+        defaults["integrator"] = find_integrator(integrator, "fmu").fmu_code
     if friction is not None:
         defaults.update(friction_start_values(friction))
     return FmuPlant(spec, q0, start_values=start_values, optional_start_values=defaults)

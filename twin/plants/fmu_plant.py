@@ -16,10 +16,16 @@ called directly on the FMU's C functions with preallocated ctypes arrays; the ou
 ports ``q``, ``v`` and ``tau_applied`` are numpy views of the array fmi2GetReal writes.
 ``q0``/``v0`` go to the FMU's ``q0[i]``/``v0[i]`` start values when it has them.
 
-Errors: a problem with the file or its variables raises ``FmuError`` (a ValueError)
-naming the file, the problem and the fix; fmi2Discard, fmi2Error or fmi2Fatal from a call
-during the run raises ``ComponentError`` naming the FMU, the time and the status, with
-the FMU's last log message. fmi2Warning is logged (logger ``twin.fmu``), not fatal.
+FMUs from elsewhere are untrusted input: ``require_fmu`` (the one check every command
+uses) refuses unsafe archive entries and probes the binary in a child process before this
+process loads it (``twin.fmu.binary``: a truncated binary kills its loader with SIGBUS).
+The extraction folder of ``setup`` is removed on every path, errors included.
+
+Errors: a problem with the file or its variables raises ``FmuError`` (an ``InputError``:
+exit code 2) naming the file, the problem and the fix; fmi2Discard, fmi2Error or
+fmi2Fatal from a call during the run raises ``ComponentError`` naming the FMU, the time
+and the status, with the FMU's last log message. fmi2Warning is logged (logger
+``twin.fmu``), not fatal.
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ import contextlib
 import ctypes
 import logging
 import shutil
+import tempfile
 import tomllib
 import weakref
 import zipfile
@@ -39,15 +46,19 @@ from xml.etree import ElementTree
 import numpy as np
 
 from twin.component import Component, ComponentError
+from twin.fmu.binary import probe_binary, probe_fmu_binary, unsafe_entries
+from twin.outcome import InputError
 
 log = logging.getLogger("twin.fmu")
 
 STATUS = {0: "fmi2OK", 1: "fmi2Warning", 2: "fmi2Discard", 3: "fmi2Error", 4: "fmi2Fatal"}
 INPUT_PORTS = ("tau",)
+# What fmus/ur10e's fmi2DoStep logs when its state is not finite (with fmi2Error).
+NON_FINITE_MESSAGE = "the state is not finite"
 OUTPUT_PORTS = ("q", "v", "tau_applied")
 
 
-class FmuError(ValueError):
+class FmuError(InputError):
     """The FMU cannot be used as a plant: the message names the file, the problem, the fix."""
 
 
@@ -92,27 +103,40 @@ def _default_names(port: str, n: int) -> list[str]:
     return [f"{port}[{i + 1}]" for i in range(n)]
 
 
-def read_fmu_description(path: Path):
-    """The model description of an FMI 2.0 CS FMU with a binary for this platform."""
+BUILD_HINT = "build it with `twin-cosim fmu build` or `make fmu`, or check the path"
+
+
+def read_fmu_description(path: Path, what: str = "FMU", fix: str = BUILD_HINT):
+    """The model description of an FMI 2.0 CS FMU with a binary for this platform, read
+    from the archive without extracting or loading anything. Raises ``FmuError``."""
     import fmpy
     from fmpy import read_model_description
 
-    where = f"FMU {path}"
+    path = Path(path)
+    where = f"{what} {str(path)!r}"
+    if path.is_dir():
+        raise FmuError(f"{where} is a folder; give the .fmu file (a zip archive)")
     if not path.is_file():
-        raise FmuError(
-            f"{where}: no such file; build it with `twin-cosim fmu build` "
-            "(or `python -m twin.fmu_build`), or check the path"
-        )
+        raise FmuError(f"{where} not found; {fix}")
     if not zipfile.is_zipfile(path):
         raise FmuError(f"{where}: not a zip archive; an FMU is a zip file: rebuild or re-export it")
-    with zipfile.ZipFile(path) as zf:
-        names = set(zf.namelist())
-        if "modelDescription.xml" not in names:
-            raise FmuError(
-                f"{where}: no modelDescription.xml at the top of the archive; "
-                "re-export the FMU (the zip must hold modelDescription.xml, binaries/, ...)"
-            )
-        xml = zf.read("modelDescription.xml")
+    try:
+        with zipfile.ZipFile(path) as zf:
+            names = set(zf.namelist())
+            unsafe = unsafe_entries(sorted(names))
+            if unsafe:
+                raise FmuError(
+                    f"{where}: unsafe archive entries {unsafe[:3]} (absolute or outside the "
+                    "FMU's folder); refused: re-export it"
+                )
+            if "modelDescription.xml" not in names:
+                raise FmuError(
+                    f"{where}: no modelDescription.xml at the top of the archive; re-export "
+                    "the FMU (the zip must hold modelDescription.xml, binaries/, ...)"
+                )
+            xml = zf.read("modelDescription.xml")
+    except (zipfile.BadZipFile, OSError, EOFError) as e:
+        raise FmuError(f"{where}: a corrupt zip archive ({e}); rebuild or re-export it") from None
     try:
         root = ElementTree.fromstring(xml)
     except ElementTree.ParseError as e:
@@ -137,15 +161,36 @@ def read_fmu_description(path: Path):
         raise FmuError(
             f"{where}: modelDescription.xml cannot be read ({e}); re-export it"
         ) from None
-    binary = (
-        f"binaries/{fmpy.platform}/{md.coSimulation.modelIdentifier}{fmpy.sharedLibraryExtension}"
-    )
+    binary = binary_entry(md)
     if binary not in names:
         has_src = any(x.startswith("sources/") and x.endswith(".c") for x in names)
         raise FmuError(
             f"{where}: has no binary for {fmpy.platform} (no {binary}); build it on this "
             "platform" + (f" (`fmpy compile {path}`: it has C sources)" if has_src else "")
         )
+    return md
+
+
+def binary_entry(md) -> str:
+    """The archive entry of the Co-Simulation binary for this platform."""
+    import fmpy
+
+    ident = md.coSimulation.modelIdentifier
+    return f"binaries/{fmpy.platform}/{ident}{fmpy.sharedLibraryExtension}"
+
+
+def require_fmu(path: str | Path, what: str = "FMU", fix: str = BUILD_HINT):
+    """The one check that an FMU can be a plant, for every command: it exists, is an FMI
+    2.0 CS archive with safe entry names and a binary for this platform, and that binary
+    loads (probed in a child process: a corrupt one cannot take this process down).
+    Returns its model description; raises ``FmuError`` (bad input, one line) naming
+    ``what`` and the path."""
+    path = Path(path)
+    md = read_fmu_description(path, what, fix)
+    binary = binary_entry(md)
+    problem = probe_fmu_binary(path, binary)
+    if problem:
+        raise FmuError(f"{what} {str(path)!r}: its binary {binary} is unusable: {problem}")
     return md
 
 
@@ -240,7 +285,7 @@ class FmuPlant(Component):
         self.v0 = np.zeros(n) if v0 is None else np.array(v0, dtype=float).ravel()
         if self.v0.size != n:
             raise FmuError(f"FMU {self.path}: v0 has {self.v0.size} values, q0 has {n}")
-        md = read_fmu_description(self.path)
+        md = require_fmu(self.path)
         self.model_description = md
         variables = {v.name: v for v in md.modelVariables}
         self.port_names = _resolve_ports(self.path, md, variables, port_map or {}, n)
@@ -320,6 +365,15 @@ class FmuPlant(Component):
         )
 
     def setup(self, t0_ns: int) -> None:
+        if self._fmu is not None or self._cleanup is not None:
+            self.teardown()
+        try:
+            self._setup(t0_ns)
+        except BaseException:
+            self.teardown()  # the instance and its extraction folder go, on every error
+            raise
+
+    def _setup(self, t0_ns: int) -> None:
         import fmpy
         from fmpy import extract, free
         from fmpy.fmi2 import (
@@ -331,11 +385,18 @@ class FmuPlant(Component):
         )
         from fmpy.logging import addLoggerProxy
 
-        if self._fmu is not None:
-            self.teardown()
         md = self.model_description
-        self._unzipdir = Path(extract(str(self.path)))
+        # Our own folder, registered for removal before anything can fail (fmpy's
+        # extract leaks the one it makes when it refuses an archive).
+        self._unzipdir = Path(tempfile.mkdtemp(prefix="fmu_"))
         self._cleanup = weakref.finalize(self, shutil.rmtree, self._unzipdir, True)
+        extract(str(self.path), unzipdir=str(self._unzipdir))
+        # The bytes about to be loaded into this process are the bytes probed (the file
+        # may have changed since the check; the probe's cache makes this cheap).
+        binary = binary_entry(md)
+        problem = probe_binary(self._unzipdir / binary)
+        if problem:
+            raise FmuError(f"FMU {str(self.path)!r}: its binary {binary} is unusable: {problem}")
         try:
             fmu = FMU2Slave(
                 guid=md.guid,
@@ -359,6 +420,8 @@ class FmuPlant(Component):
         try:
             fmu.instantiate(callbacks=cb)
         except Exception as e:
+            with contextlib.suppress(Exception):
+                fmu.freeLibrary()
             raise FmuError(
                 f"FMU {self.path}: fmi2Instantiate failed ({e}){self._last_message()}"
             ) from None
@@ -426,6 +489,12 @@ class FmuPlant(Component):
             self._check(s, "fmi2SetReal", t_ns)
         s = self._do_step(c, _double(t_ns * 1e-9), _double(dt_ns * 1e-9), _TRUE)
         if s:
+            if s >= 2 and NON_FINITE_MESSAGE in self._last_message():
+                # The FMU's state blew up: report it like every plant does (a non-finite
+                # state), and let the run's DivergenceMonitor judge it.
+                self.outputs["q"][:] = np.nan
+                self.outputs["v"][:] = np.nan
+                return
             self._check(s, "fmi2DoStep", t_ns)
         s = self._get_real(c, self._vr_out, self._n_out_c, self._out)
         if s:

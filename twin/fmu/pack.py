@@ -1,0 +1,72 @@
+"""``build_fmu``: generate the headers, compile, zip, and write the FMU whole.
+
+The output path is checked before any work (a folder, a read-only place, a name too
+long: one-line ``InputError``); the archive is built in memory and written through a
+temporary file renamed into place, so a failure leaves neither a partial FMU nor a
+temporary file. The compile folder is a ``TemporaryDirectory``: removed on every path.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import tempfile
+import uuid
+import zipfile
+from pathlib import Path
+
+from twin.fmu import FmuBuildError
+from twin.fmu.codegen import model_header, variables_header
+from twin.fmu.compiler import compile_binary
+from twin.fmu.locations import BINARY_PLATFORM, DEFAULT_OUTPUT, MODEL_IDENTIFIER, read_sources
+from twin.fmu.model_description import model_description
+from twin.fmu.variables import fmu_variables
+from twin.model import Ur10eDescription
+from twin.outputs import check_output_file, write_atomic
+
+# GUIDs are uuid5 of the generated sources: the same model gives the same GUID.
+_GUID_NAMESPACE = uuid.UUID("6f1c2b1e-3c0a-4d55-9a43-0e7f3b2d9c11")
+
+
+def build_fmu(
+    output: str | Path = DEFAULT_OUTPUT, description: Ur10eDescription | None = None
+) -> Path:
+    """Generate, compile and pack the FMU; returns its path."""
+    import fmpy
+
+    output = check_output_file(output, "FMU file")
+    if fmpy.platform != BINARY_PLATFORM:
+        raise FmuBuildError(
+            f"building needs {BINARY_PLATFORM} (this is {fmpy.platform}); on other platforms "
+            "unpack the sources and use `fmpy compile`"
+        )
+    description = description if description is not None else Ur10eDescription()
+    robot = description.build()
+    variables = fmu_variables(robot)
+    sources = read_sources()
+    sources["ur10e_model.h"] = model_header(robot)
+    digest = hashlib.sha256()
+    for text in (variables_header(variables, ""), *sources.values()):
+        digest.update(text.encode())
+    guid = "{" + str(uuid.uuid5(_GUID_NAMESPACE, digest.hexdigest())) + "}"
+    sources["ur10e_variables.h"] = variables_header(variables, guid)
+    xml = model_description(
+        variables,
+        guid,
+        f"UR10e arm, payload {description.payload_mass:g} kg, gravity {description.gravity}, "
+        f"armature {description.armature}",
+    )
+    with tempfile.TemporaryDirectory(prefix="ur10e_fmu_") as tmp:
+        src = Path(tmp) / "sources"
+        src.mkdir()
+        for name, text in sources.items():
+            (src / name).write_text(text)
+        binary = Path(tmp) / f"{MODEL_IDENTIFIER}.so"
+        compile_binary(src, binary)
+        archive = io.BytesIO()
+        with zipfile.ZipFile(archive, "w", zipfile.ZIP_DEFLATED) as zf:
+            zf.writestr("modelDescription.xml", xml)
+            zf.write(binary, f"binaries/{BINARY_PLATFORM}/{MODEL_IDENTIFIER}.so")
+            for name in sorted(sources):
+                zf.writestr(f"sources/{name}", sources[name])
+    return write_atomic(output, archive.getvalue(), "FMU file")
