@@ -14,7 +14,8 @@ from tuning.objective import FAILED_J, SyntheticProblem, objective
 from tuning.space import ParameterSpace, SpaceError, latin_hypercube, load_space
 from tuning.store import StudyError, StudyStore
 from tuning.study import Study, StudySettings
-from twin.cli import main
+from twin.outcome import InputError
+from twin_cosim.cli import main
 
 PAPER = {  # the paper's Tables I and II
     "vanilla": MpcParams(
@@ -87,14 +88,19 @@ def test_objective_normalisation_and_failure():
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
-        ({"method": "turbo"}, "unknown method 'turbo'"),
-        ({"alpha": 1.5}, r"alpha must be in \[0, 1\]"),
-        ({"n_init": 1}, "init must be >= 2"),
-        ({"fidelity": "medium"}, "unknown fidelity 'medium'"),
+        ({"method": "turbo"}, r"^method \(--method\) must be one of .*, got 'turbo'$"),
+        ({"alpha": 1.5}, r"^alpha \(--alpha\) must be in \[0, 1\], got 1.5$"),
+        ({"alpha": float("nan")}, r"^alpha \(--alpha\) must be in \[0, 1\], got nan$"),
+        ({"n_init": 1}, r"^n_init \(--init\) must be an integer >= 2, got 1$"),
+        ({"seed": -1}, r"^seed \(--seed\) must be an integer >= 0, got -1$"),
+        ({"workers": 0}, r"^workers \(--workers\) must be an integer >= 1, got 0$"),
+        ({"fidelity": "medium"}, r"^fidelity \(--fidelity\) must be one of low, high, low-high"),
+        ({"executor": "bogus"}, r"^unknown executor 'bogus'; use local, ray or ray://HOST:PORT$"),
+        ({"executor": "ray://nohost"}, r"^executor 'ray://nohost': expected ray://HOST:PORT"),
     ],
 )
 def test_bad_settings(kwargs, message):
-    with pytest.raises(ValueError, match=message):
+    with pytest.raises(InputError, match=message):
         StudySettings(**kwargs)
 
 
@@ -148,6 +154,7 @@ def test_nuts_saas_and_vanilla_share_the_design(tmp_path):
         nuts_samples=32,
         nuts_thinning=4,
         refit_every=2,
+        workers=1,
     )
     run_study(tmp_path, "van", method="vanilla", iterations=3)
     design = lambda folder: {  # noqa: E731
@@ -157,7 +164,9 @@ def test_nuts_saas_and_vanilla_share_the_design(tmp_path):
     }
     assert design("nuts") == design("van") and len(design("van")) == 16
     fits = nuts["fit_seconds"]
-    assert [f[2] for f in fits] == [True, False, True][: len(fits)]  # refit schedule
+    # One worker: one fit per BO trial, NUTS on the 1st and 3rd only (refit every 2).
+    assert [f[2] for f in fits] == [True, False, True]
+    assert fits[1][1] < fits[0][1]  # holding the samples is cheaper than NUTS
 
 
 def test_failed_trials_are_recorded_not_fatal(tmp_path):
@@ -212,7 +221,9 @@ def test_tune_cli_bad_input(tmp_path, capsys):
         main(["tune", "--problem", "synthetic", "--alpha", "2", "--study", str(tmp_path / "x")])
         == 2
     )
-    assert "alpha must be in [0, 1]" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert err == "twin-cosim tune: error: alpha (--alpha) must be in [0, 1], got 2.0\n"
+    assert not (tmp_path / "x").exists()
     assert main(["tune", "--resume", str(tmp_path / "missing")]) == 2
     assert "not found" in capsys.readouterr().err
     (tmp_path / "bad").mkdir()
@@ -223,6 +234,7 @@ def test_tune_cli_bad_input(tmp_path, capsys):
     b.write_text("w_pos = [1e6, 1e3]\n")
     assert main(["tune", "--bounds", str(b), "--study", str(tmp_path / "y")]) == 2
     assert "bounds of w_pos are inverted" in capsys.readouterr().err
+    assert not (tmp_path / "y").exists()
     with pytest.raises(SystemExit) as e:
         main(["tune", "--method", "cmaes"])
     assert e.value.code == 2
@@ -233,7 +245,7 @@ def test_resume_after_kill_9(tmp_path):
     cmd = [
         sys.executable,
         "-m",
-        "twin.cli",
+        "twin_cosim",
         "tune",
         "--problem",
         "synthetic",
@@ -276,8 +288,22 @@ def test_resume_after_kill_9(tmp_path):
 
 def test_ray_executor(tmp_path):
     pytest.importorskip("ray")
-    _, result = run_study(tmp_path, "ray", method="vanilla", iterations=2, n_init=6, executor="ray")
-    assert result["trials"] == 9
+    from tuning.executors import RayExecutor
+
+    with RayExecutor(2) as ex:  # the same study, local processes against Ray
+        settings = StudySettings(
+            method="vanilla", n_init=6, iterations=2, workers=1, seed=1, fidelity="low"
+        )
+        store = StudyStore.create(tmp_path / "ray", {**settings.to_dict(), "problem": {}})
+        result = Study(settings, SyntheticProblem(), store, ex).run(progress=False)
+    _, local = run_study(tmp_path, "local", method="vanilla", iterations=2, n_init=6, workers=1)
+    assert result["trials"] == local["trials"] == 9 and result["failed"] == 0
+    ray_trials = StudyStore.open(tmp_path / "ray").trials()
+    local_trials = StudyStore.open(tmp_path / "local").trials()
+    # One worker: the same proposals and the same J, trial by trial.
+    assert [t["key"] for t in ray_trials] == [t["key"] for t in local_trials]
+    np.testing.assert_allclose([t["J"] for t in ray_trials], [t["J"] for t in local_trials])
+    assert result["best"]["J"] == pytest.approx(local["best"]["J"]) and result["best"]["J"] < 1.0
 
 
 def test_short_real_study_and_report(tmp_path, capsys):
@@ -307,25 +333,27 @@ def test_short_real_study_and_report(tmp_path, capsys):
     assert [t["kind"] for t in trials].count("design") == 4 and len(trials) == 9
     assert trials[0]["kind"] == "reference" and trials[0]["J"] == 1.0
     ref = trials[0]["metrics"]
-    assert 0.5 < ref["error_mean_mm"] < 4.0 and ref["L"] == ref["ise"] > 0
+    assert 0.5 < ref["error_mean_mm"] < 4.0
+    # L is the integral of e^2 over 1 s: between (mean e)^2 and (max e)^2 times 1 s.
+    lo, hi = (ref["error_mean_mm"] * 1e-3) ** 2, (ref["error_max_mm"] * 1e-3) ** 2
+    assert 0.95 * lo <= ref["L"] <= 1.05 * hi
     high = [t for t in trials if t["fidelity"] == "high"]
     assert [t["kind"] for t in high] == ["reference", "promote", "bo"]
     result = json.loads((study / "result.json").read_text())
     assert result["best"]["fidelity"] == "high"
+    best_trial = result["best"]
+    ok_high = [t["J"] for t in high if t["status"] == "ok"]
+    assert best_trial["status"] == "ok" and best_trial["J"] == min(ok_high) <= 1.0
     best = load_params(study / "best_params.toml")
-    assert main(
-        [
-            "run",
-            "--params",
-            str(study / "best_params.toml"),
-            "--stop-time",
-            "1",
-            "--out",
-            str(tmp_path / "check"),
-            "--quiet",
-        ]
-    ) in (0, 3)
-    assert best.w_lim_x == 10.0
+    np.testing.assert_allclose(best.theta(), best_trial["theta"], rtol=1e-12)
+    # The tuned parameters, run again on the high-fidelity twin, track as the trial did.
+    high_twin = ["--plant", "fmus/ur10e.fmu", "--friction", "--delay", "0.004"]
+    run_args = ["run", "--params", str(study / "best_params.toml"), "--stop-time", "1"]
+    assert main([*run_args, *high_twin, "--out", str(tmp_path / "check"), "--quiet"]) == 0
+    summary = json.loads((tmp_path / "check" / "summary.json").read_text())
+    assert summary["tracking_error_mm"]["mean"] == pytest.approx(
+        best_trial["metrics"]["error_mean_mm"], rel=0.02
+    )
     capsys.readouterr()
     assert main(["report", str(study), "--out", str(tmp_path / "rep")]) == 0
     md = (tmp_path / "rep" / "report.md").read_text()

@@ -1,62 +1,187 @@
 """Where trials run: worker processes on this machine, or a Ray cluster.
 
 Both offer ``submit(problem, x, fidelity) -> handle`` and ``wait(handles) -> done``,
-returning ``(handle, metrics)`` for the finished ones. A worker that dies (a segfault
-in a native library) fails only its trial; the pool is rebuilt.
+returning ``(handle, metrics)`` for the finished ones, and are context managers that shut
+down on exit. ``parse_executor`` checks a spec (``local``, ``ray``, ``ray://HOST:PORT``)
+before anything is started or written.
+
+A local worker that dies (a segfault in a native library, a SIGKILL) fails only the trial
+it was running: the pool is rebuilt and the trials that were running beside it, whose
+workers the broken pool terminated, are submitted again.
+
+Ray: ``ray`` starts a local instance with ``workers`` CPUs; ``ray://HOST:PORT`` joins a
+cluster through Ray Client (the ``ray[client]`` extra, and a cluster started with
+``--ray-client-server-port``). The cluster's workers must be able to import this
+package (install it there, or start the cluster with this checkout on ``PYTHONPATH``).
 """
 
 from __future__ import annotations
 
 import concurrent.futures as cf
+import importlib.util
+import itertools
 import multiprocessing as mp
 import os
+import signal
+from dataclasses import dataclass
 
 from tuning.objective import run_trial
+from twin.outcome import InputError
+
+EXECUTOR_SPECS = "local, ray or ray://HOST:PORT"
 
 
-def _worker_init() -> None:
+@dataclass(frozen=True)
+class ExecutorSpec:
+    kind: str  # "local" or "ray"
+    address: str | None = None  # ray only: None starts a local instance
+
+
+def parse_executor(spec: str) -> ExecutorSpec:
+    """The executor a spec names; InputError for anything else (nothing is started)."""
+    if spec == "local":
+        return ExecutorSpec("local")
+    if spec == "ray":
+        _require("ray", "the ray executor needs Ray: pip install 'ray[client]'")
+        return ExecutorSpec("ray")
+    if spec.startswith("ray://"):
+        host, sep, port = spec[len("ray://") :].rpartition(":")
+        if not (sep and host and port.isdigit() and 0 < int(port) < 65536):
+            raise InputError(
+                f"executor {spec!r}: expected ray://HOST:PORT (e.g. ray://10.0.0.5:10001)"
+            )
+        _require("ray", f"executor {spec!r} needs Ray: pip install 'ray[client]'")
+        _require("grpc", f"executor {spec!r} needs Ray Client: pip install 'ray[client]'")
+        return ExecutorSpec("ray", spec)
+    raise InputError(f"unknown executor {spec!r}; use {EXECUTOR_SPECS}")
+
+
+def _require(module: str, message: str) -> None:
+    if importlib.util.find_spec(module) is None:
+        raise InputError(message)
+
+
+# -- local worker processes --------------------------------------------------------------
+_started = None  # in a worker: the queue on which it says which trial it runs
+
+
+def _worker_init(started) -> None:
+    global _started
+    _started = started
     # Each worker runs one simulation at a time: one thread per library.
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = "1"
 
 
+def _run_reporting(token: int, problem, x: list[float], fidelity: str) -> dict:
+    _started.put((token, os.getpid()))
+    return run_trial(problem, x, fidelity)
+
+
 class LocalExecutor:
+    """Worker processes (spawned). Handles are trial tokens (ints): a trial resubmitted
+    after a broken pool keeps its token."""
+
     name = "local"
 
     def __init__(self, workers: int) -> None:
         self.workers = workers
+        self._ctx = mp.get_context("spawn")
+        self._started = self._ctx.Queue()  # (token, pid) from a worker starting a trial
+        self._tokens = itertools.count()
+        self._jobs: dict[int, tuple[cf.Future, tuple]] = {}  # token -> (future, args)
+        self._pids: dict[int, int] = {}  # token -> pid of the worker that ran it
+        self._retried: set[int] = set()  # tokens resubmitted once after a broken pool
         self._pool = self._new_pool()
 
     def _new_pool(self) -> cf.ProcessPoolExecutor:
         return cf.ProcessPoolExecutor(
-            max_workers=self.workers, mp_context=mp.get_context("spawn"), initializer=_worker_init
+            max_workers=self.workers,
+            mp_context=self._ctx,
+            initializer=_worker_init,
+            initargs=(self._started,),
         )
 
-    def submit(self, problem, x: list[float], fidelity: str):
-        return self._pool.submit(run_trial, problem, x, fidelity)
+    def submit(self, problem, x: list[float], fidelity: str) -> int:
+        token = next(self._tokens)
+        self._start(token, (problem, x, fidelity))
+        return token
+
+    def _start(self, token: int, args: tuple) -> None:
+        self._jobs[token] = (self._pool.submit(_run_reporting, token, *args), args)
 
     def wait(self, handles: list, timeout: float | None = None) -> list[tuple[object, dict]]:
-        done, _ = cf.wait(handles, timeout=timeout, return_when=cf.FIRST_COMPLETED)
-        out = []
-        broken = False
-        for h in done:
+        by_future = {self._jobs[t][0]: t for t in handles}
+        done, _ = cf.wait(list(by_future), timeout=timeout, return_when=cf.FIRST_COMPLETED)
+        out, broken = [], []
+        for future in done:
+            token = by_future[future]
             try:
-                out.append((h, h.result()))
+                out.append((token, future.result()))
+                del self._jobs[token]
             except cf.process.BrokenProcessPool:
-                broken = True
-                out.append((h, {"status": "failed", "reason": "worker process died", "wall": 0.0}))
+                broken.append(token)
         if broken:
-            self._pool.shutdown(wait=False, cancel_futures=True)
-            self._pool = self._new_pool()
+            out += self._recover(broken)
         return out
+
+    def _recover(self, broken: list[int]) -> list[tuple[int, dict]]:
+        """Fail the trials whose worker died; resubmit those the broken pool terminated."""
+        processes = dict(self._pool._processes or {})  # pid -> Process (stdlib internals)
+        self._pool.shutdown(wait=True, cancel_futures=True)  # terminates and joins them
+        self._read_started()
+        self._pool = self._new_pool()
+        failed = []
+        for token in broken:
+            _, args = self._jobs.pop(token)
+            proc = processes.get(self._pids.get(token, -1))
+            code = proc.exitcode if proc is not None else None
+            # Not started yet (no pid), or terminated by the broken pool: not its fault.
+            innocent = proc is None or code == -signal.SIGTERM
+            if innocent and token not in self._retried:
+                self._retried.add(token)
+                self._start(token, args)
+            else:
+                failed.append((token, _worker_died(code)))
+        return failed
+
+    def _read_started(self) -> None:
+        import queue
+
+        while True:
+            try:
+                token, pid = self._started.get(timeout=0.1)
+            except queue.Empty:
+                return
+            self._pids[token] = pid
 
     def shutdown(self) -> None:
         self._pool.shutdown(wait=False, cancel_futures=True)
 
+    def __enter__(self) -> LocalExecutor:
+        return self
 
+    def __exit__(self, *exc: object) -> None:
+        self.shutdown()
+
+
+def _worker_died(exitcode: int | None) -> dict:
+    if exitcode is not None and exitcode < 0:
+        how = f"killed by {signal.Signals(-exitcode).name}"
+    else:
+        how = f"exit code {exitcode}" if exitcode is not None else "unknown cause"
+    return {
+        "status": "failed",
+        "outcome": "error",
+        "reason": f"worker process died ({how})",
+        "wall": 0.0,
+    }
+
+
+# -- Ray ----------------------------------------------------------------------------------
 class RayExecutor:
-    """``address`` None starts a local Ray instance with ``workers`` CPUs; otherwise
-    connects (``auto``, ``HOST:PORT`` or ``ray://HOST:PORT``)."""
+    """``address`` None starts a local Ray instance with ``workers`` CPUs; otherwise joins
+    the cluster at ``address`` (``ray://HOST:PORT``)."""
 
     name = "ray"
 
@@ -66,10 +191,15 @@ class RayExecutor:
         self._ray = ray
         self._own = not ray.is_initialized()
         if self._own:
-            kwargs = {"include_dashboard": False, "log_to_driver": False}
+            kwargs = {"log_to_driver": False}
             if address is None:
-                kwargs["num_cpus"] = workers
-            ray.init(address=address, **kwargs)
+                kwargs.update(num_cpus=workers, include_dashboard=False)
+            try:
+                ray.init(address=address, **kwargs)
+            except (ConnectionError, RuntimeError, TimeoutError) as e:
+                raise InputError(
+                    f"cannot join the Ray cluster at {address}: {str(e).splitlines()[0]}"
+                ) from None
         self._remote = ray.remote(num_cpus=1)(run_trial)
         self.workers = workers
 
@@ -83,8 +213,9 @@ class RayExecutor:
             try:
                 out.append((h, self._ray.get(h)))
             except Exception as e:
+                reason = f"ray: {e}".splitlines()[0]
                 out.append(
-                    (h, {"status": "failed", "reason": f"ray: {e}".splitlines()[0], "wall": 0.0})
+                    (h, {"status": "failed", "outcome": "error", "reason": reason, "wall": 0.0})
                 )
         return out
 
@@ -92,13 +223,16 @@ class RayExecutor:
         if self._own:
             self._ray.shutdown()
 
+    def __enter__(self) -> RayExecutor:
+        return self
 
-def make_executor(spec: str, workers: int):
-    if spec == "local":
+    def __exit__(self, *exc: object) -> None:
+        self.shutdown()
+
+
+def make_executor(spec: str, workers: int) -> LocalExecutor | RayExecutor:
+    """Start the executor a spec names (``parse_executor``)."""
+    parsed = parse_executor(spec)
+    if parsed.kind == "local":
         return LocalExecutor(workers)
-    if spec == "ray":
-        return RayExecutor(workers)
-    if spec.startswith("ray://") or spec.startswith("ray:"):
-        address = spec if spec.startswith("ray://") else spec[len("ray:") :]
-        return RayExecutor(workers, address)
-    raise ValueError(f"unknown executor {spec!r}; use local, ray or ray://HOST:PORT")
+    return RayExecutor(workers, parsed.address)

@@ -17,6 +17,13 @@ same fidelity:
   noise, and a study is reproducible.
 - A trial that diverges, fails or cannot be simulated gets J = FAILED_J (10: ten times
   the defaults) and status "failed"; it never stops the study.
+
+Fidelities (the twin each one simulates): by default ``low`` is the ideal Pinocchio twin
+and ``high`` the native FMU with joint friction and a 4 ms delay. A user who describes
+the twin they mean (``twin_fidelities``: a plant and a ``TwinConfig``, the CLI's
+``--plant / --twin / --friction / --delay / --noise``) gets that twin at every fidelity:
+fidelities differ in cost, not in realism. ``TwinProblem.simulate`` is the one place
+that runs given parameters at a fidelity (trials and the report's re-simulations).
 """
 
 from __future__ import annotations
@@ -31,6 +38,7 @@ import numpy as np
 from tuning.space import ParameterSpace
 from twin.fmu_build import DEFAULT_OUTPUT as DEFAULT_FMU
 from twin.friction import FrictionParams
+from twin.outcome import InputError
 from twin.twin_config import TwinConfig
 
 FAILED_J = 10.0
@@ -66,6 +74,12 @@ FIDELITIES: dict[str, Fidelity] = {
     "low": Fidelity("low", "pinocchio"),
     "high": Fidelity("high", str(DEFAULT_FMU), TwinConfig(friction=FrictionParams(), delay=0.004)),
 }
+DEFAULT_FIDELITIES = (FIDELITIES["low"], FIDELITIES["high"])
+
+
+def twin_fidelities(plant: str, twin: TwinConfig) -> tuple[Fidelity, ...]:
+    """Every fidelity on the one twin the user described."""
+    return tuple(Fidelity(name, plant, twin) for name in FIDELITIES)
 
 
 @dataclass(frozen=True)
@@ -74,7 +88,7 @@ class TwinProblem:
 
     task: object  # controller.closed_loop.RunConfig: trajectory, duration, MPC rate, ...
     space: ParameterSpace = field(default_factory=ParameterSpace)
-    fidelities: tuple[Fidelity, ...] = (FIDELITIES["low"], FIDELITIES["high"])
+    fidelities: tuple[Fidelity, ...] = DEFAULT_FIDELITIES
     cost: str = "tracking"
     mpc_threads: int = 1
 
@@ -91,22 +105,46 @@ class TwinProblem:
                 return f
         raise ValueError(f"unknown fidelity {name!r}")
 
-    def evaluate(self, x: np.ndarray, fidelity: str) -> dict:
-        from controller.closed_loop import simulate
+    def check(self, names: tuple[str, ...] | None = None) -> None:
+        """Every input a study at these fidelities (default: all) needs, before anything
+        is written: InputError, one line."""
+        from controller.closed_loop import validate
 
+        for f in self.fidelities:
+            if names is not None and f.name not in names:
+                continue
+            try:
+                validate(self.config(self.task.params, f.name))
+            except ValueError as e:
+                raise InputError(f"fidelity {f.name!r}: {e}") from None
+        if self.cost not in COSTS:
+            raise InputError(f"unknown cost {self.cost!r}; choose one of {', '.join(COSTS)}")
+        if not self.space.contains(self.task.params.theta()):
+            raise InputError("the default parameters lie outside the bounds; widen them")
+
+    def config(self, params, fidelity: str):
+        """The RunConfig of these parameters at this fidelity."""
         f = self.fidelity(fidelity)
-        params = self.space.params(x)
-        cfg = replace(
+        return replace(
             self.task,
             params=params,
             plant=f.plant,
             twin=f.twin,
             mpc=replace(self.task.mpc, nthreads=self.mpc_threads),
         )
-        s = simulate(cfg, out_dir=None, progress=False).summary
+
+    def simulate(self, params, fidelity: str):
+        """Run these parameters (MpcParams) at this fidelity: a RunResult."""
+        from controller.closed_loop import simulate
+
+        return simulate(self.config(params, fidelity), out_dir=None, progress=False)
+
+    def evaluate(self, x: np.ndarray, fidelity: str) -> dict:
+        s = self.simulate(self.space.params(x), fidelity).summary
         ise = s["tracking_ise"] if s["tracking_ise"] is not None else math.inf
         return {
             "status": "ok" if s["status"] == "ok" else "failed",
+            "outcome": s["status"],
             "reason": s["reason"],
             "L": ise if self.cost == "tracking" else s["cost_L"],
             "S": s["mpc"]["iterations_mean"],
@@ -121,9 +159,13 @@ class TwinProblem:
         }
 
     def describe(self) -> dict:
+        """What study.json records: the task (its plant and twin are the fidelities'),
+        the bounds, the twin of every fidelity, the cost."""
         return {
             "kind": "twin",
-            "task": {k: v for k, v in self.task.to_dict().items() if k not in ("params",)},
+            "task": {
+                k: v for k, v in self.task.to_dict().items() if k not in ("params", "plant", "twin")
+            },
             "space": self.space.to_dict(),
             "fidelities": [f.to_dict() for f in self.fidelities],
             "cost": self.cost,
@@ -151,11 +193,15 @@ class SyntheticProblem:
             time.sleep(self.delay)
         x = np.asarray(x, dtype=float)
         if x[0] > self.fail_above:
-            return {"status": "failed", "reason": f"x_0 beyond {self.fail_above} (synthetic)"}
+            reason = f"x_0 beyond {self.fail_above} (synthetic)"
+            return {"status": "failed", "outcome": "diverged", "reason": reason}
         a, b = self.active
         shift = self.high_shift if fidelity == "high" else 0.0
         L = 1.0 + 20.0 * ((x[a] - 0.2 - shift) ** 2 + (x[b] - 0.7 - shift) ** 2)
-        return {"status": "ok", "reason": None, "L": float(L), "S": 1.0}
+        return {"status": "ok", "outcome": "ok", "reason": None, "L": float(L), "S": 1.0}
+
+    def check(self, names: tuple[str, ...] | None = None) -> None:
+        """Nothing to check: every field has a safe meaning."""
 
     def describe(self) -> dict:
         return {
@@ -167,6 +213,26 @@ class SyntheticProblem:
         }
 
 
+def problem_from_description(desc: dict) -> TwinProblem | SyntheticProblem:
+    """The problem a study.json describes (what ``describe()`` wrote)."""
+    from controller.closed_loop import RunConfig
+
+    if desc["kind"] == "synthetic":
+        return SyntheticProblem(
+            active=tuple(desc["active"]),
+            high_shift=desc["high_shift"],
+            delay=desc["delay"],
+            fail_above=desc["fail_above"],
+        )
+    task = {k: v for k, v in desc["task"].items() if k not in ("plant", "twin")}  # older files
+    return TwinProblem(
+        task=RunConfig.from_dict(task),
+        space=ParameterSpace.from_dict(desc["space"]),
+        fidelities=tuple(Fidelity.from_dict(f) for f in desc["fidelities"]),
+        cost=desc["cost"],
+    )
+
+
 def run_trial(problem, x: list[float], fidelity: str) -> dict:
     """What a worker runs: never raises, reports its own wall time."""
     t0 = time.perf_counter()
@@ -175,6 +241,7 @@ def run_trial(problem, x: list[float], fidelity: str) -> dict:
     except Exception as e:
         metrics = {
             "status": "failed",
+            "outcome": "error",
             "reason": f"{type(e).__name__}: {e}".splitlines()[0],
             "traceback": traceback.format_exc(limit=5),
         }

@@ -5,13 +5,15 @@
 - ``importance.png``: parameter importance, 1 / lengthscale of the study's last surrogate
   (SAAS: the dimensions its sparsity prior keeps);
 - ``tracking_error.png``: tracking error over time, default against each study's best,
-  re-simulated at the best's fidelity (twin studies);
+  re-simulated at the best's fidelity (twin studies) by ``TwinProblem.simulate``, the
+  same code that ran the trials;
 - ``report.md``: the paper's Table III for these studies — average +- std and maximum
   tracking error, default against tuned, with the improvement.
 """
 
 from __future__ import annotations
 
+import io
 import json
 from pathlib import Path
 
@@ -21,8 +23,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from tuning.objective import problem_from_description
 from tuning.space import NAMES
 from tuning.store import StudyStore
+from twin.outputs import check_output_file, write_atomic
 
 
 def load_study(folder: str | Path) -> dict:
@@ -53,10 +57,25 @@ def _label(study: dict) -> str:
     return f"{s['method']} (seed {s['seed']})"
 
 
+def save_figure(fig, path: Path) -> None:
+    """A PNG written whole (no temporary file left behind on failure)."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    write_atomic(path, buf.getvalue(), "report file")
+
+
+def check_report_folder(out: str | Path) -> Path:
+    """A folder the report's files can be written in: InputError in one line if not."""
+    out = Path(out)
+    for name in ("report.md", "best_cost.png"):
+        check_output_file(out / name, "report file")
+    return out
+
+
 def make_report(folders: list[str | Path], out: str | Path, runs: bool = True) -> Path:
     studies = [load_study(f) for f in folders]
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_report_folder(out)
 
     fig, ax = plt.subplots(figsize=(7, 4))
     for st in studies:
@@ -70,8 +89,7 @@ def make_report(folders: list[str | Path], out: str | Path, runs: bool = True) -
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(out / "best_cost.png", dpi=110)
-    plt.close(fig)
+    save_figure(fig, out / "best_cost.png")
 
     with_ls = [st for st in studies if st["result"] and st["result"].get("lengthscales")]
     if with_ls:
@@ -87,8 +105,7 @@ def make_report(folders: list[str | Path], out: str | Path, runs: bool = True) -
         ax.set_yscale("log")
         ax.legend(fontsize=8)
         fig.tight_layout()
-        fig.savefig(out / "importance.png", dpi=110)
-        plt.close(fig)
+        save_figure(fig, out / "importance.png")
 
     rows = _table_rows(studies)
     lines = [
@@ -108,8 +125,7 @@ def make_report(folders: list[str | Path], out: str | Path, runs: bool = True) -
     if runs and any(st["settings"]["problem"]["kind"] == "twin" for st in studies):
         _plot_tracking(studies, out)
         text += "\n![tracking error](tracking_error.png)\n"
-    (out / "report.md").write_text(text)
-    print(text)
+    write_atomic(out / "report.md", text, "report file")
     return out / "report.md"
 
 
@@ -152,29 +168,19 @@ def _row(name: str, t: dict, ref: dict | None) -> dict:
 
 
 def _plot_tracking(studies: list[dict], out: Path) -> None:
-    from controller.closed_loop import RunConfig, simulate
-    from tuning.space import ParameterSpace
-
     fig, ax = plt.subplots(figsize=(8, 3.6))
     plotted_default = False
     for st in studies:
-        res = st["result"] or {}
-        best = res.get("best")
-        prob = st["settings"]["problem"]
-        if best is None or prob["kind"] != "twin":
+        best = (st["result"] or {}).get("best")
+        if best is None or st["settings"]["problem"]["kind"] != "twin":
             continue
-        task = RunConfig.from_dict(prob["task"])
-        fid = next(f for f in prob["fidelities"] if f["name"] == best["fidelity"])
-        space = ParameterSpace.from_dict(prob["space"])
-        base = RunConfig.from_dict({**prob["task"], "plant": fid["plant"], "twin": fid["twin"]})
-        runs = [("tuned: " + _label(st), space.params(np.array(best["x"])))]
+        problem = problem_from_description(st["settings"]["problem"])
+        runs = [("tuned: " + _label(st), problem.space.params(np.array(best["x"])))]
         if not plotted_default:
-            runs.insert(0, ("default", task.params))
+            runs.insert(0, ("default", problem.task.params))
             plotted_default = True
         for name, params in runs:
-            from dataclasses import replace
-
-            r = simulate(replace(base, params=params), out_dir=None, progress=False)
+            r = problem.simulate(params, best["fidelity"])
             t = r.timeseries[:, r.columns.index("t")]
             ax.plot(t, r.error * 1e3, lw=0.8, label=f"{name}: {r.error.mean() * 1e3:.2f} mm")
     ax.set_xlabel("t [s]")
@@ -182,5 +188,4 @@ def _plot_tracking(studies: list[dict], out: Path) -> None:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(out / "tracking_error.png", dpi=110)
-    plt.close(fig)
+    save_figure(fig, out / "tracking_error.png")

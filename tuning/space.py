@@ -16,10 +16,11 @@ import numpy as np
 
 from controller.params import MpcParams
 from twin.config_files import read_mapping
+from twin.outcome import InputError
 
 
-class SpaceError(ValueError):
-    pass
+class SpaceError(InputError):
+    """Bad bounds (a file or values): exit 2, one line."""
 
 
 # name, lower, upper: 12 entries in the order of MpcParams.theta().

@@ -10,9 +10,12 @@ import json
 import os
 from pathlib import Path
 
+from twin.outcome import InputError
+from twin.outputs import ResultFolder, write_atomic
 
-class StudyError(ValueError):
-    pass
+
+class StudyError(InputError):
+    """A study folder that cannot be created, opened or resumed as asked (exit 2)."""
 
 
 # Settings that may change on resume: they do not change what is computed.
@@ -26,17 +29,29 @@ class StudyStore:
         self.trials_path = self.folder / "trials.jsonl"
 
     @classmethod
-    def create(cls, folder: str | Path, settings: dict) -> StudyStore:
-        store = cls(Path(folder))
-        if store.settings_path.exists():
+    def check_new(cls, folder: str | Path) -> Path:
+        """A folder a new study can be created in; raises StudyError / InputError in
+        one line (an existing study, a file, a non-empty folder, an unwritable place,
+        a name too long). Creates nothing."""
+        folder = Path(folder)
+        if (folder / "study.json").exists():
             raise StudyError(
                 f"study {str(folder)!r} already exists; continue it with --resume {folder} "
                 "or choose another --study folder"
             )
-        store.folder.mkdir(parents=True, exist_ok=True)
-        tmp = store.settings_path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(settings, indent=2) + "\n")
-        tmp.replace(store.settings_path)
+        ResultFolder(folder, marker="study.json", what="study folder")  # checks only
+        return folder
+
+    @classmethod
+    def create(cls, folder: str | Path, settings: dict) -> StudyStore:
+        store = cls(cls.check_new(folder))
+        try:
+            store.folder.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise StudyError(
+                f"study folder {str(folder)!r}: cannot be created ({e.strerror or e})"
+            ) from None
+        write_atomic(store.settings_path, json.dumps(settings, indent=2) + "\n", "study file")
         store.trials_path.touch()
         return store
 
@@ -57,18 +72,22 @@ class StudyStore:
     def settings(self) -> dict:
         return json.loads(self.settings_path.read_text())
 
-    def check_resume(self, settings: dict) -> None:
-        """Refuse to continue with settings other than the stored ones."""
-        stored = self.settings()
-        for key in sorted(set(stored) | set(settings)):
-            if key in RESUMABLE_CHANGES or key == "versions":
-                continue
-            if stored.get(key) != settings.get(key):
-                raise StudyError(
-                    f"study {str(self.folder)!r} was started with {key} = "
-                    f"{json.dumps(stored.get(key))}, not {json.dumps(settings.get(key))}; "
-                    "resume it with its own settings or start a new --study"
-                )
+    def check_resume(self, settings: dict, stored: dict | None = None) -> None:
+        """Refuse to continue with settings other than the stored ones: one line naming
+        each setting that differs and its two values."""
+        stored = self.settings() if stored is None else stored
+        diffs = [
+            d
+            for key in sorted(set(stored) | set(settings))
+            if key not in RESUMABLE_CHANGES and key != "versions"
+            for d in differences(stored.get(key), settings.get(key), key)
+        ]
+        if diffs:
+            changes = "; ".join(f"{k} = {_short(a)}, not {_short(b)}" for k, a, b in diffs)
+            raise StudyError(
+                f"study {str(self.folder)!r} was started with {changes}; resume it with its "
+                "own settings or start a new --study"
+            )
 
     def trials(self) -> list[dict]:
         if not self.trials_path.exists():
@@ -102,8 +121,22 @@ class StudyStore:
             os.fsync(f.fileno())
 
     def write_json(self, name: str, obj: dict) -> Path:
-        path = self.folder / name
-        tmp = path.with_suffix(path.suffix + ".tmp")
-        tmp.write_text(json.dumps(obj, indent=2) + "\n")
-        tmp.replace(path)
-        return path
+        return write_atomic(self.folder / name, json.dumps(obj, indent=2) + "\n", "study file")
+
+
+def differences(a: object, b: object, key: str) -> list[tuple[str, object, object]]:
+    """(dotted key, a's value, b's value) for every leaf where a and b differ."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return [
+            d
+            for k in sorted(set(a) | set(b))
+            for d in differences(a.get(k), b.get(k), f"{key}.{k}")
+        ]
+    if isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
+        return [d for i, (x, y) in enumerate(zip(a, b)) for d in differences(x, y, f"{key}[{i}]")]
+    return [] if a == b else [(key, a, b)]
+
+
+def _short(value: object, limit: int = 60) -> str:
+    text = json.dumps(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."

@@ -16,6 +16,10 @@ The reported best is the best trial at the highest fidelity the study used (with
 only, a low-fidelity result, said so). The default is ``low-high``: on the ideal twin the
 MPC's model is exact, and its optimum (stiffest weights) can diverge once friction and
 delay are in (bench/README.md).
+
+A reference trial that fails (the default parameters diverge, or the twin errors, at a
+fidelity) ends the study with ``ReferenceFailed``: J has no reference there. The trial
+is stored with the ones before it; the CLI exits 3 (diverged) or 4 (a component failed).
 """
 
 from __future__ import annotations
@@ -27,13 +31,56 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from tuning.acquisition import propose
+from tuning.executors import parse_executor
 from tuning.objective import FAILED_J, objective
 from tuning.space import latin_hypercube
 from tuning.store import StudyStore
 from tuning.surrogates import METHODS, make_surrogate
+from twin.component import StopSimulation
+from twin.outcome import InputError
 
 FIDELITY_POLICIES = {"low": ("low",), "high": ("high",), "low-high": ("low", "high")}
 IMPROVEMENT = 1e-3  # relative decrease of the best J that counts as an improvement
+
+# StudySettings field -> the ``tune`` flag that sets it (messages name both).
+FLAGS = {
+    "method": "--method",
+    "n_init": "--init",
+    "iterations": "--iterations",
+    "patience": "--patience",
+    "alpha": "--alpha",
+    "seed": "--seed",
+    "fidelity": "--fidelity",
+    "promote_after": "--promote-after",
+    "promote_top": "--promote-top",
+    "high_share": "--high-share",
+    "nuts_warmup": "--nuts-warmup",
+    "nuts_samples": "--nuts-samples",
+    "nuts_thinning": "--nuts-thinning",
+    "refit_every": "--refit-every",
+    "workers": "--workers",
+    "executor": "--executor",
+}
+MINIMA = {"iterations": 0, "seed": 0, "n_init": 2}  # the other integers: >= 1
+
+
+class ReferenceFailed(StopSimulation):
+    """The default parameters failed at a fidelity: the study cannot go on."""
+
+    def __init__(self, trial: dict, folder: object) -> None:
+        outcome = trial["metrics"].get("outcome", "error")
+        super().__init__(
+            f"the reference trial (default parameters) failed at fidelity "
+            f"{trial['fidelity']!r}: {trial['metrics'].get('reason')}; J has no reference "
+            f"there. The trials so far are kept in {str(folder)!r}",
+            0,
+            code="diverged" if outcome == "diverged" else "error",
+        )
+        self.trial = trial
+
+
+def _bad(name: str, text: str, value: object) -> InputError:
+    return InputError(f"{name} ({FLAGS[name]}) must be {text}, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -56,34 +103,23 @@ class StudySettings:
     executor: str = "local"
 
     def __post_init__(self) -> None:
+        """InputError (a ValueError) naming the setting and its flag."""
         if self.method not in METHODS:
-            raise ValueError(f"unknown method {self.method!r}; choose one of {', '.join(METHODS)}")
-        if not (0.0 <= self.alpha <= 1.0) or math.isnan(self.alpha):
-            raise ValueError(f"alpha must be in [0, 1], got {self.alpha}")
+            raise _bad("method", f"one of {', '.join(METHODS)}", self.method)
         if self.fidelity not in FIDELITY_POLICIES:
-            raise ValueError(
-                f"unknown fidelity {self.fidelity!r}; choose one of {', '.join(FIDELITY_POLICIES)}"
-            )
-        for name in (
-            "n_init",
-            "iterations",
-            "patience",
-            "promote_after",
-            "promote_top",
-            "nuts_warmup",
-            "nuts_samples",
-            "nuts_thinning",
-            "refit_every",
-            "workers",
-        ):
+            raise _bad("fidelity", f"one of {', '.join(FIDELITY_POLICIES)}", self.fidelity)
+        for name in FLAGS:
             v = getattr(self, name)
-            low = 0 if name == "iterations" else 1
-            if not isinstance(v, int) or v < low:
-                raise ValueError(f"{name.replace('_', '-')} must be an integer >= {low}, got {v!r}")
-        if not (0.0 < self.high_share < 1.0):
-            raise ValueError(f"high-share must be in (0, 1), got {self.high_share}")
-        if self.n_init < 2:
-            raise ValueError(f"init must be >= 2 points to fit a GP, got {self.n_init}")
+            low = MINIMA.get(name, 1)
+            if isinstance(getattr(StudySettings, name), int) and (
+                not isinstance(v, int) or isinstance(v, bool) or v < low
+            ):
+                raise _bad(name, f"an integer >= {low}", v)
+        if not (isinstance(self.alpha, (int, float)) and 0.0 <= self.alpha <= 1.0):
+            raise _bad("alpha", "in [0, 1]", self.alpha)
+        if not (isinstance(self.high_share, (int, float)) and 0.0 < self.high_share < 1.0):
+            raise _bad("high_share", "in (0, 1)", self.high_share)
+        parse_executor(self.executor)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -123,8 +159,11 @@ class Study:
         return self.fidelities[0]
 
     def reference(self, fidelity: str) -> dict | None:
+        """The reference trial at this fidelity; ReferenceFailed if it failed."""
         for t in self.trials:
             if t["key"] == f"reference:{fidelity}":
+                if t["status"] != "ok":
+                    raise ReferenceFailed(t, self.store.folder)
                 return t
         return None
 
@@ -285,12 +324,7 @@ class Study:
     def _record(self, task: dict, metrics: dict) -> None:
         f = task["fidelity"]
         if task["kind"] == "reference":
-            if metrics.get("status") != "ok":
-                raise RuntimeError(
-                    f"the default parameters fail at fidelity {f!r}: {metrics.get('reason')}; "
-                    "the objective has no reference"
-                )
-            j = 1.0
+            j = 1.0 if metrics.get("status") == "ok" else FAILED_J
         else:
             ref = self.reference(f)
             j = objective(metrics, ref["metrics"], self.s.alpha) if ref else FAILED_J
@@ -305,6 +339,8 @@ class Study:
         }
         self.store.append(trial)
         self.trials.append(trial)
+        if task["kind"] == "reference":
+            self.reference(f)  # raises ReferenceFailed if it failed
 
     def _theta(self, x: list[float]) -> list[float] | None:
         space = getattr(self.problem, "space", None)

@@ -1,41 +1,48 @@
-"""``twin-cosim tune`` and ``twin-cosim report``: thin shells over ``tuning.study`` and
-``tuning.report``."""
+"""``twin-cosim tune``: parses, then calls ``tuning.run_study`` or ``tuning.resume_study``.
+
+The task flags (``--trajectory``, ``--duration``, ...) describe the task every trial runs.
+``--plant / --twin / --friction / --delay / --noise`` describe the twin the user means:
+given any of them, every fidelity simulates that twin (fidelities differ in cost, not in
+realism; the plant is ``pinocchio`` unless ``--plant`` says otherwise); given none, the
+default fidelities (``low`` ideal Pinocchio, ``high`` the FMU with friction and a 4 ms
+delay). study.json records the twin of every fidelity. A flag that would have no effect
+(``--bounds`` or task flags with ``--problem synthetic``, NUTS flags without
+``--method saasbo``, promotion flags without ``--fidelity low-high``) is refused.
+"""
 
 from __future__ import annotations
 
 import argparse
 import os
-import sys
-from dataclasses import fields
 from pathlib import Path
 
-from tuning.study import FIDELITY_POLICIES, StudySettings
+from tuning.study import FIDELITY_POLICIES, FLAGS, StudySettings
 from tuning.surrogates import METHODS
+from twin.outcome import InputError
+from twin_cosim.cli.task_args import add_task_arguments, task_fields
 
-# tune flag -> StudySettings field
-SETTING_FLAGS = {
-    "method": "method",
-    "init": "n_init",
-    "iterations": "iterations",
-    "patience": "patience",
-    "alpha": "alpha",
-    "seed": "seed",
-    "fidelity": "fidelity",
-    "promote_after": "promote_after",
-    "promote_top": "promote_top",
-    "high_share": "high_share",
-    "nuts_warmup": "nuts_warmup",
-    "nuts_samples": "nuts_samples",
-    "nuts_thinning": "nuts_thinning",
-    "refit_every": "refit_every",
-    "workers": "workers",
-    "executor": "executor",
+# argparse dest -> StudySettings field
+SETTING_FLAGS = {flag[2:].replace("-", "_"): field for field, flag in FLAGS.items()}
+TASK_FLAGS = {  # RunConfig field -> its flag, where the names differ
+    "tilt_deg": "--tilt",
+    "payload_mass": "--payload",
+    "plan_mode": "--plan",
+    "start_values": "--start-value",
+    "twin": "--twin/--friction/--delay/--noise",
+}
+TWIN_FIELDS = ("plant", "twin")  # task_fields keys that describe the twin, not the task
+# Settings that act only with one value of another setting: field -> (setting, value).
+APPLIES_ONLY_WITH = {
+    "nuts_warmup": ("method", "saasbo"),
+    "nuts_samples": ("method", "saasbo"),
+    "nuts_thinning": ("method", "saasbo"),
+    "promote_after": ("fidelity", "low-high"),
+    "promote_top": ("fidelity", "low-high"),
+    "high_share": ("fidelity", "low-high"),
 }
 
 
-def add_tune_commands(sub: argparse._SubParsersAction) -> None:
-    from twin.cli import add_task_arguments
-
+def add_tune_command(sub: argparse._SubParsersAction) -> None:
     d = StudySettings()
     p = sub.add_parser(
         "tune",
@@ -45,7 +52,11 @@ def add_tune_commands(sub: argparse._SubParsersAction) -> None:
             "hypercube trials, then BO trials with log expected improvement, in parallel "
             "workers. Every trial is stored as it finishes in STUDY/trials.jsonl; "
             "--resume STUDY continues a study that was stopped or killed. Writes "
-            "STUDY/best_params.toml, the file `run --params` and deploy read."
+            "STUDY/best_params.toml, the file `run --params` and deploy read. "
+            "--plant/--twin/--friction/--delay/--noise describe the twin: given any, "
+            "every fidelity simulates it. Exit codes: 0 done, 2 bad input (nothing "
+            "written), 3 / 4 the reference trial (default parameters) diverged / failed "
+            "(the study folder keeps the trials that ran), 130 / 143 interrupted."
         ),
     )
     p.add_argument(
@@ -106,9 +117,9 @@ def add_tune_commands(sub: argparse._SubParsersAction) -> None:
         "--fidelity",
         choices=sorted(FIDELITY_POLICIES),
         default=None,
-        help="low: ideal Pinocchio twin; high: FMU with friction and delay; "
-        "low-high: low until it stalls, then high, reporting a high-fidelity best "
-        f"(default {d.fidelity})",
+        help="low: ideal Pinocchio twin; high: FMU with friction and delay (both: the "
+        "twin the task flags describe, if given); low-high: low until it stalls, then "
+        f"high, reporting a high-fidelity best (default {d.fidelity})",
     )
     p.add_argument(
         "--promote-after",
@@ -181,23 +192,6 @@ def add_tune_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_tune)
 
-    r = sub.add_parser(
-        "report",
-        help="plots and the paper's table from one or more studies",
-        description="Plots (best cost, methods compared, parameter importance, tracking "
-        "error default against tuned) and a table of average / maximum tracking error.",
-    )
-    r.add_argument("studies", type=Path, nargs="+", help="study folders")
-    r.add_argument(
-        "--out", type=Path, default=None, help="output folder (default: the first study)"
-    )
-    r.add_argument(
-        "--no-runs",
-        action="store_true",
-        help="do not re-simulate default and tuned for the tracking plot",
-    )
-    r.set_defaults(func=cmd_report)
-
 
 def _given_settings(a: argparse.Namespace) -> dict:
     return {
@@ -207,103 +201,106 @@ def _given_settings(a: argparse.Namespace) -> dict:
     }
 
 
-def problem_from_description(desc: dict):
-    """The problem a study.json describes (what ``describe()`` wrote)."""
-    from controller.closed_loop import RunConfig, validate
-    from tuning.objective import Fidelity, SyntheticProblem, TwinProblem
-    from tuning.space import ParameterSpace
-
-    if desc["kind"] == "synthetic":
-        return SyntheticProblem(
-            active=tuple(desc["active"]),
-            high_shift=desc["high_shift"],
-            delay=desc["delay"],
-            fail_above=desc["fail_above"],
-        )
-    task = RunConfig.from_dict(desc["task"])
-    validate(task)
-    return TwinProblem(
-        task=task,
-        space=ParameterSpace.from_dict(desc["space"]),
-        fidelities=tuple(Fidelity.from_dict(f) for f in desc["fidelities"]),
-        cost=desc["cost"],
-    )
-
-
 def cmd_tune(a: argparse.Namespace) -> int:
-    from controller.closed_loop import versions
-    from tuning.executors import make_executor
-    from tuning.store import StudyStore
-    from tuning.study import Study
-    from twin.cli import task_fields
+    import tuning
 
     given = _given_settings(a)
-    task_given = task_fields(a)
     if a.resume is not None:
         if a.study is not None and a.study != a.resume:
-            raise ValueError("give either --study (new) or --resume (existing), not both")
-        store = StudyStore.open(a.resume)
-        stored = store.settings()
-        wanted = {**stored, **given}
-        if a.cost is not None:
-            wanted["problem"] = {**stored["problem"], "cost": a.cost}
+            raise InputError("give either --study (new) or --resume (existing), not both")
+        stored = tuning.StudyStore.open(a.resume).settings()
+        _refuse_inapplicable(given, {**stored, **given})
+        stored_problem = tuning.problem_from_description(stored["problem"])
         if a.problem is not None and a.problem != stored["problem"]["kind"]:
-            wanted["problem"] = {**stored["problem"], "kind": a.problem}
-        if task_given:
-            task = {**stored["problem"].get("task", {}), **_jsonable(task_given)}
-            wanted["problem"] = {**wanted.get("problem", stored["problem"]), "task": task}
-        store.check_resume(wanted)
-        settings = StudySettings(**{f.name: wanted[f.name] for f in fields(StudySettings)})
-        problem = problem_from_description(stored["problem"])
+            raise tuning.StudyError(
+                f"study {str(a.resume)!r} was started with --problem "
+                f"{stored['problem']['kind']}, not {a.problem}; start a new --study"
+            )
+        problem = with_flags(stored_problem, a)
+        result = tuning.resume_study(a.resume, problem, progress=not a.quiet, **given)
+        folder = a.resume
     else:
         given.setdefault("workers", os.cpu_count() or 1)
         settings = StudySettings(**given)
-        problem = new_problem(a, task_given)
+        _refuse_inapplicable(given, settings.to_dict())
+        problem = new_problem(a, settings.seed)
         if settings.fidelity != "low" and a.problem != "synthetic":
             _check_high_fidelity(problem)
         folder = a.study or Path("studies") / f"{settings.method}-seed{settings.seed}"
-        store = StudyStore.create(
-            folder, {**settings.to_dict(), "problem": problem.describe(), "versions": versions()}
-        )
-    executor = make_executor(settings.executor, settings.workers)
-    try:
-        result = Study(settings, problem, store, executor).run(progress=not a.quiet)
-    finally:
-        executor.shutdown()
-    _print_result(result, store.folder)
+        result = tuning.run_study(settings, problem, folder, progress=not a.quiet)
+    _print_result(result, Path(folder))
     return 0
 
 
-def new_problem(a: argparse.Namespace, task_given: dict):
-    from controller.closed_loop import RunConfig, validate
+def _refuse_inapplicable(given: dict, settings: dict) -> None:
+    for name, (other, value) in APPLIES_ONLY_WITH.items():
+        if name in given and settings[other] != value:
+            raise InputError(
+                f"{FLAGS[name]} acts only with {FLAGS[other]} {value} "
+                f"(this study: {settings[other]}); drop it"
+            )
+
+
+def new_problem(a: argparse.Namespace, seed: int):
+    """The problem a new study's flags describe."""
+    from controller.closed_loop import RunConfig
     from tuning.objective import SyntheticProblem, TwinProblem
-    from tuning.space import ParameterSpace, load_space
 
     if a.problem == "synthetic":
+        _refuse_with_synthetic(a)
         return SyntheticProblem(delay=0.05)
-    space = load_space(a.bounds) if a.bounds is not None else ParameterSpace()
-    task = RunConfig(**task_given)
-    validate(task)
-    if not space.contains(task.params.theta()):
-        raise ValueError("the default parameters lie outside the bounds; widen them")
-    return TwinProblem(task=task, space=space, cost=a.cost or "tracking")
+    return with_flags(TwinProblem(task=RunConfig(seed=seed)), a)
 
 
-def _jsonable(task_given: dict) -> dict:
-    """The given task fields as study.json stores them."""
-    from controller.closed_loop import RunConfig
+def with_flags(problem, a: argparse.Namespace):
+    """``problem`` with what the task flags, --bounds and --cost give replacing its own
+    (a twin problem; ``run_study`` / ``resume_study`` check it)."""
+    from dataclasses import replace
 
-    full = RunConfig(**task_given).to_dict()
-    return {k: full[k] for k in task_given}
+    from tuning.objective import SyntheticProblem, twin_fidelities
+    from tuning.space import load_space
+
+    if isinstance(problem, SyntheticProblem):
+        _refuse_with_synthetic(a)
+        return problem
+    given = _task_fields(a)
+    task = replace(problem.task, **{k: v for k, v in given.items() if k not in TWIN_FIELDS})
+    changes = {"task": task}
+    if any(k in given for k in TWIN_FIELDS):
+        plant = given.get("plant", "pinocchio")
+        changes["fidelities"] = twin_fidelities(plant, given.get("twin") or task.twin)
+    if a.bounds is not None:
+        changes["space"] = load_space(a.bounds)
+    if a.cost is not None:
+        changes["cost"] = a.cost
+    return replace(problem, **changes)
+
+
+def _task_fields(a: argparse.Namespace) -> dict:
+    try:
+        return task_fields(a)
+    except InputError:
+        raise
+    except ValueError as e:  # a twin file's or a field's own check
+        raise InputError(str(e)) from None
+
+
+def _refuse_with_synthetic(a: argparse.Namespace) -> None:
+    given = [f"--{k}" for k in ("bounds", "cost") if getattr(a, k) is not None]
+    given += [TASK_FLAGS.get(k, f"--{k.replace('_', '-')}") for k in _task_fields(a)]
+    if given:
+        raise InputError(
+            f"{', '.join(given)}: no effect with --problem synthetic (a fixed test "
+            "function on the unit cube, no twin, no task); drop them or tune the twin"
+        )
 
 
 def _check_high_fidelity(problem) -> None:
+    from twin.plants.fmu_plant import BUILD_HINT, require_fmu
+
     plant = problem.fidelity("high").plant
-    if plant.endswith(".fmu") and not Path(plant).is_file():
-        raise ValueError(
-            f"high fidelity needs the FMU {plant!r}; build it with `twin-cosim fmu build` "
-            "or `make fmu`, or tune with --fidelity low"
-        )
+    if plant.endswith(".fmu"):
+        require_fmu(plant, "high-fidelity FMU", f"{BUILD_HINT}, or tune with --fidelity low")
 
 
 def _print_result(result: dict, folder: Path) -> None:
@@ -324,12 +321,3 @@ def _print_result(result: dict, folder: Path) -> None:
         print(line)
         if (folder / "best_params.toml").exists():
             print(f"parameters: {folder / 'best_params.toml'}")
-
-
-def cmd_report(a: argparse.Namespace) -> int:
-    from tuning.report import make_report
-
-    out = a.out or a.studies[0]
-    make_report(a.studies, out, runs=not a.no_runs)
-    print(f"report: {Path(out) / 'report.md'}", file=sys.stderr)
-    return 0

@@ -1,0 +1,307 @@
+"""tuning's Python API (run_study / resume_study), what tune refuses, unwritable paths,
+a failing reference trial, a killed worker, and a study on a Ray cluster via Ray Client."""
+
+import contextlib
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import tuning
+from tuning import StudySettings, SyntheticProblem, resume_study, run_study
+from twin.outcome import ExitCode, classify
+from twin_cosim.cli import build_parser, main
+from twin_cosim.cli.tune import new_problem
+
+SMALL = {"method": "vanilla", "n_init": 6, "iterations": 2, "workers": 2, "seed": 1,
+         "fidelity": "low"}  # fmt: skip
+
+
+def test_ten_line_script_runs_and_resumes(tmp_path):
+    settings = StudySettings(**{**SMALL, "iterations": 3})
+    result = run_study(settings, SyntheticProblem(), tmp_path / "s")
+    assert result["trials"] == 1 + 6 + 3 and result["failed"] == 0
+    assert result["best"]["J"] < 1.0  # better than the reference (x = 0.5: J = 1)
+    # Resuming a finished study runs nothing more and reports the same best.
+    again = resume_study(tmp_path / "s", workers=1)
+    assert again["trials"] == 10 and again["best"]["key"] == result["best"]["key"]
+    record = json.loads((tmp_path / "s" / "study.json").read_text())
+    assert record["seed"] == 1 and record["problem"]["kind"] == "synthetic"
+
+
+def _tune(tmp_path, *args):
+    return main(["tune", "--problem", "synthetic", "--init", "4", "--iterations", "1",
+                 "--method", "vanilla", "--fidelity", "low", "--workers", "2", "--quiet",
+                 *args])  # fmt: skip
+
+
+def test_resume_refuses_changed_settings_in_one_line(tmp_path, capsys):
+    study = tmp_path / "s"
+    assert _tune(tmp_path, "--study", str(study), "--seed", "3") == 0
+    before = (study / "trials.jsonl").read_text()
+    capsys.readouterr()
+    assert main(["tune", "--resume", str(study), "--seed", "4", "--alpha", "0.5"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1
+    assert "alpha = 0.8, not 0.5; seed = 3, not 4;" in err
+    assert main(["tune", "--resume", str(study), "--problem", "twin"]) == 2
+    assert "started with --problem synthetic, not twin" in capsys.readouterr().err
+    assert (study / "trials.jsonl").read_text() == before  # nothing ran
+    # The same values, and another worker count, are accepted.
+    assert main(["tune", "--resume", str(study), "--seed", "3", "--workers", "1", "--quiet"]) == 0
+
+
+def test_resume_names_the_task_key_that_differs(tmp_path):
+    from controller.closed_loop import RunConfig
+    from tuning.objective import TwinProblem
+    from tuning.store import StudyStore
+
+    problem = TwinProblem(task=RunConfig(duration=20.0))
+    settings = StudySettings(**SMALL)
+    StudyStore.create(tmp_path / "t", tuning.study_record(settings, problem))
+    changed = TwinProblem(task=RunConfig(duration=10.0))
+    with pytest.raises(tuning.StudyError) as e:
+        resume_study(tmp_path / "t", changed)
+    msg = str(e.value)
+    assert "problem.task.duration = 20.0, not 10.0;" in msg and len(msg) < 250
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--executor", "bogus"], "unknown executor 'bogus'; use local, ray or ray://HOST:PORT"),
+        (["--executor", "ray://host"], "expected ray://HOST:PORT"),
+        (["--seed", "-1"], "seed (--seed) must be an integer >= 0, got -1"),
+        (["--bounds", "b.toml"], "--bounds: no effect with --problem synthetic"),
+        (["--duration", "5", "--friction"], "--duration, --twin/--friction/--delay/--noise: no "),
+        (["--nuts-warmup", "8"], "--nuts-warmup acts only with --method saasbo"),
+        (["--promote-top", "2"], "--promote-top acts only with --fidelity low-high"),
+    ],
+)
+def test_refused_flags_leave_no_study_folder(tmp_path, capsys, args, message):
+    (tmp_path / "b.toml").write_text("Kp = [0.5, 50.0]\n")
+    study = tmp_path / "s"
+    assert _tune(tmp_path, "--study", str(study), *args) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["b.toml"]
+
+
+def test_resume_with_bounds_is_checked_not_ignored(tmp_path, capsys):
+    study = tmp_path / "s"
+    settings = StudySettings(**SMALL)
+    from controller.closed_loop import RunConfig
+    from tuning.objective import TwinProblem
+    from tuning.store import StudyStore
+
+    StudyStore.create(study, tuning.study_record(settings, TwinProblem(task=RunConfig())))
+    assert main(["tune", "--resume", str(study), "--bounds", str(tmp_path / "none.toml")]) == 2
+    assert "none.toml" in capsys.readouterr().err
+    (tmp_path / "b.toml").write_text("Kp = [0.5, 50.0]\n")
+    assert main(["tune", "--resume", str(study), "--bounds", str(tmp_path / "b.toml")]) == 2
+    err = capsys.readouterr().err
+    assert "problem.space.Kp[0] = 0.01, not 0.5; problem.space.Kp[1] = 1000.0, not 50.0;" in err
+
+
+def _problem_of(*argv):
+    a = build_parser().parse_args(["tune", *argv])
+    return new_problem(a, seed=0)
+
+
+def test_twin_flags_set_every_fidelity_and_study_json_records_it():
+    default = _problem_of().describe()
+    plants = [f["plant"] for f in default["fidelities"]]
+    assert plants[0] == "pinocchio" and plants[1].endswith("fmus/ur10e.fmu")
+    assert default["fidelities"][1]["twin"]["delay"] == {"seconds": 0.004}
+    assert "plant" not in default["task"] and "twin" not in default["task"]
+    desc = _problem_of("--delay", "0.006", "--noise", "--duration", "12").describe()
+    assert desc["task"]["duration"] == 12.0
+    for f in desc["fidelities"]:
+        assert f["plant"] == "pinocchio" and f["twin"]["delay"] == {"seconds": 0.006}
+        assert "noise" in f["twin"] and "friction" not in f["twin"]
+    fmu = _problem_of("--plant", "fmus/ur10e.fmu").describe()
+    assert [(f["plant"], f["twin"]) for f in fmu["fidelities"]] == [("fmus/ur10e.fmu", {})] * 2
+
+
+@pytest.mark.parametrize("kind", ["file", "readonly", "toolong", "dir-for-file"])
+def test_unwritable_study_and_report_paths_are_one_line(tmp_path, capsys, kind):
+    if kind == "readonly" and os.geteuid() == 0:
+        pytest.skip("root writes into read-only folders")
+    place = tmp_path / "place"
+    place.mkdir()
+    target = {"file": place / "f", "readonly": place / "ro" / "s", "toolong": place / ("n" * 300),
+              "dir-for-file": place / "f" / "s"}[kind]  # fmt: skip
+    if kind in ("file", "dir-for-file"):
+        (place / "f").write_text("x")
+    if kind == "readonly":
+        (place / "ro").mkdir()
+        (place / "ro").chmod(0o500)
+    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+    assert _tune(tmp_path, "--study", str(target)) == 2
+    assert capsys.readouterr().err.count("\n") == 1
+    assert _tune(tmp_path, "--study", str(tmp_path / "ok")) == 0
+    capsys.readouterr()
+    assert main(["report", str(tmp_path / "ok"), "--out", str(target)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    shutil.rmtree(tmp_path / "ok")
+    assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before
+
+
+def test_failing_reference_trial_is_one_line_exit_3_and_keeps_the_folder(tmp_path):
+    settings = StudySettings(**SMALL)
+    with pytest.raises(tuning.ReferenceFailed) as e:
+        run_study(settings, SyntheticProblem(fail_above=0.4), tmp_path / "s")
+    code, msg = classify(e.value)
+    assert code == ExitCode.DIVERGED == 3
+    assert msg.startswith("the reference trial (default parameters) failed at fidelity 'low'")
+    assert "x_0 beyond 0.4" in msg and str(tmp_path / "s") in msg and "\n" not in msg
+    trials = tuning.StudyStore.open(tmp_path / "s").trials()
+    assert [(t["key"], t["status"]) for t in trials] == [("reference:low", "failed")]
+    with pytest.raises(tuning.ReferenceFailed):  # a resume says the same, runs nothing
+        resume_study(tmp_path / "s")
+
+
+@dataclass(frozen=True)
+class MarkedProblem(SyntheticProblem):
+    """Each trial marks its worker (a file named by its pid) while it runs."""
+
+    marks: str = ""
+
+    def evaluate(self, x, fidelity):
+        mark = Path(self.marks) / str(os.getpid())
+        mark.write_text(json.dumps([float(v) for v in x]))
+        try:
+            out = super().evaluate(x, fidelity)
+        finally:
+            mark.unlink()
+        return {**out, "pid": os.getpid()}
+
+
+def test_local_executor_survives_a_killed_worker(tmp_path):
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    problem = MarkedProblem(delay=0.4, fail_above=1.0, marks=str(marks))
+    killed = {}
+
+    def kill_one_mid_trial():
+        deadline = time.time() + 60
+        while time.time() < deadline and not killed:
+            for mark in marks.iterdir():
+                if len(list((tmp_path / "s").glob("trials.jsonl"))) and (
+                    (tmp_path / "s" / "trials.jsonl").read_text().count("\n") >= 2
+                ):
+                    killed["x"] = json.loads(mark.read_text())
+                    os.kill(int(mark.name), signal.SIGKILL)
+                    return
+            time.sleep(0.02)
+
+    killer = threading.Thread(target=kill_one_mid_trial)
+    killer.start()
+    result = run_study(StudySettings(**SMALL), problem, tmp_path / "s")
+    killer.join()
+    trials = tuning.StudyStore.open(tmp_path / "s").trials()
+    failed = [t for t in trials if t["status"] != "ok"]
+    assert len(trials) == 1 + 6 + 2 == result["trials"]  # the study went on
+    assert len(failed) == 1 and failed[0]["metrics"]["reason"] == (
+        "worker process died (killed by SIGKILL)"
+    )
+    np.testing.assert_allclose(failed[0]["x"], killed["x"])  # the killed trial, only it
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def ray_cluster(monkeypatch):
+    """A one-node Ray cluster on loopback with a client server; stopped by its process
+    group (``ray stop`` would stop every Ray process of this user on the machine)."""
+    ray_bin = Path(sys.executable).parent / "ray"
+    if not ray_bin.exists():
+        pytest.skip("no ray command in this environment")
+    tmp = Path(tempfile.mkdtemp(prefix="rt", dir="/tmp"))  # short: Ray's socket paths
+    token = tmp / "token"
+    token.write_text(os.urandom(32).hex())
+    env = {**os.environ, "RAY_AUTH_TOKEN_PATH": str(token),
+           "PYTHONPATH": os.pathsep.join([str(Path.cwd()), *sys.path])}  # fmt: skip
+    monkeypatch.setenv("RAY_AUTH_TOKEN_PATH", str(token))
+    from ray._private.authentication_test_utils import reset_auth_token_state
+
+    reset_auth_token_state()  # this process may hold another token (a local Ray ran)
+    port, client_port = _free_port(), _free_port()
+    cmd = [str(ray_bin), "start", "--head", "--block", "--node-ip-address", "127.0.0.1",
+           "--port", str(port), "--ray-client-server-port", str(client_port), "--num-cpus",
+           "2", "--include-dashboard", "false", "--disable-usage-stats", "--temp-dir",
+           str(tmp)]  # fmt: skip
+    with open(tmp / "start.log", "w") as log:
+        proc = subprocess.Popen(
+            cmd, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True
+        )
+    try:
+        deadline = time.time() + 40
+        while time.time() < deadline:
+            if proc.poll() is not None:
+                tail = (tmp / "start.log").read_text().strip().splitlines()[-1:]
+                pytest.skip(f"ray start failed here: {tail}")
+            with socket.socket() as s:
+                if s.connect_ex(("127.0.0.1", client_port)) == 0:
+                    break
+            time.sleep(0.2)
+        else:
+            pytest.skip("the Ray client server did not open its port within 40 s")
+        address = f"ray://127.0.0.1:{client_port}"
+        _wait_until_the_client_server_answers(address, deadline=time.time() + 60)
+        yield address
+    finally:
+        proc.terminate()  # `ray start --block` stops the processes it started
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            proc.wait(15)
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)  # whatever of its group is left
+        shutil.rmtree(tmp, ignore_errors=True)
+        monkeypatch.delenv("RAY_AUTH_TOKEN_PATH")
+        reset_auth_token_state()
+
+
+def _wait_until_the_client_server_answers(address: str, deadline: float) -> None:
+    """An open port is not a ready server: under load the first Ray Client sessions fail
+    with 'Initialization failure from server' until the cluster has started. Connect
+    and disconnect until one session works."""
+    import ray
+
+    while True:
+        try:
+            ray.init(address=address, log_to_driver=False)
+            ray.shutdown()
+            return
+        except (ConnectionError, RuntimeError, TimeoutError):
+            if time.time() > deadline:
+                raise
+            time.sleep(1.0)
+
+
+def test_a_study_joins_a_ray_cluster_through_ray_client(tmp_path, ray_cluster):
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    settings = StudySettings(**{**SMALL, "n_init": 4, "iterations": 1, "executor": ray_cluster})
+    result = run_study(settings, MarkedProblem(marks=str(marks)), tmp_path / "s")
+    trials = tuning.StudyStore.open(tmp_path / "s").trials()
+    assert result["trials"] == len(trials) == 6 and result["failed"] == 0
+    pids = {t["metrics"]["pid"] for t in trials}
+    assert os.getpid() not in pids  # ran in the cluster's workers, not here
+    record = json.loads((tmp_path / "s" / "study.json").read_text())
+    assert record["executor"] == ray_cluster

@@ -1,0 +1,56 @@
+"""The study commands as Python functions: ``run_study`` and ``resume_study``.
+
+Both check everything first (settings, problem, executor spec, the study folder) and
+create the folder only then, so a call that fails its checks leaves nothing behind; a
+Ray cluster that cannot be joined is found before the folder is created too.
+"""
+
+from __future__ import annotations
+
+from dataclasses import fields
+from pathlib import Path
+
+from tuning.executors import make_executor
+from tuning.objective import problem_from_description
+from tuning.store import StudyStore
+from tuning.study import FIDELITY_POLICIES, Study, StudySettings
+
+
+def study_record(settings: StudySettings, problem) -> dict:
+    """What study.json holds: the settings, the problem as really run, the versions."""
+    from twin.versions import versions
+
+    return {**settings.to_dict(), "problem": problem.describe(), "versions": versions()}
+
+
+def run_study(settings: StudySettings, problem, folder: str | Path, progress: bool = False) -> dict:
+    """Run a new study in ``folder`` (which must not hold one); returns result.json's
+    summary. ``problem``: a ``TwinProblem`` or a ``SyntheticProblem``."""
+    problem.check(FIDELITY_POLICIES[settings.fidelity])
+    StudyStore.check_new(folder)
+    with make_executor(settings.executor, settings.workers) as executor:
+        store = StudyStore.create(folder, study_record(settings, problem))
+        return Study(settings, problem, store, executor).run(progress=progress)
+
+
+def resume_study(
+    folder: str | Path, problem=None, progress: bool = False, **overrides: object
+) -> dict:
+    """Continue the study in ``folder`` with its stored settings. ``overrides`` (any
+    StudySettings field) and ``problem`` may repeat the stored values; ``workers`` and
+    ``executor`` may change; anything else that differs is refused (StudyError naming
+    each setting that differs, with both values)."""
+    store = StudyStore.open(folder)
+    stored = store.settings()
+    stored_problem = problem_from_description(stored["problem"])
+    settings = StudySettings(
+        **{f.name: overrides.get(f.name, stored[f.name]) for f in fields(StudySettings)}
+    )
+    unknown = sorted(set(overrides) - {f.name for f in fields(StudySettings)})
+    if unknown:
+        raise TypeError(f"resume_study() got an unknown setting {unknown[0]!r}")
+    wanted = {**stored, **settings.to_dict(), "problem": (problem or stored_problem).describe()}
+    store.check_resume(wanted, stored={**stored, "problem": stored_problem.describe()})
+    stored_problem.check(FIDELITY_POLICIES[settings.fidelity])
+    with make_executor(settings.executor, settings.workers) as executor:
+        return Study(settings, stored_problem, store, executor).run(progress=progress)
