@@ -76,12 +76,9 @@ class FeedbackComponent(Component):
         sol = self._plan.solution
         if sol is None:
             raise StopSimulation("feedback ran before the first MPC solution", t_ns, "error")
-        terms = self.law.evaluate(sol, t_ns * 1e-9, self._q, self._v)
-        if not math.isfinite(terms.tau @ terms.tau):
+        sat = self.law.command(sol, t_ns * 1e-9, self._q, self._v, self._tau, self._u, self._p)
+        if not math.isfinite(self._tau @ self._tau):
             raise ComponentError(
                 f"feedback computed a non-finite torque at t = {t_ns * 1e-9:.3f} s", t_ns
             )
-        self._tau[:] = terms.tau
-        self._u[:] = terms.u_sat
-        self._p[:] = terms.p
-        self._sat[0] = 1.0 if terms.saturated else 0.0
+        self._sat[0] = 1.0 if sat else 0.0

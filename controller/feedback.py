@@ -55,6 +55,8 @@ class FeedbackLaw:
         self.Kp, self.Kd = params.Kp, params.Kd
         self.Kp_c, self.Kd_c = np.array(params.Kp_c), np.array(params.Kd_c)
         self.tau_max = robot.tau_max
+        self._neg_tau_max = -self.tau_max
+        self._buf = np.zeros((5, robot.nq))
         self._data = robot.create_data()
         self._data_star = robot.create_data()
         self.nq = robot.nq
@@ -79,28 +81,60 @@ class FeedbackLaw:
         return data.oMf[fid].translation, J
 
     def evaluate(self, sol: MpcSolution, t: float, q: np.ndarray, v: np.ndarray) -> FeedbackTerms:
-        nq = self.nq
-        u_ff, x_star = self.plan_point(sol, t)
-        q_star, v_star = x_star[:nq], x_star[nq:]
-        p, J = self._tool(self._data, q)
-        p_star, J_star = self._tool(self._data_star, q_star)
-        joint_p = self.Kp * (q_star - q)
-        joint_d = self.Kd * (v_star - v)
-        task_p = J.T @ (self.Kp_c * (p_star - p))
-        task_d = J.T @ (self.Kd_c * (J_star @ v_star - J @ v))
-        u_tilde = u_ff + joint_d + joint_p + task_p + task_d
+        """Every term of u~ (fresh arrays, for tests and diagnostics)."""
+        u_ff, joint_p, joint_d, task_p, task_d, u_tilde, p = self._terms(sol, t, q, v)
         u_sat = np.clip(u_tilde, -self.tau_max, self.tau_max)
         g = pin.computeGeneralizedGravity(self.robot.model, self._data, q)
         return FeedbackTerms(
-            u_ff=u_ff,
-            joint_p=joint_p,
-            joint_d=joint_d,
-            task_p=task_p,
-            task_d=task_d,
-            u_tilde=u_tilde,
+            u_ff=u_ff.copy(),
+            joint_p=joint_p.copy(),
+            joint_d=joint_d.copy(),
+            task_p=task_p.copy(),
+            task_d=task_d.copy(),
+            u_tilde=u_tilde.copy(),
             u_sat=u_sat,
             gravity=g.copy(),
             tau=u_sat - g,
             p=p.copy(),
             saturated=bool(np.any(u_sat != u_tilde)),
         )
+
+    def command(
+        self,
+        sol: MpcSolution,
+        t: float,
+        q: np.ndarray,
+        v: np.ndarray,
+        tau: np.ndarray,
+        u_sat: np.ndarray,
+        p: np.ndarray,
+    ) -> bool:
+        """The 500 Hz path: tau = sat(u~) - g(q), sat(u~) and tool0's p written into the
+        given buffers; returns whether u~ was saturated. The same terms as ``evaluate``
+        (one computation, ``_terms``), without allocating the diagnostics."""
+        u_tilde = self._terms(sol, t, q, v)[5]
+        np.clip(u_tilde, self._neg_tau_max, self.tau_max, out=u_sat)
+        g = pin.computeGeneralizedGravity(self.robot.model, self._data, q)
+        np.subtract(u_sat, g, out=tau)
+        p[:] = self._data.oMf[self.robot.tool_id].translation
+        return not np.array_equal(u_sat, u_tilde)
+
+    def _terms(self, sol: MpcSolution, t: float, q: np.ndarray, v: np.ndarray):
+        """(u_ff, joint_p, joint_d, task_p, task_d, u~, p) in the law's own buffers
+        (valid until the next call)."""
+        nq = self.nq
+        b = self._buf
+        u_ff, x_star = self.plan_point(sol, t)
+        q_star, v_star = x_star[:nq], x_star[nq:]
+        p, J = self._tool(self._data, q)
+        p_star, J_star = self._tool(self._data_star, q_star)
+        joint_p = np.multiply(self.Kp, np.subtract(q_star, q, out=b[0]), out=b[0])
+        joint_d = np.multiply(self.Kd, np.subtract(v_star, v, out=b[1]), out=b[1])
+        task_p = np.dot(J.T, self.Kp_c * (p_star - p), out=b[2])
+        task_d = np.dot(J.T, self.Kd_c * (J_star @ v_star - J @ v), out=b[3])
+        # The same sum, in the same order, as u_ff + joint_d + joint_p + task_p + task_d.
+        u_tilde = np.add(u_ff, joint_d, out=b[4])
+        u_tilde += joint_p
+        u_tilde += task_p
+        u_tilde += task_d
+        return u_ff, joint_p, joint_d, task_p, task_d, u_tilde, p

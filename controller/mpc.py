@@ -31,12 +31,14 @@ class MpcConfig:
     horizon: int = 20
     dt: float = 0.0025
     max_iter: int = 10
-    # FDDP stops when the expected improvement falls below th_stop. Crocoddyl's 1e-9 makes
-    # the solver iterate on noise-level improvements; 1e-5 is ~1e-10 of a typical cost
-    # at these weights and leaves the tracking unchanged (bench/README.md).
+    # FDDP stops when its stopping criterion (sum of |Q_u|^2 over the nodes) falls below
+    # th_stop. Crocoddyl's 1e-9 iterates on noise-level improvements: 0.1 gives 1.003
+    # iterations per call and the same tracking (2.251 against 2.253 mm, bench/README.md).
     th_stop: float = 1e-1
-    # Crocoddyl's OpenMP threads for calc / calcDiff over the nodes.
-    nthreads: int = 2
+    # Crocoddyl's OpenMP threads for calc / calcDiff over the nodes. One: on this 2-core
+    # machine two threads solve 13% faster when it is idle, and 4-5x slower (p99 23 ms)
+    # when another job holds a core, as a tuning study's workers do (bench/README.md).
+    nthreads: int = 1
 
 
 @dataclass
@@ -84,6 +86,7 @@ class TorqueMpc:
         self._node_index = np.arange(n + 1, dtype=float)
         self.solution: MpcSolution | None = None
         self._rot_set: np.ndarray | None = None
+        self._shift_cache: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
     def _node(self, p: np.ndarray, r: np.ndarray, terminal: bool) -> crocoddyl.ActionModelAbstract:
         s, nu, w, robot = self.state, self.actuation.nu, self.params, self.robot
@@ -118,14 +121,31 @@ class TorqueMpc:
         return crocoddyl.IntegratedActionModelEuler(dam, 0.0 if terminal else self.config.dt)
 
     def _set_references(self, t: float) -> None:
-        p, r = self.trajectory.sample(t + self._node_offsets)
+        p = self.trajectory.positions(t + self._node_offsets)
         for res, p_i in zip(self._pos_res, p):
             res.reference = p_i
-        # A constant orientation is set once, not at every call.
+        # A constant orientation was set when the nodes were built: nothing to do.
+        if self.trajectory.constant_orientation:
+            return
+        _, r = self.trajectory.sample(t + self._node_offsets)
         if self._rot_set is None or not np.array_equal(self._rot_set, r[: len(self._rot_res)]):
             for res, r_i in zip(self._rot_res, r):
                 res.reference = r_i
             self._rot_set = np.array(r[: len(self._rot_res)])
+
+    def _shift_weights(self, shift: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(i0, i0 + 1, frac) reading node i of the shifted controls between nodes i0 and
+        i0 + 1 (the last held); the MPC's period makes the shift the same at every call,
+        so they are computed once per distinct shift."""
+        cached = self._shift_cache.get(shift)
+        if cached is None:
+            n = self.config.horizon
+            s = np.minimum(self._node_index[:n] + shift, n - 1)
+            i0 = np.minimum(s.astype(int), n - 2)
+            cached = (i0, i0 + 1, (s - i0)[:, None])
+            if len(self._shift_cache) < 64:
+                self._shift_cache[shift] = cached
+        return cached
 
     def _warm_start(self, t: float, x: np.ndarray) -> tuple[list, list]:
         sol = self.solution
@@ -136,11 +156,9 @@ class TorqueMpc:
             return [x.copy() for _ in range(n + 1)], [u0.copy() for _ in range(n)]
         # Shift the previous controls by the elapsed time (linear between nodes, last held),
         # then roll them out from the measured state: a dynamically feasible guess.
-        shift = (t - sol.t0) / sol.dt
-        s = np.minimum(self._node_index[:n] + shift, n - 1)
-        i0 = np.minimum(s.astype(int), n - 2)
-        frac = (s - i0)[:, None]
-        us = list(sol.us[i0] + frac * (sol.us[i0 + 1] - sol.us[i0]))
+        i0, i1, frac = self._shift_weights((t - sol.t0) / sol.dt)
+        u0 = sol.us[i0]
+        us = list(u0 + frac * (sol.us[i1] - u0))
         # (Shifting the states too, without the rollout, measured: ~2x the iterations and a
         # p99 solve of 40-55 ms on a 5 s hexagon.)
         return self.problem.rollout(us), us
@@ -159,8 +177,10 @@ class TorqueMpc:
         sol = MpcSolution(
             t0=t,
             dt=self.config.dt,
-            xs=np.array(self.solver.xs),
-            us=np.array(self.solver.us),
+            # Copies: the solver's vectors change in place at its next solve. (Through a
+            # list: numpy reads the binding's vector type element by element otherwise.)
+            xs=np.array(list(self.solver.xs)),
+            us=np.array(list(self.solver.us)),
             cost=2.0 * self.solver.cost,
             iterations=steps,
             solve_time=elapsed,

@@ -100,6 +100,9 @@ def _validate(config: RunConfig) -> Trajectory:
         )
     if config.stop_time is not None and not (0.0 < config.stop_time < 1e6):
         raise ValueError(f"stop time must be > 0 s, got {config.stop_time}")
+    threads = config.mpc.nthreads
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise ValueError(f"--mpc-threads must be an integer >= 1, got {threads!r}")
     if not (0.0 < config.plant_step <= BASE_STEP):
         raise ValueError(f"plant step must be in (0, {BASE_STEP}] s, got {config.plant_step}")
     return traj

@@ -86,25 +86,40 @@ class Trajectory:
     def phi(self, t: np.ndarray | float) -> np.ndarray:
         return np.clip(np.asarray(t, dtype=float) / self.duration, 0.0, 1.0)
 
-    def sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Positions (n, 3) and rotations (n, 3, 3) at times t (n,)."""
+    def _segments(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(phi, segment index, fraction within the segment) at times t."""
         phi = self.phi(np.atleast_1d(t))
         k = len(self.vertices) - 1
+        s = phi * k
+        seg = np.minimum(s.astype(int), k - 1)
+        return phi, seg, s - seg
+
+    def positions(self, t: np.ndarray) -> np.ndarray:
+        """Positions (n, 3) at times t (n,): what ``sample`` returns first, without the
+        orientations (the MPC sets position references at every call)."""
+        phi, seg, frac = self._segments(t)
         if self.circle_radius > 0.0:
             ang = 2.0 * math.pi * phi
             i, j = PLANES[self.plane]
             p = np.repeat(self.center[None, :], len(phi), axis=0)
             p[:, i] += self.circle_radius * np.cos(ang)
             p[:, j] += self.circle_radius * np.sin(ang)
-        s = phi * k
-        seg = np.minimum(s.astype(int), k - 1)
-        frac = s - seg
-        if self.circle_radius <= 0.0:
-            a, b = self.vertices[seg], self.vertices[seg + 1]
-            p = a + frac[:, None] * (b - a)
+            return p
+        a, b = self.vertices[seg], self.vertices[seg + 1]
+        return a + frac[:, None] * (b - a)
+
+    @property
+    def constant_orientation(self) -> bool:
+        """True when every vertex has the same orientation (no tilt)."""
+        return not self._segment_logs().any()
+
+    def sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Positions (n, 3) and rotations (n, 3, 3) at times t (n,)."""
+        p = self.positions(t)
+        if self.constant_orientation:  # no slerp needed
+            return p, np.broadcast_to(self.rotations[0], (len(p), 3, 3))
+        _, seg, frac = self._segments(t)
         logs = self._segment_logs()
-        if not logs.any():  # constant orientation: no slerp needed
-            return p, np.broadcast_to(self.rotations[0], (len(phi), 3, 3))
         r = self.rotations[seg] @ exp_so3(frac[:, None] * logs[seg])
         return p, r
 

@@ -96,3 +96,29 @@ def test_max_iterations_is_respected(robot):
     mpc = TorqueMpc(robot, make_trajectory(), config=MpcConfig(max_iter=2, th_stop=1e-12))
     sol = mpc.solve(0.0, np.concatenate([Q_START, np.zeros(6)]))
     assert sol.iterations == 2 and not sol.converged
+
+
+def test_the_thread_count_changes_the_speed_not_the_numbers(robot):
+    """Crocoddyl's threads split calc/calcDiff over the nodes: the same plan to 1e-12."""
+    traj = make_trajectory("hexagon", duration=30.0)
+    x = np.concatenate([Q_START, np.zeros(6)])
+    plans = []
+    for threads in (1, 2):
+        mpc = TorqueMpc(robot, traj, config=MpcConfig(nthreads=threads))
+        assert mpc.problem.nthreads == threads
+        for k in range(5):  # warm-started calls along the path
+            sol = mpc.solve(k * 0.004, x)
+        plans.append(sol)
+    np.testing.assert_allclose(plans[0].us, plans[1].us, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(plans[0].xs, plans[1].xs, rtol=0, atol=1e-12)
+    assert MpcConfig().nthreads == 1  # the default that survives a busy machine
+
+
+def test_the_shifted_warm_start_is_read_once_per_shift(robot):
+    mpc = TorqueMpc(robot, make_trajectory("hexagon", duration=30.0))
+    i0, i1, frac = mpc._shift_weights(1.6)
+    assert mpc._shift_weights(1.6)[0] is i0  # cached: the MPC's period repeats
+    # node i reads the previous plan at i + 1.6, the last node held
+    np.testing.assert_array_equal(i0[:3], [1, 2, 3])
+    np.testing.assert_allclose(frac[:3, 0], [0.6, 0.6, 0.6], atol=1e-12)
+    assert i0[-1] == 18 and i1[-1] == 19 and frac[-1, 0] == 1.0

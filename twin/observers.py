@@ -8,6 +8,7 @@ is not finite, leaves the joint limits, or saturates the torque for too long.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from pathlib import Path
 
@@ -135,6 +136,25 @@ class DivergenceMonitor(Observer):
 
     def observe(self, t_ns: int) -> None:
         q, v = self.q, self.v
+        # One cheap test per sample (500 Hz); the diagnosis only when one fails. A NaN or
+        # inf anywhere makes the sum non-finite, and every comparison with NaN is false.
+        inside = (q >= self.q_lo).all() and (q <= self.q_hi).all()
+        slow = self.v_max is None or (np.abs(v) <= self.v_max).all()
+        if not (inside and slow and math.isfinite(q @ q + v @ v)):
+            self._diagnose(t_ns)
+        if self.saturated is not None:
+            self._sat_run = self._sat_run + 1 if self.saturated[0] else 0
+            if self._sat_run >= self.max_sat_samples:
+                raise StopSimulation(
+                    f"torque saturated for {self._sat_run} consecutive samples up to "
+                    f"t = {t_ns * 1e-9:.3f} s",
+                    t_ns,
+                    "diverged",
+                )
+
+    def _diagnose(self, t_ns: int) -> None:
+        """Raise the StopSimulation that says what is wrong with the state."""
+        q, v = self.q, self.v
         t = t_ns * 1e-9
         if not (np.isfinite(q).all() and np.isfinite(v).all()):
             raise StopSimulation(f"state is not finite at t = {t:.3f} s", t_ns, "diverged")
@@ -145,19 +165,10 @@ class DivergenceMonitor(Observer):
                 t_ns,
                 "diverged",
             )
-        if self.v_max is not None and np.any(np.abs(v) > self.v_max):
-            j = int(np.argmax(np.abs(v) - self.v_max))
-            raise StopSimulation(
-                f"joint {j + 1} is far beyond its velocity limit at t = {t:.3f} s "
-                f"(|v| = {abs(v[j]):.3g} rad/s > the bound {self.v_max[j]:.3g} rad/s)",
-                t_ns,
-                "diverged",
-            )
-        if self.saturated is not None:
-            self._sat_run = self._sat_run + 1 if self.saturated[0] else 0
-            if self._sat_run >= self.max_sat_samples:
-                raise StopSimulation(
-                    f"torque saturated for {self._sat_run} consecutive samples up to t = {t:.3f} s",
-                    t_ns,
-                    "diverged",
-                )
+        j = int(np.argmax(np.abs(v) - self.v_max))
+        raise StopSimulation(
+            f"joint {j + 1} is far beyond its velocity limit at t = {t:.3f} s "
+            f"(|v| = {abs(v[j]):.3g} rad/s > the bound {self.v_max[j]:.3g} rad/s)",
+            t_ns,
+            "diverged",
+        )

@@ -44,6 +44,14 @@ def add_run_command(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="replace an earlier run in --out (without it such a folder is refused)",
     )
+    p.add_argument(
+        "--mpc-threads",
+        type=int,
+        default=1,
+        metavar="N",
+        help="Crocoddyl's OpenMP threads for the MPC (1: 2 are 13%% faster on an idle "
+        "2-core machine and 4x slower when another job holds a core; bench/README.md)",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed for every random block")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_run)

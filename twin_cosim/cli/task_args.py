@@ -252,11 +252,13 @@ def twin_config_from_args(a: argparse.Namespace):
 def run_config_from_args(a: argparse.Namespace):
     """The RunConfig a parsed ``run`` command line describes."""
     from controller.closed_loop import RunConfig
+    from controller.mpc import MpcConfig
     from controller.params import MpcParams, load_params
 
     check_seed(a.seed)
     params = load_params(a.params) if a.params is not None else MpcParams()
-    return RunConfig(**task_fields(a), params=params, seed=a.seed)
+    mpc = MpcConfig(nthreads=a.mpc_threads)
+    return RunConfig(**task_fields(a), params=params, mpc=mpc, seed=a.seed)
 
 
 def check_seed(seed: int | None, flag: str = "--seed") -> None:

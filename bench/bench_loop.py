@@ -1,0 +1,129 @@
+"""The closed loop's speed, where it goes, and Crocoddyl's threads idle and loaded.
+
+Each measurement is one run of the paper's task (hexagon, 10 cm, default parameters) in
+a fresh Python process, from this checkout or from another one (``--baseline DIR``, a
+``git worktree`` of an earlier commit), so that both are measured by the same script on
+the same machine in the same sitting. Prints medians over ``--repeats`` runs:
+
+- real-time factor, wall time, the Crocoddyl solve (median, p99);
+- MPC set-up per call: the MPC component's time minus Crocoddyl's solve (references,
+  warm-start shift and rollout, conversions);
+- feedback, plant and observers per 2 ms tick;
+- with ``--loaded``, the same while a busy loop holds one of the two cores (as a tuning
+  study's worker would).
+
+    .venv/bin/python bench/bench_loop.py --repeats 3 --plants fmu pinocchio exudyn
+    .venv/bin/python bench/bench_loop.py --repeats 3 --plants fmu --threads 1 2 --loaded
+    .venv/bin/python bench/bench_loop.py --repeats 3 --plants fmu --baseline /tmp/base
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PLANTS = {"pinocchio": "pinocchio", "exudyn": "exudyn", "fmu": str(ROOT / "fmus" / "ur10e.fmu")}
+
+ONE_RUN = """
+import json, os, sys
+import controller
+assert controller.__file__.startswith(os.getcwd()), controller.__file__  # the tree asked for
+from controller.closed_loop import RunConfig, simulate
+from controller.mpc import MpcConfig
+plant, threads, duration = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
+cfg = RunConfig(plant=plant, stop_time=duration, mpc=MpcConfig(nthreads=threads))
+r = simulate(cfg, progress=False)
+s = r.summary
+ct = s["wall_time_by_component"]
+ticks = duration * 500.0
+plant_key = [k for k in ct if k not in ("mpc", "feedback", "observers", "noise", "delay")][0]
+print(json.dumps({
+    "rtf": s["real_time_factor"], "wall": s["wall_time"],
+    "solve_median_ms": s["mpc"]["solve_time_ms"]["median"],
+    "solve_p99_ms": s["mpc"]["solve_time_ms"]["p99"],
+    "setup_us": (ct["mpc"] - r.calls[:, 1].sum()) / s["mpc"]["calls"] * 1e6,
+    "feedback_us": ct["feedback"] / ticks * 1e6,
+    "plant_us": ct[plant_key] / ticks * 1e6,
+    "observers_us": ct["observers"] / ticks * 1e6,
+    "error_mean_mm": s["tracking_error_mm"]["mean"],
+    "iterations": s["mpc"]["iterations_mean"],
+}))
+"""
+
+COLUMNS = (
+    ("rtf", "RTF", 2),
+    ("wall", "wall s", 2),
+    ("solve_median_ms", "solve median ms", 3),
+    ("solve_p99_ms", "solve p99 ms", 3),
+    ("setup_us", "MPC set-up us/call", 1),
+    ("feedback_us", "feedback us/tick", 1),
+    ("plant_us", "plant us/tick", 1),
+    ("observers_us", "observers us/tick", 1),
+    ("error_mean_mm", "error mean mm", 6),
+    ("iterations", "iterations/call", 4),
+)
+
+
+BUSY_LOOP = "while True: pass"
+
+
+def one_run(tree: Path, plant: str, threads: int, duration: float) -> dict:
+    # The tree's own packages first: ``python -c`` puts the working folder on sys.path
+    # ahead of everything, the editable install's finder after it.
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    out = subprocess.run(
+        [sys.executable, "-c", ONE_RUN, plant, str(threads), str(duration)],
+        cwd=tree,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--duration", type=float, default=30.0)
+    ap.add_argument("--plants", nargs="+", choices=sorted(PLANTS), default=["fmu"])
+    ap.add_argument("--threads", type=int, nargs="+", default=[1])
+    ap.add_argument("--loaded", action="store_true", help="also with one core held busy")
+    ap.add_argument("--baseline", type=Path, default=None, help="another checkout to measure")
+    a = ap.parse_args()
+    trees = [("this", ROOT)] + ([("baseline", a.baseline.resolve())] if a.baseline else [])
+    loads = [False, True] if a.loaded else [False]
+    header = ["tree", "plant", "threads", "load", *(c[1] for c in COLUMNS)]
+    print("| " + " | ".join(header) + " |")
+    print("|" + "---|" * len(header))
+    for loaded in loads:
+        # A separate process, killed in ``finally``: one core busy for the loaded rows only.
+        hog = subprocess.Popen([sys.executable, "-c", BUSY_LOOP]) if loaded else None
+        try:
+            for plant in a.plants:
+                for threads in a.threads:
+                    for name, tree in trees:
+                        # Interleave the trees run by run: drift hits both alike.
+                        runs = [
+                            one_run(tree, PLANTS[plant], threads, a.duration)
+                            for _ in range(a.repeats)
+                        ]
+                        med = {k: statistics.median(r[k] for r in runs) for k, _, _ in COLUMNS}
+                        cells = [f"{med[k]:.{d}f}" for k, _, d in COLUMNS]
+                        load = "1 core busy" if loaded else "idle"
+                        row = [name, plant, str(threads), load, *cells]
+                        print("| " + " | ".join(row) + " |", flush=True)
+        finally:
+            if hog is not None:
+                hog.kill()
+                hog.wait()
+
+
+if __name__ == "__main__":
+    main()
