@@ -11,6 +11,7 @@ every input, the FMU's loading included, is checked before the first byte is wri
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 from dataclasses import dataclass
@@ -181,13 +182,15 @@ def simulate(
             loop.recorder.path = staging / "timeseries.parquet"
         bar = _ProgressBar(config) if progress else None
         outcome = loop.execution.run(_stop_time(config), progress=bar)
-        if bar is not None:
-            bar.close(outcome.t_end_ns)
-        if folder is None:
-            return _results(loop, outcome, None)
-        with deferred_signals():
+        # From here on, Ctrl-C and SIGTERM wait until the results are written (the plots
+        # take about a second): what the run recorded is never thrown away.
+        # (Only for a result folder: a tuning worker has no folder and ignores Ctrl-C.)
+        with deferred_signals() if folder is not None else contextlib.nullcontext():
+            if bar is not None:
+                bar.close(outcome.t_end_ns)
             result = _results(loop, outcome, staging)
-            folder.commit()
+            if folder is not None:
+                folder.commit()
         return result
     except BaseException:
         loop.execution.close()

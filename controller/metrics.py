@@ -14,24 +14,18 @@ from controller.run_config import FEEDBACK_RATE, RunConfig
 from controller.trajectories import Trajectory
 from twin.master import RunOutcome
 from twin.model import RobotModel
-from twin.outcome import ExitCode
+from twin.outcome import ExitCode, classify
 from twin.plants.factory import describe_plant
 from twin.versions import versions
 
-STATUS_CODES = {
-    "ok": ExitCode.OK,
-    "diverged": ExitCode.DIVERGED,
-    "error": ExitCode.COMPONENT_FAILED,
-}
-
 
 def run_status(outcome: RunOutcome) -> tuple[str, ExitCode]:
-    """(status, exit code) of a run: the one place a run's end becomes an exit code."""
+    """(status, exit code) of a run; the code of a stop is ``twin.outcome.classify``'s."""
     if outcome.interrupted:
         return "interrupted", ExitCode(outcome.interrupt_code or ExitCode.INTERRUPTED)
     if outcome.stopped is not None:
-        status = "diverged" if outcome.stopped.code == "diverged" else "error"
-        return status, STATUS_CODES[status]
+        code = classify(outcome.stopped)[0]
+        return ("diverged" if code == ExitCode.DIVERGED else "error"), code
     return "ok", ExitCode.OK
 
 

@@ -135,8 +135,9 @@ class TorqueMpc:
 
     def _shift_weights(self, shift: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(i0, i0 + 1, frac) reading node i of the shifted controls between nodes i0 and
-        i0 + 1 (the last held); the MPC's period makes the shift the same at every call,
-        so they are computed once per distinct shift."""
+        i0 + 1 (the last held). The shift is the MPC's period over dt at every call, up to
+        the rounding of t (a dozen distinct floats over a 30 s run), so the weights are
+        computed once per distinct value."""
         cached = self._shift_cache.get(shift)
         if cached is None:
             n = self.config.horizon

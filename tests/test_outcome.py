@@ -4,6 +4,7 @@ and a time series whose rows belong to their own time."""
 import json
 import os
 import signal
+import zipfile
 
 import numpy as np
 import pinocchio as pin
@@ -13,7 +14,7 @@ import pytest
 from controller.closed_loop import RunConfig, simulate
 from twin.component import Component, ComponentError
 from twin.friction import FrictionParams
-from twin.master import Execution
+from twin.master import Execution, Observer
 from twin.model import Ur10eDescription
 from twin.outcome import ExitCode, InputError, Terminated, classify, deferred_signals
 from twin.outputs import ResultFolder
@@ -193,3 +194,53 @@ def test_result_folder_discard_leaves_nothing(tmp_path):
     (staging / "x").write_text("partial")
     folder.discard()
     assert list(tmp_path.iterdir()) == []
+
+
+class Closing(Component):
+    name = "closing"
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.closed = False
+
+    def step(self, t_ns, dt_ns):
+        pass
+
+    def teardown(self):
+        self.closed = True
+
+
+class BrokenFile(Observer):
+    def teardown(self):
+        raise OSError(28, "No space left on device")
+
+
+def test_a_failing_teardown_frees_the_rest_and_is_the_runs_outcome():
+    ex = Execution(0.002)
+    c = ex.add(Closing(), 500.0)
+    ex.observe(BrokenFile(), 500.0)
+    out = ex.run(0.01)
+    assert c.closed  # the component was torn down although the observer's teardown failed
+    assert isinstance(out.stopped, ComponentError)
+    assert out.stopped.reason == (
+        "BrokenFile failed at t = 0.010 s: OSError: [Errno 28] No space left on device"
+    )
+
+
+def test_an_fmu_whose_archive_is_corrupt_is_a_one_line_problem(tmp_path, capsys, fmu_path):
+    """A CRC mismatch inside the zip (zipfile.BadZipFile) was an internal error."""
+    bad = tmp_path / "crc.fmu"
+    with zipfile.ZipFile(fmu_path) as src, zipfile.ZipFile(bad, "w", zipfile.ZIP_STORED) as dst:
+        for info in src.infolist():
+            dst.writestr(info.filename, src.read(info.filename))
+    data = bytearray(bad.read_bytes())
+    start = data.find(b"\x7fELF")
+    data[start + 5000 : start + 5016] = b"\x00" * 16  # inside the binary: its CRC fails
+    bad.write_bytes(bytes(data))
+    assert main(["fmu", "validate", str(bad)]) == 1
+    capsys.readouterr()
+    out = tmp_path / "run"
+    rc = main(["run", "--plant", str(bad), "--out", str(out), *QUICK])
+    err = capsys.readouterr().err
+    assert rc == 2 and "corrupt" in err and err.count("\n") == 1
+    assert not out.exists()

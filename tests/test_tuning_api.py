@@ -227,7 +227,7 @@ def _free_port() -> int:
 
 
 @pytest.fixture
-def ray_cluster(monkeypatch):
+def ray_cluster():
     """A one-node Ray cluster on loopback with a client server; stopped by its process
     group (``ray stop`` would stop every Ray process of this user on the machine)."""
     ray_bin = Path(sys.executable).parent / "ray"
@@ -238,10 +238,6 @@ def ray_cluster(monkeypatch):
     token.write_text(os.urandom(32).hex())
     env = {**os.environ, "RAY_AUTH_TOKEN_PATH": str(token),
            "PYTHONPATH": os.pathsep.join([str(Path.cwd()), *sys.path])}  # fmt: skip
-    monkeypatch.setenv("RAY_AUTH_TOKEN_PATH", str(token))
-    from ray._private.authentication_test_utils import reset_auth_token_state
-
-    reset_auth_token_state()  # this process may hold another token (a local Ray ran)
     port, client_port = _free_port(), _free_port()
     cmd = [str(ray_bin), "start", "--head", "--block", "--node-ip-address", "127.0.0.1",
            "--port", str(port), "--ray-client-server-port", str(client_port), "--num-cpus",
@@ -264,8 +260,8 @@ def ray_cluster(monkeypatch):
         else:
             pytest.skip("the Ray client server did not open its port within 40 s")
         address = f"ray://127.0.0.1:{client_port}"
-        _wait_until_the_client_server_answers(address, deadline=time.time() + 60)
-        yield address
+        _wait_until_the_client_server_answers(address, env, deadline=time.time() + 90)
+        yield address, env
     finally:
         proc.terminate()  # `ray start --block` stops the processes it started
         with contextlib.suppress(subprocess.TimeoutExpired):
@@ -273,35 +269,57 @@ def ray_cluster(monkeypatch):
         with contextlib.suppress(ProcessLookupError):
             os.killpg(proc.pid, signal.SIGKILL)  # whatever of its group is left
         shutil.rmtree(tmp, ignore_errors=True)
-        monkeypatch.delenv("RAY_AUTH_TOKEN_PATH")
-        reset_auth_token_state()
 
 
-def _wait_until_the_client_server_answers(address: str, deadline: float) -> None:
+_RAY_PROBE = "import sys, ray; ray.init(address=sys.argv[1], log_to_driver=False); ray.shutdown()"
+
+# The study runs in a fresh process: this one may hold the state of a local Ray instance
+# that an earlier test started and shut down (Ray Client then fails to initialise).
+_RAY_STUDY = """
+import json, os, sys
+from pathlib import Path
+from tests.test_tuning_api import SMALL, MarkedProblem
+from tuning import StudySettings, run_study
+address, folder, marks = sys.argv[1:4]
+settings = StudySettings(**{**SMALL, "n_init": 4, "iterations": 1, "executor": address})
+result = run_study(settings, MarkedProblem(marks=marks), Path(folder))
+print(json.dumps({"trials": result["trials"], "failed": result["failed"], "pid": os.getpid()}))
+"""
+
+
+def _wait_until_the_client_server_answers(address: str, env: dict, deadline: float) -> None:
     """An open port is not a ready server: under load the first Ray Client sessions fail
     with 'Initialization failure from server' until the cluster has started. Connect
-    and disconnect until one session works."""
-    import ray
-
+    and disconnect (in a fresh process) until one session works."""
     while True:
-        try:
-            ray.init(address=address, log_to_driver=False)
-            ray.shutdown()
+        probe = subprocess.run(
+            [sys.executable, "-c", _RAY_PROBE, address], env=env, capture_output=True, text=True
+        )
+        if probe.returncode == 0:
             return
-        except (ConnectionError, RuntimeError, TimeoutError):
-            if time.time() > deadline:
-                raise
-            time.sleep(1.0)
+        if time.time() > deadline:
+            tail = probe.stderr.strip().splitlines()[-1:]
+            raise RuntimeError(f"the Ray client server at {address} never answered: {tail}")
+        time.sleep(1.0)
 
 
 def test_a_study_joins_a_ray_cluster_through_ray_client(tmp_path, ray_cluster):
+    address, env = ray_cluster
     marks = tmp_path / "marks"
     marks.mkdir()
-    settings = StudySettings(**{**SMALL, "n_init": 4, "iterations": 1, "executor": ray_cluster})
-    result = run_study(settings, MarkedProblem(marks=str(marks)), tmp_path / "s")
+    study = subprocess.run(
+        [sys.executable, "-c", _RAY_STUDY, address, str(tmp_path / "s"), str(marks)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    assert study.returncode == 0, study.stderr.strip().splitlines()[-1:]
+    result = json.loads(study.stdout.strip().splitlines()[-1])
     trials = tuning.StudyStore.open(tmp_path / "s").trials()
     assert result["trials"] == len(trials) == 6 and result["failed"] == 0
+    assert all(t["status"] == "ok" for t in trials)
     pids = {t["metrics"]["pid"] for t in trials}
-    assert os.getpid() not in pids  # ran in the cluster's workers, not here
+    assert result["pid"] not in pids  # ran in the cluster's workers, not in the driver
     record = json.loads((tmp_path / "s" / "study.json").read_text())
-    assert record["executor"] == ray_cluster
+    assert record["executor"] == address

@@ -18,6 +18,7 @@ package (install it there, or start the cluster with this checkout on ``PYTHONPA
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import importlib.util
 import itertools
 import multiprocessing as mp
@@ -68,6 +69,9 @@ _started = None  # in a worker: the queue on which it says which trial it runs
 def _worker_init(started) -> None:
     global _started
     _started = started
+    # Ctrl-C at a terminal reaches the whole process group: the study (the parent)
+    # handles it and stops the workers; they must not die printing tracebacks.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     # Each worker runs one simulation at a time: one thread per library.
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = "1"
@@ -155,14 +159,21 @@ class LocalExecutor:
                 return
             self._pids[token] = pid
 
-    def shutdown(self) -> None:
+    def shutdown(self, stop_running: bool = False) -> None:
+        """Cancel the trials not started; with ``stop_running``, also end the running
+        ones (their results are not wanted: the study stops), so that the process does
+        not wait for them at exit."""
+        if stop_running:
+            for proc in list(getattr(self._pool, "_processes", {}).values()):
+                with contextlib.suppress(ProcessLookupError, OSError):
+                    proc.terminate()
         self._pool.shutdown(wait=False, cancel_futures=True)
 
     def __enter__(self) -> LocalExecutor:
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.shutdown()
+    def __exit__(self, exc_type: object, *exc: object) -> None:
+        self.shutdown(stop_running=exc_type is not None)
 
 
 def _worker_died(exitcode: int | None) -> dict:

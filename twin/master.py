@@ -27,7 +27,8 @@ from twin.timebase import period_steps, to_ns
 
 
 class Observer:
-    """Records or checks values after a base step. ``period`` in base steps."""
+    """Records or checks values after a base step (or just before a component steps:
+    ``Execution.observe(..., before=component)``). ``period`` in base steps."""
 
     period: int = 1
 
@@ -96,8 +97,9 @@ class Execution:
         self._initialized = True
 
     def _teardown_components(self) -> None:
-        for c in self.components:
-            c.teardown()
+        failed = _teardown_all(self.components)
+        if failed is not None:
+            raise failed[1]
 
     def close(self) -> None:
         """Release what ``initialize`` set up, when the run will not happen."""
@@ -145,7 +147,10 @@ class Execution:
             if not self._initialized:
                 self.initialize(0)
             for o in self.observers:
-                o.setup(0)
+                try:
+                    o.setup(0)
+                except Exception as e:
+                    raise _wrap(type(o).__name__, e, 0) from e
             for k in range(n_steps):
                 t = k * base
                 for i, c, period, dt, before in schedule:
@@ -183,11 +188,25 @@ class Execution:
             outcome.component_time = dict(zip(names, spent))
             outcome.t_end_ns = k * base
             outcome.steps = k
-            for o in self.observers:
-                o.teardown()
-            self._teardown_components()
+            # Every observer and component is torn down (files closed, FMU instances
+            # freed) even if one of them fails; a failure to close is the run's outcome
+            # when nothing else stopped it (the recorder's file may be incomplete).
             self._initialized = False
+            failed = _teardown_all([*self.observers, *self.components])
+            if failed is not None and outcome.stopped is None and not outcome.interrupted:
+                outcome.stopped = _wrap(failed[0], failed[1], outcome.t_end_ns)
         return outcome
+
+
+def _teardown_all(parts: list) -> tuple[str, Exception] | None:
+    """Tear every part down; (name, exception) of the first that failed, or None."""
+    first = None
+    for part in parts:
+        try:
+            part.teardown()
+        except Exception as e:
+            first = first or (getattr(part, "name", type(part).__name__), e)
+    return first
 
 
 def _wrap(name: str, e: Exception, t_ns: int) -> ComponentError:

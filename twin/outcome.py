@@ -94,8 +94,9 @@ def classify(exc: BaseException) -> tuple[ExitCode, str]:
 
 @contextlib.contextmanager
 def deferred_signals() -> Iterator[None]:
-    """Hold Ctrl-C and SIGTERM while a short critical section (writing a result folder
-    whole) runs, then deliver them: a result is never cut in half by an interrupt."""
+    """Hold Ctrl-C and SIGTERM while a result is written (a result folder, with its
+    plots: about a second), then deliver them: a result is never cut in half by an
+    interrupt."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return

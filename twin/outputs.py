@@ -150,7 +150,12 @@ class ResultFolder:
         if self.final.exists():
             old = self.final.with_name(f"{self.final.name}.old-{os.getpid()}")
             self.final.replace(old)
-        self.staging.replace(self.final)
+        try:
+            self.staging.replace(self.final)
+        except OSError:
+            if old is not None:
+                old.replace(self.final)  # the earlier result stays where it was
+            raise
         self.staging = None
         self._created = []
         if old is not None:

@@ -24,6 +24,7 @@ import subprocess
 import sys
 import tempfile
 import zipfile
+import zlib
 from pathlib import Path, PurePosixPath
 
 FMI2_CS_FUNCTIONS = (
@@ -134,5 +135,8 @@ def probe_fmu_binary(fmu: Path, binary: str) -> str | None:
     with zipfile.ZipFile(fmu) as zf, tempfile.TemporaryDirectory(prefix="fmu_probe_") as tmp:
         members = [n for n in zf.namelist() if n.startswith(folder) and not n.endswith("/")]
         members = [n for n in members if n not in unsafe_entries(members)]
-        zf.extractall(tmp, members=members)
+        try:
+            zf.extractall(tmp, members=members)
+        except (zipfile.BadZipFile, EOFError, zlib.error) as e:
+            return f"its archive is corrupt ({e})"
         return probe_binary(Path(tmp) / binary)
