@@ -205,7 +205,8 @@ def test_store_torn_last_line_and_corruption(tmp_path):
     store.append({"key": "b", "J": 0.5})
     with open(store.trials_path, "a") as f:
         f.write('{"key": "c", "J"')  # killed mid-write
-    assert [t["key"] for t in StudyStore.open(tmp_path / "s").trials()] == ["a", "b"]
+    # The study's runner (it holds the lock) drops the torn line from the file too.
+    assert [t["key"] for t in StudyStore.open(tmp_path / "s").lock().trials()] == ["a", "b"]
     assert store.trials_path.read_text().endswith("}\n")
     store.trials_path.write_text('{"key": "a"}\nnot json\n{"key": "b"}\n')
     with pytest.raises(StudyError, match=r"corrupt: trials\.jsonl line 2"):

@@ -323,3 +323,18 @@ def test_a_study_joins_a_ray_cluster_through_ray_client(tmp_path, ray_cluster):
     assert result["pid"] not in pids  # ran in the cluster's workers, not in the driver
     record = json.loads((tmp_path / "s" / "study.json").read_text())
     assert record["executor"] == address
+
+
+def test_a_study_is_run_by_one_process_at_a_time(tmp_path):
+    store = tuning.StudyStore.create(tmp_path / "s", {"method": "vanilla"}).lock()
+    with pytest.raises(tuning.StudyError, match=r"is being run by process \d+; wait"):
+        tuning.StudyStore.open(tmp_path / "s").lock()
+    # A reader (report) sees a torn last line as absent and leaves the file alone.
+    store.append({"key": "design:0"})
+    with open(store.trials_path, "a") as f:
+        f.write('{"key": "des')
+    size = store.trials_path.stat().st_size
+    assert [t["key"] for t in tuning.StudyStore.open(tmp_path / "s").trials()] == ["design:0"]
+    assert store.trials_path.stat().st_size == size
+    assert [t["key"] for t in store.trials()] == ["design:0"]  # the runner repairs it
+    assert store.trials_path.read_text() == '{"key":"design:0"}\n'

@@ -29,8 +29,11 @@ def run_study(settings: StudySettings, problem, folder: str | Path, progress: bo
     problem.check(FIDELITY_POLICIES[settings.fidelity])
     StudyStore.check_new(folder)
     with make_executor(settings.executor, settings.workers) as executor:
-        store = StudyStore.create(folder, study_record(settings, problem))
-        return Study(settings, problem, store, executor).run(progress=progress)
+        store = StudyStore.create(folder, study_record(settings, problem)).lock()
+        try:
+            return Study(settings, problem, store, executor).run(progress=progress)
+        finally:
+            store.unlock()
 
 
 def resume_study(
@@ -40,7 +43,14 @@ def resume_study(
     StudySettings field) and ``problem`` may repeat the stored values; ``workers`` and
     ``executor`` may change; anything else that differs is refused (StudyError naming
     each setting that differs, with both values)."""
-    store = StudyStore.open(folder)
+    store = StudyStore.open(folder).lock()
+    try:
+        return _resume(store, problem, progress, overrides)
+    finally:
+        store.unlock()
+
+
+def _resume(store: StudyStore, problem, progress: bool, overrides: dict) -> dict:
     stored = store.settings()
     stored_problem = problem_from_description(stored["problem"])
     settings = StudySettings(

@@ -27,6 +27,37 @@ class StudyStore:
         self.folder = Path(folder)
         self.settings_path = self.folder / "study.json"
         self.trials_path = self.folder / "trials.jsonl"
+        self._lock_file = None
+
+    def lock(self) -> StudyStore:
+        """Hold the study for this process (until it exits): a second ``tune --resume``
+        of the same study would append the same trials twice. Raises StudyError."""
+        import fcntl
+
+        f = open(self.folder / ".lock", "a+")  # noqa: SIM115 - held for the process
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            holder = f.read().strip() or "another process"
+            f.close()
+            raise StudyError(
+                f"study {str(self.folder)!r} is being run by {holder}; wait for it to end "
+                "or stop it, then --resume"
+            ) from None
+        f.seek(0)
+        f.truncate()
+        f.write(f"process {os.getpid()}\n")
+        f.flush()
+        self._lock_file = f
+        return self
+
+    def unlock(self) -> None:
+        """Release the study (also when a run ends on an exception, whose traceback may
+        keep this object alive: a retry in the same process must not be refused)."""
+        f, self._lock_file = self._lock_file, None
+        if f is not None:
+            f.close()
 
     @classmethod
     def check_new(cls, folder: str | Path) -> Path:
@@ -102,8 +133,9 @@ class StudyStore:
                 out.append(json.loads(line))
             except json.JSONDecodeError:
                 if i == len(lines) - 1:  # torn last write: the trial was in flight
-                    self._truncate_to(raw.rfind("\n") + 1)
-                    break
+                    if self._lock_file is not None:  # only the study's runner repairs it;
+                        self._truncate_to(raw.rfind("\n") + 1)  # a reader may see a
+                    break  # line being written
                 raise StudyError(
                     f"study {str(self.folder)!r} is corrupt: trials.jsonl line {i + 1} is not JSON"
                 ) from None
