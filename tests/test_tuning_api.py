@@ -338,3 +338,23 @@ def test_a_study_is_run_by_one_process_at_a_time(tmp_path):
     assert store.trials_path.stat().st_size == size
     assert [t["key"] for t in store.trials()] == ["design:0"]  # the runner repairs it
     assert store.trials_path.read_text() == '{"key":"design:0"}\n'
+
+
+def test_a_study_reports_where_its_wall_time_went(tmp_path, capsys):
+    """simulate + idle = workers x wall; the fits and proposals are counted apart."""
+    settings = StudySettings(**{**SMALL, "n_init": 4, "iterations": 3})
+    result = run_study(settings, SyntheticProblem(delay=0.2), tmp_path / "s")
+    tm = result["timing"]
+    trials = tuning.StudyStore.open(tmp_path / "s").trials()
+    simulated = sum(t["metrics"]["wall"] for t in trials)
+    assert tm["simulate_s"] == pytest.approx(simulated, rel=1e-9)
+    assert simulated >= 0.2 * len(trials)  # every trial sleeps 0.2 s
+    workers, wall = settings.workers, tm["wall_s"]
+    assert tm["simulate_s"] + tm["worker_idle_s"] == pytest.approx(workers * wall, rel=1e-9)
+    assert 0.0 < tm["worker_idle_fraction"] < 1.0
+    fits = [f[1] for f in result["fit_seconds"]]
+    assert 1 <= len(fits) <= 3  # one per proposal, fewer when no trial finished between
+    assert tm["fit_s"] == pytest.approx(sum(fits), rel=1e-9)
+    assert tm["propose_s"] > 0.0 and tm["fit_s"] + tm["propose_s"] < wall
+    stored = json.loads((tmp_path / "s" / "result.json").read_text())
+    assert stored["timing"] == tm

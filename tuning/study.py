@@ -143,6 +143,7 @@ class Study:
         self.trials: list[dict] = store.trials()
         self.running: dict[object, dict] = {}
         self.fit_seconds: list[tuple[int, float, bool]] = []
+        self.timing: dict[str, float] | None = None
         self._fitted_on = -1
 
     # -- state derived from the stored trials -------------------------------------------
@@ -296,10 +297,15 @@ class Study:
                 desc=f"tune {self.s.method}",
                 file=sys.stderr,
             )
+        clock = time.perf_counter
+        t_start, fits_before = clock(), len(self.fit_seconds)
+        deciding = simulating = 0.0
         try:
             while True:
                 while len(self.running) < self.s.workers:
-                    task = self.next_task()
+                    t0 = clock()
+                    task = self.next_task()  # a worker is free: this is the critical path
+                    deciding += clock() - t0
                     if task is None:
                         break
                     task["started"] = time.time()
@@ -309,6 +315,7 @@ class Study:
                     break
                 for handle, metrics in self.executor.wait(list(self.running)):
                     task = self.running.pop(handle)
+                    simulating += float(metrics.get("wall") or 0.0)
                     self._record(task, metrics)
                     if bar is not None:
                         bar.update(1)
@@ -319,6 +326,19 @@ class Study:
         finally:
             if bar is not None:
                 bar.close()
+        wall = clock() - t_start
+        fit = sum(f[1] for f in self.fit_seconds[fits_before:])
+        self.timing = {
+            # This sitting only (a resumed study reports the part it ran).
+            "wall_s": wall,
+            "simulate_s": simulating,
+            "fit_s": fit,
+            "propose_s": max(0.0, deciding - fit),
+            "worker_idle_s": max(0.0, self.s.workers * wall - simulating),
+            "worker_idle_fraction": max(0.0, 1.0 - simulating / (self.s.workers * wall))
+            if wall > 0
+            else 0.0,
+        }
         return self.finish()
 
     def _record(self, task: dict, metrics: dict) -> None:
@@ -364,6 +384,9 @@ class Study:
             "best": best,
             "reference": self.reference(final),
             "fit_seconds": [list(f) for f in self.fit_seconds],
+            # Where the wall time of the sitting went: workers simulating, the main process
+            # fitting the surrogate and proposing (while a worker waited), worker slots idle.
+            "timing": self.timing,
             "lengthscales": None if ls is None else ls.tolist(),
         }
         self.store.write_json("result.json", summary)

@@ -321,3 +321,10 @@ def _print_result(result: dict, folder: Path) -> None:
         print(line)
         if (folder / "best_params.toml").exists():
             print(f"parameters: {folder / 'best_params.toml'}")
+    tm = result.get("timing")
+    if tm:
+        print(
+            f"time: {tm['wall_s']:.1f} s wall; workers simulated {tm['simulate_s']:.1f} s and "
+            f"were idle {100 * tm['worker_idle_fraction']:.0f}% of the time; the surrogate "
+            f"took {tm['fit_s']:.1f} s to fit and {tm['propose_s']:.1f} s to propose"
+        )
