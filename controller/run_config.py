@@ -78,6 +78,17 @@ def validate(config: RunConfig) -> Trajectory:
         raise InputError(str(e)) from None
 
 
+def check_delay_period(delay: float, source: str = "twin") -> None:
+    """The delay block holds whole 2 ms control periods; anything else would be rounded.
+    ``source`` names where the delay came from (a flag, a twin file) in the error."""
+    periods = delay * FEEDBACK_RATE
+    if abs(periods - round(periods)) > 1e-9:
+        raise InputError(
+            f"{source}: delay {delay:g} s is not a whole number of "
+            f"{1e3 / FEEDBACK_RATE:g} ms control periods; e.g. 0.004"
+        )
+
+
 def _validate(config: RunConfig) -> Trajectory:
     if config.mpc_rate not in MPC_RATES:
         raise ValueError(
@@ -93,11 +104,7 @@ def _validate(config: RunConfig) -> Trajectory:
         config.tilt_deg,
     )
     period_steps(config.mpc_rate, to_ns(BASE_STEP))
-    steps = config.twin.delay * FEEDBACK_RATE
-    if abs(steps - round(steps)) > 1e-9:
-        raise ValueError(
-            f"delay {config.twin.delay:g} s is not a whole number of 2 ms control periods"
-        )
+    check_delay_period(config.twin.delay)
     if config.stop_time is not None and not (0.0 < config.stop_time < 1e6):
         raise ValueError(f"stop time must be > 0 s, got {config.stop_time}")
     threads = config.mpc.nthreads

@@ -73,18 +73,6 @@ def check_task_numbers(a: argparse.Namespace) -> None:
         raise InputError("--tilt applies to the vertices of a square or hexagon; a circle has none")
 
 
-def _check_delay_period(delay: float, source: str) -> None:
-    """The delay block holds whole 2 ms control periods; anything else would be rounded."""
-    from controller.run_config import FEEDBACK_RATE
-
-    periods = delay * FEEDBACK_RATE
-    if abs(periods - round(periods)) > 1e-9:
-        raise InputError(
-            f"{source}: delay {delay:g} s is not a whole number of "
-            f"{1e3 / FEEDBACK_RATE:g} ms control periods; e.g. 0.004"
-        )
-
-
 def _check_start_values_plant(plant: str | None, start_values: tuple) -> None:
     """Start values set an FMU's parameters; the other plants have none to set."""
     from twin.plants.factory import PLANT_NAMES
@@ -244,8 +232,10 @@ def twin_config_from_args(a: argparse.Namespace):
         cfg = replace(cfg, delay=a.delay)
     if a.noise and cfg.noise is None:
         cfg = replace(cfg, noise=NoiseParams())
+    from controller.run_config import check_delay_period
+
     source = "--delay" if a.delay is not None else f"twin file {str(a.twin)!r} [delay]"
-    _check_delay_period(cfg.delay, source)
+    check_delay_period(cfg.delay, source)
     return cfg
 
 
