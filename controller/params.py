@@ -28,6 +28,7 @@ import numpy as np
 
 from twin.config_files import describe, is_number, read_mapping
 from twin.outcome import InputError
+from twin.outputs import write_atomic
 
 TUNED_KEYS = ("w_pos", "w_rot", "w_tau", "w_v", "Kp", "Kd", "Kp_c", "Kd_c")
 FIXED_KEYS = ("w_lim_tau", "w_lim_x")
@@ -125,9 +126,7 @@ class MpcParams:
             for k, v in d.items():
                 lines.append(f"{k} = {json.dumps(v) if isinstance(v, list) else repr(float(v))}")
             text = "\n".join(lines) + "\n"
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(text)
-        tmp.replace(path)
+        write_atomic(path, text, "params file")
 
 
 def _number(name: str, value: object, example: str) -> float:
