@@ -108,13 +108,16 @@ def main() -> None:
         try:
             for plant in a.plants:
                 for threads in a.threads:
-                    for name, tree in trees:
-                        # Interleave the trees run by run: drift hits both alike.
-                        runs = [
-                            one_run(tree, PLANTS[plant], threads, a.duration)
-                            for _ in range(a.repeats)
-                        ]
-                        med = {k: statistics.median(r[k] for r in runs) for k, _, _ in COLUMNS}
+                    # Interleave the trees run by run: drift (another job taking a core
+                    # for a while) hits both alike.
+                    runs: dict[str, list[dict]] = {name: [] for name, _ in trees}
+                    for _ in range(a.repeats):
+                        for name, tree in trees:
+                            runs[name].append(one_run(tree, PLANTS[plant], threads, a.duration))
+                    for name, _ in trees:
+                        med = {
+                            k: statistics.median(r[k] for r in runs[name]) for k, _, _ in COLUMNS
+                        }
                         cells = [f"{med[k]:.{d}f}" for k, _, d in COLUMNS]
                         load = "1 core busy" if loaded else "idle"
                         row = [name, plant, str(threads), load, *cells]

@@ -39,12 +39,10 @@ class MpcComponent(Component):
         self._plan = self.outputs["plan"]
 
     def step(self, t_ns: int, dt_ns: int) -> None:
-        nq = len(self._q)
-        self._x[:nq] = self._q
-        self._x[nq:] = self._v
+        np.concatenate((self._q, self._v), out=self._x)
         t = t_ns * 1e-9
         sol = self.mpc.solve(t, self._x)
-        if not (np.isfinite(sol.cost) and np.isfinite(sol.us).all()):
+        if not (math.isfinite(sol.cost) and np.isfinite(sol.us).all()):
             # The state it was given is finite (the monitor stops a run on the first
             # non-finite state): a non-finite plan is the solver's failure.
             raise ComponentError(f"mpc returned a non-finite solution at t = {t:.3f} s", t_ns)

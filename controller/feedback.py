@@ -26,6 +26,10 @@ from twin.model import RobotModel
 PLAN_MODES = ("interpolate", "hold")
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
+# np.clip's ufunc, the same values: np.clip reaches it through two Python wrappers, a
+# few microseconds at every 500 Hz tick.
+_clip = np._core.umath.clip
+
 
 @dataclass
 class FeedbackTerms:
@@ -57,34 +61,37 @@ class FeedbackLaw:
         self.tau_max = robot.tau_max
         self._neg_tau_max = -self.tau_max
         self._buf = np.zeros((5, robot.nq))
+        # Its rows, made once: indexing the buffer at every tick makes new views.
+        self._rows = tuple(self._buf)
         self._data = robot.create_data()
         self._data_star = robot.create_data()
         self.nq = robot.nq
+        self._model, self._fid = robot.model, robot.tool_id
+        # tool0's position in each data: views of the memory that pinocchio updates in
+        # place (both data live as long as the law), so no per-tick trip through the
+        # binding's oMf proxy.
+        self._p_meas = self._data.oMf[self._fid].translation
+        self._p_plan = self._data_star.oMf[self._fid].translation
 
     def plan_point(self, sol: MpcSolution, t: float) -> tuple[np.ndarray, np.ndarray]:
         """u*_k and x*_{k+1} at time t from the plan."""
-        n = len(sol.us)
+        us, xs = sol.us, sol.xs
+        n = len(us)
         s = max(0.0, (t - sol.t0) / sol.dt)
         if self.mode == "hold":
             k = min(int(s + 1e-9), n - 1)
-            return sol.us[k], sol.xs[k + 1]
+            return us[k], xs[k + 1]
         k = min(int(s), n - 1)
         f = min(s - k, 1.0)
-        k1 = min(k + 1, n - 1)
-        u = sol.us[k] + f * (sol.us[k1] - sol.us[k])
-        x0, x1 = sol.xs[k + 1], sol.xs[min(k + 2, n)]
-        return u, x0 + f * (x1 - x0)
-
-    def _tool(self, data: pin.Data, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        m, fid = self.robot.model, self.robot.tool_id
-        J = pin.computeFrameJacobian(m, data, q, fid, LWA)[:3]
-        return data.oMf[fid].translation, J
+        u0, x0 = us[k], xs[k + 1]
+        u = u0 + f * (us[min(k + 1, n - 1)] - u0)
+        return u, x0 + f * (xs[min(k + 2, n)] - x0)
 
     def evaluate(self, sol: MpcSolution, t: float, q: np.ndarray, v: np.ndarray) -> FeedbackTerms:
         """Every term of u~ (fresh arrays, for tests and diagnostics)."""
         u_ff, joint_p, joint_d, task_p, task_d, u_tilde, p = self._terms(sol, t, q, v)
-        u_sat = np.clip(u_tilde, -self.tau_max, self.tau_max)
-        g = pin.computeGeneralizedGravity(self.robot.model, self._data, q)
+        u_sat = _clip(u_tilde, self._neg_tau_max, self.tau_max)
+        g = pin.computeGeneralizedGravity(self._model, self._data, q)
         return FeedbackTerms(
             u_ff=u_ff.copy(),
             joint_p=joint_p.copy(),
@@ -113,27 +120,34 @@ class FeedbackLaw:
         given buffers; returns whether u~ was saturated. The same terms as ``evaluate``
         (one computation, ``_terms``), without allocating the diagnostics."""
         u_tilde = self._terms(sol, t, q, v)[5]
-        np.clip(u_tilde, self._neg_tau_max, self.tau_max, out=u_sat)
-        g = pin.computeGeneralizedGravity(self.robot.model, self._data, q)
+        _clip(u_tilde, self._neg_tau_max, self.tau_max, out=u_sat)
+        g = pin.computeGeneralizedGravity(self._model, self._data, q)
         np.subtract(u_sat, g, out=tau)
-        p[:] = self._data.oMf[self.robot.tool_id].translation
-        return not np.array_equal(u_sat, u_tilde)
+        p[:] = self._p_meas
+        # np.array_equal's answer (a NaN, unequal to itself, counts as saturated) from
+        # two six-float lists: a third of its time.
+        return u_sat.tolist() != u_tilde.tolist()
 
     def _terms(self, sol: MpcSolution, t: float, q: np.ndarray, v: np.ndarray):
         """(u_ff, joint_p, joint_d, task_p, task_d, u~, p) in the law's own buffers
         (valid until the next call)."""
         nq = self.nq
-        b = self._buf
+        b0, b1, b2, b3, b4 = self._rows
         u_ff, x_star = self.plan_point(sol, t)
         q_star, v_star = x_star[:nq], x_star[nq:]
-        p, J = self._tool(self._data, q)
-        p_star, J_star = self._tool(self._data_star, q_star)
-        joint_p = np.multiply(self.Kp, np.subtract(q_star, q, out=b[0]), out=b[0])
-        joint_d = np.multiply(self.Kd, np.subtract(v_star, v, out=b[1]), out=b[1])
-        task_p = np.dot(J.T, self.Kp_c * (p_star - p), out=b[2])
-        task_d = np.dot(J.T, self.Kd_c * (J_star @ v_star - J @ v), out=b[3])
+        # tool0's translational Jacobian at q and q*; each call also places tool0 in its
+        # data, which p and p* view.
+        m, fid = self._model, self._fid
+        J = pin.computeFrameJacobian(m, self._data, q, fid, LWA)[:3]
+        J_star = pin.computeFrameJacobian(m, self._data_star, q_star, fid, LWA)[:3]
+        p, p_star = self._p_meas, self._p_plan
+        joint_p = np.multiply(self.Kp, np.subtract(q_star, q, out=b0), out=b0)
+        joint_d = np.multiply(self.Kd, np.subtract(v_star, v, out=b1), out=b1)
+        JT = J.T
+        task_p = np.dot(JT, self.Kp_c * (p_star - p), out=b2)
+        task_d = np.dot(JT, self.Kd_c * (J_star @ v_star - J @ v), out=b3)
         # The same sum, in the same order, as u_ff + joint_d + joint_p + task_p + task_d.
-        u_tilde = np.add(u_ff, joint_d, out=b[4])
+        u_tilde = np.add(u_ff, joint_d, out=b4)
         u_tilde += joint_p
         u_tilde += task_p
         u_tilde += task_d

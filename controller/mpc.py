@@ -25,6 +25,8 @@ from controller.params import MpcParams
 from controller.trajectories import Trajectory
 from twin.model import RobotModel
 
+_StdVec = crocoddyl.StdVec_VectorXs
+
 
 @dataclass(frozen=True)
 class MpcConfig:
@@ -43,7 +45,8 @@ class MpcConfig:
 
 @dataclass
 class MpcSolution:
-    """The latest plan: nodes at t0 + i dt. Arrays are reused from call to call."""
+    """A plan: nodes at t0 + i dt. Its arrays are its own (the solver's are copied) and
+    are never written to after the solve, so a plan held back (a delay) stays as it was."""
 
     t0: float
     dt: float
@@ -85,7 +88,10 @@ class TorqueMpc:
         self._node_offsets = config.dt * np.arange(n + 1)
         self._node_index = np.arange(n + 1, dtype=float)
         self.solution: MpcSolution | None = None
+        # The trajectory is frozen: whether it turns is known once.
+        self._constant_orientation = trajectory.constant_orientation
         self._rot_set: np.ndarray | None = None
+        self._views: tuple[list[np.ndarray], list[np.ndarray]] = ([], [])
         self._shift_cache: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
     def _node(self, p: np.ndarray, r: np.ndarray, terminal: bool) -> crocoddyl.ActionModelAbstract:
@@ -120,12 +126,24 @@ class TorqueMpc:
         dam = crocoddyl.DifferentialActionModelFreeFwdDynamics(s, self.actuation, costs)
         return crocoddyl.IntegratedActionModelEuler(dam, 0.0 if terminal else self.config.dt)
 
+    def _solver_views(self, resized: bool) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """numpy views of the solver's xs and us, element by element. The binding makes a
+        view per element at each access (0.45 us each, 19 us for the 41 of a plan; a
+        single access costs ~20 us just after a solve, caches cold), while the solver
+        keeps its vectors where they are: it copies each accepted step into them and
+        reallocates them only in ``resizeData``, which its ``solve`` calls when the
+        problem ``is_updated`` (nodes changed; nothing here does that). So the views are
+        made once, and again after a solve that found the problem updated."""
+        if resized or not self._views[0]:
+            self._views = list(self.solver.xs), list(self.solver.us)
+        return self._views
+
     def _set_references(self, t: float) -> None:
         p = self.trajectory.positions(t + self._node_offsets)
         for res, p_i in zip(self._pos_res, p):
             res.reference = p_i
         # A constant orientation was set when the nodes were built: nothing to do.
-        if self.trajectory.constant_orientation:
+        if self._constant_orientation:
             return
         _, r = self.trajectory.sample(t + self._node_offsets)
         if self._rot_set is None or not np.array_equal(self._rot_set, r[: len(self._rot_res)]):
@@ -159,7 +177,10 @@ class TorqueMpc:
         # then roll them out from the measured state: a dynamically feasible guess.
         i0, i1, frac = self._shift_weights((t - sol.t0) / sol.dt)
         u0 = sol.us[i0]
-        us = list(u0 + frac * (sol.us[i1] - u0))
+        # Converted to Crocoddyl's vector type once: the rollout and the solve would each
+        # convert a list again.
+        us = _StdVec()
+        us.extend(u0 + frac * (sol.us[i1] - u0))
         # (Shifting the states too, without the rollout, measured: ~2x the iterations and a
         # p99 solve of 40-55 ms on a 5 s hexagon.)
         return self.problem.rollout(us), us
@@ -169,19 +190,21 @@ class TorqueMpc:
         self._set_references(t)
         self.problem.x0 = x
         xs, us = self._warm_start(t, x)
+        # Read before the solve, which resizes the solver's vectors if it is set.
+        resized = self.problem.is_updated
         t_start = time.perf_counter()
         converged = self.solver.solve(xs, us, self.config.max_iter, self.solution is not None)
         elapsed = time.perf_counter() - t_start
         # Crocoddyl's ``iter`` is the index of the last iteration: on convergence it
         # returns from inside iteration ``iter``, so iter + 1 Newton steps were taken.
         steps = int(self.solver.iter) + (1 if converged else 0)
+        xs_views, us_views = self._solver_views(resized)
         sol = MpcSolution(
             t0=t,
             dt=self.config.dt,
-            # Copies: the solver's vectors change in place at its next solve. (Through a
-            # list: numpy reads the binding's vector type element by element otherwise.)
-            xs=np.array(list(self.solver.xs)),
-            us=np.array(list(self.solver.us)),
+            # Copies: the solver's vectors change in place at its next solve.
+            xs=np.array(xs_views),
+            us=np.array(us_views),
             cost=2.0 * self.solver.cost,
             iterations=steps,
             solve_time=elapsed,

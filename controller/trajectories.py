@@ -29,6 +29,9 @@ PLANES = {"xy": (0, 1), "xz": (0, 2), "yz": (1, 2)}
 # for angles below 180 degrees, so |tilt| must stay below 90.
 MAX_TILT_DEG = 90.0
 
+# np.clip's ufunc: np.clip itself goes through two Python wrappers to reach it.
+_clip = np._core.umath.clip
+
 
 def _skew(w: np.ndarray) -> np.ndarray:
     """Batch of skew matrices, w: (n, 3)."""
@@ -88,7 +91,10 @@ class Trajectory:
 
     def _segments(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(phi, segment index, fraction within the segment) at times t."""
-        phi = self.phi(np.atleast_1d(t))
+        t = np.asarray(t, dtype=float)
+        # ``phi`` without np.clip's Python wrapper (its ufunc, the same values): the MPC
+        # samples 21 node times at every call.
+        phi = _clip((t.reshape(1) if t.ndim == 0 else t) / self.duration, 0.0, 1.0)
         k = len(self.vertices) - 1
         s = phi * k
         seg = np.minimum(s.astype(int), k - 1)
@@ -105,8 +111,9 @@ class Trajectory:
             p[:, i] += self.circle_radius * np.cos(ang)
             p[:, j] += self.circle_radius * np.sin(ang)
             return p
-        a, b = self.vertices[seg], self.vertices[seg + 1]
-        return a + frac[:, None] * (b - a)
+        # sides[seg] is vertices[seg + 1] - vertices[seg], the same differences computed
+        # once.
+        return self.vertices[seg] + frac[:, None] * self._sides()[seg]
 
     @property
     def constant_orientation(self) -> bool:
@@ -122,6 +129,14 @@ class Trajectory:
         logs = self._segment_logs()
         r = self.rotations[seg] @ exp_so3(frac[:, None] * logs[seg])
         return p, r
+
+    def _sides(self) -> np.ndarray:
+        # Cached on the frozen instance, like the logs below.
+        cached = self.__dict__.get("_side_vectors")
+        if cached is None:
+            cached = self.vertices[1:] - self.vertices[:-1]
+            object.__setattr__(self, "_side_vectors", cached)
+        return cached
 
     def _segment_logs(self) -> np.ndarray:
         # Cached on the frozen instance: rotation vector of R_i^T R_{i+1} per segment.
