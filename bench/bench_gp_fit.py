@@ -2,11 +2,19 @@
 
     .venv/bin/python bench/bench_gp_fit.py [--sizes 50 100 200 300] [--nuts-sizes 50 100]
         [--nuts-warmup 256 --nuts-samples 128] [--repeats 3]
+    .venv/bin/python bench/bench_gp_fit.py --schedule [--sizes 100 200 300] [--repeats 3]
 
 Data: Latin-hypercube points of the synthetic problem (two active dimensions), y =
 -log J standardised, as the study feeds them. Prints the median fit time per method
 and size, and the ratio to NUTS where both ran; NUTS is timed once per size (it is the
 slow one; NOTES.md's figures for larger n come from the same call).
+
+``--schedule``: what one BO trial costs the study's main process with MAP-SAAS, by
+training-set size: a full fit (hyperparameters inferred), a conditioned fit (held
+hyperparameters, new data: what ``--refit-every k`` does on k - 1 of k fits), and one
+proposal (log EI maximised with two pending points, as with two workers); then the
+average per trial for k = 1, 5, 10, 20, to set against the interval between two trial
+completions (a trial's wall time over the number of workers).
 """
 
 from __future__ import annotations
@@ -31,6 +39,32 @@ def data(n: int) -> tuple[torch.Tensor, torch.Tensor]:
     return torch.tensor(X), torch.tensor(y).unsqueeze(-1)
 
 
+def schedule(sizes: list[int], repeats: int) -> None:
+    from tuning.acquisition import propose
+
+    print(f"MAP-SAAS, per BO trial [s], median of {repeats}")
+    ks = (1, 5, 10, 20)
+    head = " ".join(f"{'k=' + str(k):>7}" for k in ks)
+    print(f"{'n':>5} {'full fit':>9} {'conditioned':>12} {'proposal':>9} | per trial: {head}")
+    for n in sizes:
+        X, y = data(n)
+        full, cond, prop = [], [], []
+        for r in range(repeats):
+            s = make_surrogate("saasbo-map", refit_every=10**9)
+            s.fit(X[:-1], y[:-1], seed=r)  # the held hyperparameters come from here
+            full.append(s.last.seconds)
+            s.fit(X, y, seed=r)
+            assert not s.last.full_fit
+            cond.append(s.last.seconds)
+            pending = torch.rand(2, X.shape[1], dtype=torch.double)
+            t0 = time.perf_counter()
+            propose(s.model, float(y.max()), X.shape[1], pending, seed=r)
+            prop.append(time.perf_counter() - t0)
+        f, c, p = (statistics.median(v) for v in (full, cond, prop))
+        per = " ".join(f"{(f + (k - 1) * c) / k + p:>7.2f}" for k in ks)
+        print(f"{n:>5} {f:>9.2f} {c:>12.3f} {p:>9.2f} | {'':>10} {per}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[50, 100, 200, 300])
@@ -38,8 +72,12 @@ def main() -> None:
     ap.add_argument("--nuts-warmup", type=int, default=256)
     ap.add_argument("--nuts-samples", type=int, default=128)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--schedule", action="store_true", help="the per-BO-trial table")
     a = ap.parse_args()
     torch.set_num_threads(2)
+    if a.schedule:
+        schedule(a.sizes, a.repeats)
+        return
     print(
         f"fit time [s], median of {a.repeats} (NUTS: one fit, {a.nuts_warmup} warm-up / "
         f"{a.nuts_samples} samples, thinning 16)"

@@ -155,6 +155,7 @@ def test_nuts_saas_and_vanilla_share_the_design(tmp_path):
         nuts_thinning=4,
         refit_every=2,
         workers=1,
+        propose_ahead=False,
     )
     run_study(tmp_path, "van", method="vanilla", iterations=3)
     design = lambda folder: {  # noqa: E731
@@ -167,6 +168,26 @@ def test_nuts_saas_and_vanilla_share_the_design(tmp_path):
     # One worker: one fit per BO trial, NUTS on the 1st and 3rd only (refit every 2).
     assert [f[2] for f in fits] == [True, False, True]
     assert fits[1][1] < fits[0][1]  # holding the samples is cheaper than NUTS
+
+
+def test_proposals_ahead_take_the_fits_off_the_critical_path(tmp_path):
+    """One worker, trials of 0.3 s: with propose-ahead only the first BO proposal is made
+    while the worker waits; the other fits run while it simulates."""
+    kw = dict(method="vanilla", n_init=6, iterations=4, workers=1)
+    problem = SyntheticProblem(delay=0.3)
+    _, on = run_study(tmp_path, "on", problem, **kw)
+    _, off = run_study(tmp_path, "off", problem, propose_ahead=False, **kw)
+    t_on, t_off = on["timing"], off["timing"]
+    # Off: every proposal (fit included) while the worker waits.
+    assert t_off["critical_s"] >= t_off["fit_s"] + t_off["propose_s"] - 1e-6
+    assert len(off["fit_seconds"]) == 4
+    assert (t_off["proposals_critical"], t_off["proposals_ahead"]) == (4, 0)
+    # On: the first BO proposal waits; the three others are made while a trial runs.
+    assert (t_on["proposals_critical"], t_on["proposals_ahead"]) == (1, 3)
+    assert on["bo_trials"] == off["bo_trials"] == 4
+    # The proposal made ahead held the running trial as pending: no point repeats.
+    xs = [tuple(t["x"]) for t in StudyStore.open(tmp_path / "on").trials()]
+    assert len(set(xs)) == len(xs)
 
 
 def test_failed_trials_are_recorded_not_fatal(tmp_path):

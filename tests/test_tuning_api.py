@@ -40,6 +40,36 @@ def test_ten_line_script_runs_and_resumes(tmp_path):
     assert record["seed"] == 1 and record["problem"]["kind"] == "synthetic"
 
 
+def test_a_study_stored_before_propose_ahead_resumes_as_it_ran(tmp_path, capsys):
+    """study.json without ``propose_ahead`` (older studies): it resumes with it off, as it
+    ran; ``--propose-ahead`` may change on resume (scheduling, not the study)."""
+    folder = tmp_path / "s"
+    run_study(StudySettings(**{**SMALL, "iterations": 3}), SyntheticProblem(), folder)
+    path = folder / "study.json"
+    record = json.loads(path.read_text())
+    del record["propose_ahead"]
+    path.write_text(json.dumps(record))
+    lines = (folder / "trials.jsonl").read_text().splitlines(keepends=True)
+
+    def drop_last_two_bo_trials() -> None:
+        (folder / "trials.jsonl").write_text("".join(lines[:-2]))
+
+    drop_last_two_bo_trials()
+    old = resume_study(folder, workers=1)
+    assert old["bo_trials"] == 3
+    assert (old["timing"]["proposals_critical"], old["timing"]["proposals_ahead"]) == (2, 0)
+    drop_last_two_bo_trials()
+    args = ["tune", "--resume", str(folder), "--workers", "1", "--quiet", "--propose-ahead"]
+    assert main([*args, "on"]) == 0
+    timing = json.loads((folder / "result.json").read_text())["timing"]
+    assert (timing["proposals_critical"], timing["proposals_ahead"]) == (1, 1)
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:  # argparse's error: exit 2
+        main([*args, "yes"])
+    assert e.value.code == 2
+    assert "--propose-ahead: expected on or off, got 'yes'" in capsys.readouterr().err
+
+
 def _tune(tmp_path, *args):
     return main(["tune", "--problem", "synthetic", "--init", "4", "--iterations", "1",
                  "--method", "vanilla", "--fidelity", "low", "--workers", "2", "--quiet",

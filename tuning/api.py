@@ -15,6 +15,9 @@ from tuning.objective import problem_from_description
 from tuning.store import StudyStore
 from tuning.study import FIDELITY_POLICIES, Study, StudySettings
 
+# Settings added after studies were stored: the value a study without them ran with.
+BEFORE_THE_SETTING = {"propose_ahead": False}
+
 
 def study_record(settings: StudySettings, problem) -> dict:
     """What study.json holds: the settings, the problem as really run, the versions."""
@@ -54,7 +57,10 @@ def _resume(store: StudyStore, problem, progress: bool, overrides: dict) -> dict
     stored = store.settings()
     stored_problem = problem_from_description(stored["problem"])
     settings = StudySettings(
-        **{f.name: overrides.get(f.name, stored[f.name]) for f in fields(StudySettings)}
+        **{
+            f.name: overrides.get(f.name, stored.get(f.name, BEFORE_THE_SETTING.get(f.name)))
+            for f in fields(StudySettings)
+        }
     )
     unknown = sorted(set(overrides) - {f.name for f in fields(StudySettings)})
     if unknown:

@@ -19,7 +19,8 @@ class StudyError(InputError):
 
 
 # Settings that may change on resume: they do not change what is computed.
-RESUMABLE_CHANGES = frozenset({"workers", "executor"})
+# Scheduling, not the study: a resumed study may change them.
+RESUMABLE_CHANGES = frozenset({"workers", "executor", "propose_ahead"})
 
 
 class StudyStore:

@@ -3,9 +3,12 @@
 
 Order of trials: the reference (the default parameters) at the first fidelity, n0
 Latin-hypercube points (scipy.stats.qmc, from the seed only: every method gets the same
-design), then BO trials, each proposed when a worker frees up, with the running trials
-pending. The surrogate models y = -log J (standardised); with two fidelities it gets a
-13th input, the fidelity indicator, and proposals hold it at the current fidelity.
+design), then BO trials, each proposed with the running trials pending. With
+``propose_ahead`` (the default) the next proposal, fit included, is made while every
+worker is busy and handed to the first worker that frees up: fits and proposals leave the
+critical path, at the price of treating the trial that just finished as pending. The
+surrogate models y = -log J (standardised); with two fidelities it gets a 13th input, the
+fidelity indicator, and proposals hold it at the current fidelity.
 
 Fidelity rule (``low-high``): BO runs on the ideal twin until ``promote_after`` BO trials
 in a row bring no improvement there, or until it has used its share of the BO budget
@@ -58,6 +61,7 @@ FLAGS = {
     "nuts_samples": "--nuts-samples",
     "nuts_thinning": "--nuts-thinning",
     "refit_every": "--refit-every",
+    "propose_ahead": "--propose-ahead",
     "workers": "--workers",
     "executor": "--executor",
 }
@@ -98,7 +102,15 @@ class StudySettings:
     nuts_warmup: int = 256
     nuts_samples: int = 128
     nuts_thinning: int = 16
-    refit_every: int = 1
+    # Hyperparameters inferred on every 10th fit, held (the GP conditioned on the new data)
+    # in between: at 200-300 points a MAP-SAAS fit takes 4 s, longer than the 2.5 s
+    # between two trials' ends with two workers, while a conditioned fit takes 5 ms
+    # (bench/README.md, "Where a study's time goes").
+    refit_every: int = 10
+    # Prepare the next BO proposal while every worker is busy, so that a worker that
+    # frees up starts at once (the proposal then misses the trial that just finished,
+    # which it held as pending). False: propose when a worker is free, from every result.
+    propose_ahead: bool = True
     workers: int = 2
     executor: str = "local"
 
@@ -108,10 +120,12 @@ class StudySettings:
             raise _bad("method", f"one of {', '.join(METHODS)}", self.method)
         if self.fidelity not in FIDELITY_POLICIES:
             raise _bad("fidelity", f"one of {', '.join(FIDELITY_POLICIES)}", self.fidelity)
+        if not isinstance(self.propose_ahead, bool):
+            raise _bad("propose_ahead", "on or off", self.propose_ahead)
         for name in FLAGS:
             v = getattr(self, name)
             low = MINIMA.get(name, 1)
-            if isinstance(getattr(StudySettings, name), int) and (
+            if type(getattr(StudySettings, name)) is int and (
                 not isinstance(v, int) or isinstance(v, bool) or v < low
             ):
                 raise _bad(name, f"an integer >= {low}", v)
@@ -145,6 +159,10 @@ class Study:
         self.fit_seconds: list[tuple[int, float, bool]] = []
         self.timing: dict[str, float] | None = None
         self._fitted_on = -1
+        # A proposal prepared while every worker was busy: (fidelity, x).
+        self._ahead: tuple[str, np.ndarray] | None = None
+        # Proposals made while a worker waited / while every worker was busy.
+        self.proposals = {"critical": 0, "ahead": 0}
 
     # -- state derived from the stored trials -------------------------------------------
     def _done(self, key: str) -> bool:
@@ -194,6 +212,14 @@ class Study:
 
     # -- what to run next ---------------------------------------------------------------
     def next_task(self) -> dict | None:
+        """The task for a free worker, or None (wait for the running ones, or done)."""
+        task = self._plan()
+        if task is not None and task["x"] is None:
+            task["x"] = [float(v) for v in self._take_ahead(task["fidelity"])]
+        return task
+
+    def _plan(self) -> dict | None:
+        """What a free worker would run now; a BO task's ``x`` is None (not proposed)."""
         f = self.current_fidelity()
         ref_key = f"reference:{f}"
         if self.reference(f) is None:
@@ -225,7 +251,27 @@ class Study:
         i = n_bo  # after a crash the trials in flight may have finished out of order
         while self._done(f"bo:{i}"):
             i += 1
-        return self._task("bo", f"bo:{i}", self._propose(f), f)
+        return {"kind": "bo", "key": f"bo:{i}", "x": None, "fidelity": f}
+
+    def prepare_ahead(self) -> bool:
+        """While every worker is busy: propose the next BO point now (fit included), so
+        that the worker that frees up next need not wait. True if one was prepared."""
+        if self._ahead is not None:
+            return False
+        task = self._plan()
+        if task is None or task["x"] is not None:
+            return False
+        self._ahead = (task["fidelity"], self._propose(task["fidelity"]))
+        self.proposals["ahead"] += 1
+        return True
+
+    def _take_ahead(self, fidelity: str) -> np.ndarray:
+        """The prepared proposal if it is for this fidelity, else a fresh one."""
+        ahead, self._ahead = self._ahead, None
+        if ahead is not None and ahead[0] == fidelity:
+            return ahead[1]
+        self.proposals["critical"] += 1
+        return self._propose(fidelity)
 
     def _promotion_sources(self) -> list[dict]:
         low = [
@@ -299,13 +345,14 @@ class Study:
             )
         clock = time.perf_counter
         t_start, fits_before = clock(), len(self.fit_seconds)
-        deciding = simulating = 0.0
+        proposals_before = dict(self.proposals)
+        critical = ahead = simulating = 0.0
         try:
             while True:
                 while len(self.running) < self.s.workers:
                     t0 = clock()
                     task = self.next_task()  # a worker is free: this is the critical path
-                    deciding += clock() - t0
+                    critical += clock() - t0
                     if task is None:
                         break
                     task["started"] = time.time()
@@ -313,6 +360,10 @@ class Study:
                     self.running[handle] = task
                 if not self.running:
                     break
+                if self.s.propose_ahead and len(self.running) >= self.s.workers:
+                    t0 = clock()
+                    self.prepare_ahead()  # every worker is busy: off the critical path
+                    ahead += clock() - t0
                 for handle, metrics in self.executor.wait(list(self.running)):
                     task = self.running.pop(handle)
                     simulating += float(metrics.get("wall") or 0.0)
@@ -333,7 +384,11 @@ class Study:
             "wall_s": wall,
             "simulate_s": simulating,
             "fit_s": fit,
-            "propose_s": max(0.0, deciding - fit),
+            "propose_s": max(0.0, critical + ahead - fit),
+            # Deciding (fit and proposal included) while a worker slot was free.
+            "critical_s": critical,
+            "proposals_critical": self.proposals["critical"] - proposals_before["critical"],
+            "proposals_ahead": self.proposals["ahead"] - proposals_before["ahead"],
             "worker_idle_s": max(0.0, self.s.workers * wall - simulating),
             "worker_idle_fraction": max(0.0, 1.0 - simulating / (self.s.workers * wall))
             if wall > 0

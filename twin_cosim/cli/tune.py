@@ -165,7 +165,16 @@ def add_tune_command(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="infer the GP hyperparameters on every k-th fit only (NUTS samples or MAP "
         "values), holding them in between while the GP takes the new data "
-        f"(default {d.refit_every}: every fit, as the paper)",
+        f"(default {d.refit_every}; 1: every fit, as the paper)",
+    )
+    p.add_argument(
+        "--propose-ahead",
+        type=_on_off,
+        default=None,
+        metavar="on|off",
+        help="on (default): fit and propose the next BO point while every worker is busy, "
+        "so a worker that frees up starts at once; off: propose when a worker is free, "
+        "from every finished trial",
     )
     p.add_argument(
         "--workers", type=int, default=None, help="parallel evaluations (default: all cores)"
@@ -191,6 +200,12 @@ def add_tune_command(sub: argparse._SubParsersAction) -> None:
     add_task_arguments(p, defaults=False)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_tune)
+
+
+def _on_off(text: str) -> bool:
+    if text not in ("on", "off"):
+        raise argparse.ArgumentTypeError(f"expected on or off, got {text!r}")
+    return text == "on"
 
 
 def _given_settings(a: argparse.Namespace) -> dict:
