@@ -38,7 +38,7 @@ from tuning.executors import parse_executor
 from tuning.objective import FAILED_J, objective
 from tuning.space import latin_hypercube
 from tuning.store import StudyStore
-from tuning.surrogates import METHODS, make_surrogate
+from tuning.surrogates import METHODS, make_surrogate, torch_threads
 from twin.component import StopSimulation
 from twin.outcome import InputError
 
@@ -330,6 +330,8 @@ class Study:
     # -- the loop -----------------------------------------------------------------------
     def run(self, progress: bool = True) -> dict:
         total = 1 + self.s.n_init + self.s.iterations
+        if len(self.fidelities) == 2:
+            total += 1 + self.s.promote_top  # the high-fidelity reference, the promotions
         bar = None
         if progress:
             import sys
@@ -343,6 +345,13 @@ class Study:
                 desc=f"tune {self.s.method}",
                 file=sys.stderr,
             )
+        # Workers on this machine (local processes, or a Ray instance started here) hold
+        # its cores: the fits and proposals get what they leave.
+        here = self.s.workers if parse_executor(self.s.executor).address is None else 0
+        with torch_threads(here):
+            return self._run(bar)
+
+    def _run(self, bar) -> dict:
         clock = time.perf_counter
         t_start, fits_before = clock(), len(self.fit_seconds)
         proposals_before = dict(self.proposals)

@@ -19,12 +19,33 @@ and held, with the GP conditioned on the new data, in between.
 
 from __future__ import annotations
 
+import contextlib
+import os
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
 
 NOISE = 1e-6
+
+
+@contextlib.contextmanager
+def torch_threads(workers_here: int) -> Iterator[int]:
+    """torch's intra-op threads for fits and proposals made beside ``workers_here``
+    simulations on this machine: the cores they leave, at least one. torch's OpenMP
+    threads spin-wait for each other: with both cores held by workers, a MAP-SAAS
+    proposal at 300 points took 4.3 s of CPU on two threads against 1.0 s on one
+    (bench/README.md). Restores the previous count on exit."""
+    import torch
+
+    before = torch.get_num_threads()
+    threads = max(1, (os.cpu_count() or 1) - workers_here)
+    torch.set_num_threads(threads)
+    try:
+        yield threads
+    finally:
+        torch.set_num_threads(before)
 
 
 def _yvar(y):
