@@ -14,7 +14,9 @@ training-set size: a full fit (hyperparameters inferred), a conditioned fit (hel
 hyperparameters, new data: what ``--refit-every k`` does on k - 1 of k fits), and one
 proposal (log EI maximised with two pending points, as with two workers); then the
 average per trial for k = 1, 5, 10, 20, to set against the interval between two trial
-completions (a trial's wall time over the number of workers).
+completions (a trial's wall time over the number of workers). Then one proposal at the
+largest size with torch on 1 and 2 threads, idle and with both cores held by busy loops
+(as a study's two local workers hold them): wall and CPU seconds.
 """
 
 from __future__ import annotations
@@ -63,6 +65,35 @@ def schedule(sizes: list[int], repeats: int) -> None:
         f, c, p = (statistics.median(v) for v in (full, cond, prop))
         per = " ".join(f"{(f + (k - 1) * c) / k + p:>7.2f}" for k in ks)
         print(f"{n:>5} {f:>9.2f} {c:>12.3f} {p:>9.2f} | {'':>10} {per}")
+    threads_under_load(s, X, y, repeats)
+
+
+def threads_under_load(surrogate, X, y, repeats: int) -> None:
+    import subprocess
+    import sys
+
+    from tuning.acquisition import propose
+
+    print(f"\none proposal at n = {len(X)} [s], median of {repeats}")
+    print(f"{'cores busy':>10} {'threads':>8} {'wall':>6} {'cpu':>6}")
+    pending = torch.rand(2, X.shape[1], dtype=torch.double)
+    for busy in (0, 2):
+        hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(busy)]
+        try:
+            for threads in (1, 2):
+                torch.set_num_threads(threads)
+                wall, cpu = [], []
+                for r in range(repeats):
+                    t0, c0 = time.perf_counter(), time.process_time()
+                    propose(surrogate.model, float(y.max()), X.shape[1], pending, seed=r)
+                    wall.append(time.perf_counter() - t0)
+                    cpu.append(time.process_time() - c0)
+                w, c = statistics.median(wall), statistics.median(cpu)
+                print(f"{busy:>10} {threads:>8} {w:>6.2f} {c:>6.2f}", flush=True)
+        finally:
+            for h in hogs:
+                h.kill()
+                h.wait()
 
 
 def main() -> None:
