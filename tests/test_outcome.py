@@ -188,6 +188,36 @@ def test_signals_are_held_while_a_result_is_written():
     assert seen == ["finished writing", "again"]
 
 
+def test_ctrl_c_inside_a_recorder_write_loses_no_row(tmp_path, monkeypatch):
+    """The interrupt lands while a chunk is written (pyarrow's first write): the chunk is
+    written whole, then the interrupt is delivered; teardown writes the rest."""
+    import pyarrow.parquet as pq_module
+
+    from twin.observers import TimeSeriesRecorder
+
+    x = np.zeros(2)
+    rec = TimeSeriesRecorder({"x": (x, ["a", "b"])}, path=tmp_path / "ts.parquet", chunk_rows=3)
+    rec.setup(0)
+    real_writer = pq_module.ParquetWriter
+
+    def interrupted_writer(*args, **kwargs):
+        os.kill(os.getpid(), signal.SIGINT)
+        return real_writer(*args, **kwargs)
+
+    monkeypatch.setattr(pq_module, "ParquetWriter", interrupted_writer)
+    with pytest.raises(KeyboardInterrupt):
+        for i in range(5):
+            x[:] = i, -i
+            rec.observe(i * 2_000_000)
+    assert i == 2  # the interrupt came out of the first chunk's write, after it
+    x[:] = 3, -3
+    rec.observe(3 * 2_000_000)
+    rec.teardown()
+    table = pq.read_table(tmp_path / "ts.parquet").to_pandas()
+    assert table["a"].tolist() == [0.0, 1.0, 2.0, 3.0]
+    assert table["b"].tolist() == [0.0, -1.0, -2.0, -3.0]
+
+
 def test_result_folder_discard_leaves_nothing(tmp_path):
     folder = ResultFolder(tmp_path / "a" / "b" / "run")
     staging = folder.open()

@@ -17,6 +17,7 @@ import numpy as np
 
 from twin.component import StopSimulation
 from twin.master import Observer
+from twin.outcome import deferred_signals
 
 Derived = tuple[list[str], Callable[[np.ndarray], np.ndarray]]
 
@@ -76,6 +77,12 @@ class TimeSeriesRecorder(Observer):
     def _flush(self) -> None:
         if self._n == 0:
             return
+        # A Ctrl-C inside the write (pyarrow's import and first write take ~0.1 s) would
+        # leave the rows neither buffered nor written: it is delivered after it.
+        with deferred_signals():
+            self._write_chunk()
+
+    def _write_chunk(self) -> None:
         chunk = self._complete(self._buf[: self._n].copy())
         self._chunks.append(chunk)
         self._n = 0
