@@ -598,3 +598,31 @@ def test_fmu_plant_run_errors(fmu_path, caplog):
     with pytest.raises(ComponentError, match=r"fmi2DoStep returned fmi2Discard at t = 0\.002"):
         fp.step(DT_NS, DT_NS)
     fp.teardown()
+
+
+def test_fmu_messages_reach_their_own_plant_after_others_are_gone(fmu_path):
+    """fmpy's logging proxy holds one Python logger per process: each plant's messages
+    must still reach that plant, whichever plant was made last or has been freed (a
+    logger per plant left the proxy pointing at freed memory: a segfault)."""
+    import gc
+
+    a, b = FmuPlant(fmu_path, Q_START), FmuPlant(fmu_path, Q_START)
+    a.setup(0)
+    b.setup(0)
+    with pytest.raises(Exception, match="fmi2DoStep"):
+        a._fmu.doStep(1.0, 0.002)  # the FMU is at t = 0: refused, and logged
+    assert any("fmi2DoStep from t = 1" in m for m in a.messages)
+    assert not any("fmi2DoStep" in m for m in b.messages)
+    b.teardown()
+    del b
+    gc.collect()
+    with pytest.raises(Exception, match="fmi2DoStep"):
+        a._fmu.doStep(2.0, 0.002)
+    assert any("fmi2DoStep from t = 2" in m for m in a.messages)
+    # An instance on fmpy's own callbacks (not a plant) logs through the same proxy.
+    other, _ = _slave(fmu_path, {})
+    with pytest.raises(Exception, match="fmi2DoStep"):
+        other.doStep(3.0, 0.002)
+    a.teardown()
+    other.terminate()
+    other.freeInstance()

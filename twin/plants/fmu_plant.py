@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import itertools
 import logging
 import shutil
 import tempfile
@@ -262,6 +263,37 @@ def _start_value(path: Path, variables: dict, name: str, value: Any) -> tuple[An
     return var, value
 
 
+# fmpy's logging proxy keeps ONE Python logger for the whole process (a C static that
+# every addLoggerProxy call overwrites): a logger per plant would leave it pointing at a
+# freed ctypes trampoline once that plant is gone, and the next FMU message anywhere in
+# the process would jump into freed memory (a segfault seen in the test suite), or reach
+# the wrong plant. So there is one logger, alive as long as the process, that finds the
+# plant by the componentEnvironment each instance was given; messages of instances that
+# are not ours (fmpy's default callbacks: componentEnvironment NULL) go to fmpy's printer.
+_LOGGING_PLANTS: weakref.WeakValueDictionary[int, FmuPlant] = weakref.WeakValueDictionary()
+_ENV_IDS = itertools.count(1)
+_PROCESS_LOGGER = None
+
+
+def _route_log(env, instance_name, status, category, message) -> None:
+    plant = _LOGGING_PLANTS.get(env) if env else None
+    if plant is not None:
+        plant._logger(env, instance_name, status, category, message)
+    else:
+        from fmpy.fmi1 import printLogMessage
+
+        printLogMessage(env, instance_name, status, category, message)
+
+
+def _process_logger():
+    global _PROCESS_LOGGER
+    if _PROCESS_LOGGER is None:
+        from fmpy.fmi2 import fmi2CallbackLoggerTYPE
+
+        _PROCESS_LOGGER = fmi2CallbackLoggerTYPE(_route_log)
+    return _PROCESS_LOGGER
+
+
 class FmuPlant(Component):
     """The plant as an FMI 2.0 Co-Simulation FMU. Ports as in ``twin.plants``."""
 
@@ -381,7 +413,6 @@ class FmuPlant(Component):
             fmi2CallbackAllocateMemoryTYPE,
             fmi2CallbackFreeMemoryTYPE,
             fmi2CallbackFunctions,
-            fmi2CallbackLoggerTYPE,
         )
         from fmpy.logging import addLoggerProxy
 
@@ -408,13 +439,16 @@ class FmuPlant(Component):
             raise FmuError(
                 f"FMU {self.path}: its binary cannot be loaded ({e}); rebuild it"
             ) from None
-        # C allocators straight from libc (no Python in the call), Python logger via
-        # fmpy's proxy that formats the variadic message.
+        # C allocators straight from libc (no Python in the call); the logger is fmpy's
+        # proxy (it formats the variadic message) in front of the one process-wide
+        # Python logger, which routes by componentEnvironment to this plant.
         cb = fmi2CallbackFunctions()
-        self._logger_cb = fmi2CallbackLoggerTYPE(self._logger)
-        cb.logger = self._logger_cb
+        cb.logger = _process_logger()
         cb.allocateMemory = ctypes.cast(fmpy.calloc, fmi2CallbackAllocateMemoryTYPE)
         cb.freeMemory = ctypes.cast(free, fmi2CallbackFreeMemoryTYPE)
+        self._env = next(_ENV_IDS)
+        _LOGGING_PLANTS[self._env] = self
+        cb.componentEnvironment = self._env
         addLoggerProxy(ctypes.byref(cb))
         self._callbacks = cb
         try:
