@@ -11,6 +11,8 @@ Exit codes (the README lists the same table):
                              beyond its limits, torque saturated too long); log kept
  4    ``COMPONENT_FAILED``   a component failed (an FMU returned fmi2Error, a solver
                              raised); the message names the component; log kept
+ 5    ``OUTSIDE_THRESHOLDS`` ``validate``: the twin is outside the thresholds against the
+                             log (the report is written and says which)
 130   ``INTERRUPTED``        Ctrl-C (SIGINT); partial results kept
 143   ``TERMINATED``         SIGTERM, handled like Ctrl-C; partial results kept
 ====  =====================  ==========================================================
@@ -36,6 +38,7 @@ class ExitCode(enum.IntEnum):
     BAD_INPUT = 2
     DIVERGED = 3
     COMPONENT_FAILED = 4
+    OUTSIDE_THRESHOLDS = 5
     INTERRUPTED = 130
     TERMINATED = 143
 

@@ -2,7 +2,8 @@
 
 Each command parses its flags and calls one public function (``run``:
 ``controller.closed_loop.simulate``; ``fmu``: ``twin.fmu_build``; ``tune``:
-``tuning.study``; ``report``: ``tuning.report.make_report``). Every failure ends here, is
+``tuning.study``; ``report``: ``tuning.report.make_report``; ``validate``:
+``validation.validate.validate``). Every failure ends here, is
 classified once (``twin.outcome.classify``) and printed as one line on stderr with the
 exit code of ``twin.outcome.ExitCode``.
 """
@@ -31,6 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     from twin_cosim.cli.report import add_report_command
     from twin_cosim.cli.run import add_run_command
     from twin_cosim.cli.tune import add_tune_command
+    from twin_cosim.cli.validate import add_validate_command
 
     parser = OneLineParser(
         prog="twin-cosim",
@@ -43,6 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_fmu_commands(sub)
     add_tune_command(sub)
     add_report_command(sub)
+    add_validate_command(sub)
     return parser
 
 

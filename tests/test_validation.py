@@ -1,0 +1,153 @@
+"""``twin-cosim validate`` on generated robot logs: the timing and kinematic checks find
+what the generator put in, thresholds judge it (exit 0 / 5), bad input is exit 2 with
+nothing written, and a check whose columns are missing is skipped with the reason."""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from twin_cosim.cli import main
+from validation.generator import LogSpec, RobotTruth, generate, write_record_py, write_ur_rtde
+
+OFFSET = (0.01, -0.02, 0.15)  # m, tool0 frame: a TCP set on the teach pendant
+
+
+@pytest.fixture(scope="module")
+def robot_log() -> pd.DataFrame:
+    spec = LogSpec(
+        duration=3.0,
+        seed=4,
+        truth=RobotTruth(tcp_offset=OFFSET),
+        q_noise=1e-5,
+        clock_jitter=2e-5,
+        drop_fraction=0.01,
+        duplicate_fraction=0.005,
+    )
+    return generate(spec)
+
+
+def test_validate_finds_the_tcp_offset_gaps_and_duplicates(tmp_path, robot_log, capsys):
+    log = tmp_path / "robot.csv.gz"
+    write_ur_rtde(robot_log, log)
+    out = tmp_path / "val"
+    assert main(["validate", str(log), "--out", str(out)]) == 0
+    record = json.loads((out / "validation.json").read_text())
+    timing = record["checks"]["timing"]["figures"]
+    n_rows = len(robot_log)
+    n_dup = int(robot_log.duplicated().sum())
+    assert timing["duplicates_dropped"] == n_dup > 0
+    assert timing["samples"] == n_rows - n_dup
+    # 1500 rows at 500 Hz, 1% dropped: each drop is a gap of one missing row (or more).
+    assert timing["missing_samples"] == 1500 - timing["samples"] > 0
+    assert timing["period_ms"] == pytest.approx(2.0, abs=1e-3)
+    # Timestamps jittered by 20 us std: an interval (a difference of two) by 20 sqrt(2).
+    assert 24 < timing["jitter_std_us"] < 33
+    kin = record["checks"]["kinematics"]["figures"]
+    assert kin["tcp_offset_detected"] and kin["looks_like_ur10e"]
+    np.testing.assert_allclose(kin["tcp_offset_mm"], np.array(OFFSET) * 1e3, atol=1e-6)
+    assert kin["position_mm"]["rms"] > 100  # |offset| = 15.2 cm before it is removed
+    assert kin["after_tcp_offset"]["position_mm"]["max"] < 1e-6
+    assert record["verdict"]["within_thresholds"]
+    assert {p.name for p in out.iterdir()} == {
+        "validation.json",
+        "report.md",
+        "timing.png",
+        "tcp_error.png",
+    }
+    report = (out / "report.md").read_text()
+    assert "a constant TCP offset of (10.0, -20.0, 150.0) mm" in report
+    stdout = capsys.readouterr().out
+    assert "verdict: within the thresholds" in stdout
+
+
+def test_record_py_format_reads_the_same(tmp_path, robot_log):
+    a, b = tmp_path / "a.csv", tmp_path / "b.csv"
+    write_ur_rtde(robot_log, a)
+    write_record_py(robot_log, b)
+    assert main(["validate", str(a), "--out", str(tmp_path / "va")]) == 0
+    assert main(["validate", str(b), "--out", str(tmp_path / "vb")]) == 0
+    ra = json.loads((tmp_path / "va" / "validation.json").read_text())
+    rb = json.loads((tmp_path / "vb" / "validation.json").read_text())
+    assert ra["log"]["format"] == "ur_rtde" and rb["log"]["format"] == "record.py"
+    assert ra["checks"] == rb["checks"]
+
+
+def test_thresholds_outside_are_exit_5_with_the_report_written(tmp_path, robot_log, capsys):
+    log = tmp_path / "robot.csv"
+    write_ur_rtde(robot_log, log)
+    limits = tmp_path / "limits.toml"
+    limits.write_text("[timing]\njitter_max_us = 10.0\n[kinematics]\nposition_rms_mm = 0.5\n")
+    out = tmp_path / "val"
+    assert main(["validate", str(log), "--out", str(out), "--thresholds", str(limits)]) == 5
+    record = json.loads((out / "validation.json").read_text())
+    assert record["verdict"]["failed"] == ["timing.jitter_max_us"]
+    rows = {r["key"]: r for r in record["verdict"]["thresholds"]}
+    assert rows["jitter_max_us"]["limit"] == 10.0 and rows["position_rms_mm"]["limit"] == 0.5
+    assert rows["position_rms_mm"]["status"] == "pass"
+    assert "verdict: outside the thresholds (timing.jitter_max_us)" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("[timing]\njitter_us = 1\n", "unknown key 'jitter_us' in [timing]; its keys are"),
+        ("[dynamics]\nrms = 1\n", "unknown section [dynamics]"),
+        ("[timing]\njitter_max_us = 'small'\n", "[timing] jitter_max_us must be a number"),
+        ("[timing]\njitter_max_us = -1\n", "must be a finite number >= 0"),
+    ],
+)
+def test_bad_thresholds_are_exit_2_and_nothing_written(tmp_path, robot_log, capsys, text, message):
+    log = tmp_path / "robot.csv"
+    write_ur_rtde(robot_log.iloc[:50], log)
+    limits = tmp_path / "limits.toml"
+    limits.write_text(text)
+    out = tmp_path / "val"
+    capsys.readouterr()
+    assert main(["validate", str(log), "--out", str(out), "--thresholds", str(limits)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err and "limits.toml" in err
+    assert sorted(tmp_path.iterdir()) == sorted([limits, log])  # nothing written
+
+
+def test_a_log_of_another_robot_is_refused(tmp_path, robot_log, capsys):
+    other = robot_log.copy()
+    for i in range(3):  # a longer arm: the TCP positions of another robot
+        other[f"actual_TCP_pose_{i}"] *= 1.3
+    log = tmp_path / "other.csv"
+    write_ur_rtde(other, log)
+    out = tmp_path / "val"
+    capsys.readouterr()
+    assert main(["validate", str(log), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "does not look like a UR10e log" in err
+    assert not out.exists()
+
+
+def test_a_check_without_its_columns_is_skipped_with_the_reason(tmp_path, robot_log):
+    cut = robot_log.drop(columns=[f"actual_TCP_pose_{i}" for i in range(6)])
+    log = tmp_path / "no_pose.csv"
+    write_ur_rtde(cut, log)
+    out = tmp_path / "val"
+    assert main(["validate", str(log), "--out", str(out)]) == 0
+    record = json.loads((out / "validation.json").read_text())
+    kin = record["checks"]["kinematics"]
+    assert kin["status"] == "skipped" and kin["reason"] == "the log has no actual_TCP_pose"
+    rows = [r for r in record["verdict"]["thresholds"] if r["check"] == "kinematics"]
+    assert all(r["status"] == "not evaluated" for r in rows)
+    assert "Skipped: the log has no actual_TCP_pose" in (out / "report.md").read_text()
+    assert not (out / "tcp_error.png").exists()
+
+
+def test_an_earlier_validation_is_replaced_only_with_overwrite(tmp_path, robot_log, capsys):
+    log = tmp_path / "robot.csv"
+    write_ur_rtde(robot_log.iloc[:200], log)
+    out = tmp_path / "val"
+    assert main(["validate", str(log), "--out", str(out)]) == 0
+    before = (out / "validation.json").read_text()
+    capsys.readouterr()
+    assert main(["validate", str(log), "--out", str(out)]) == 2
+    assert "pass --overwrite" in capsys.readouterr().err
+    assert (out / "validation.json").read_text() == before
+    assert main(["validate", str(log), "--out", str(out), "--overwrite"]) == 0

@@ -1,0 +1,72 @@
+"""``twin-cosim validate``: parses, then calls ``validation.validate.validate``."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from twin.outcome import ExitCode
+
+
+def add_validate_command(sub: argparse._SubParsersAction) -> None:
+    from validation.validate import THRESHOLDS
+
+    limits = ", ".join(f"{t.check}.{t.key} {t.default:g}" for t in THRESHOLDS)
+    p = sub.add_parser(
+        "validate",
+        help="hold the twin against a log recorded on the robot (ur_rtde / RTDE record.py)",
+        description=(
+            "Reads LOG (ur_rtde's startFileRecording CSV, UR's RTDE record.py CSV, either "
+            "as .csv.gz, or a twin-cosim run folder) and checks the twin against it: timing "
+            "(period, jitter, gaps, duplicate rows) and kinematics (the twin's FK of "
+            "actual_q against actual_TCP_pose, with the TCP offset set on the pendant "
+            "estimated). A check whose columns the log lacks is skipped, with the reason. "
+            "Writes OUT/validation.json, OUT/report.md and plots. Exit codes: 0 within the "
+            "thresholds, 5 outside them (the report says which), 2 bad input (nothing "
+            f"written). Default thresholds: {limits}."
+        ),
+    )
+    p.add_argument("log", type=Path, help="the log file, or a run folder")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="result folder (default validations/<log name>)",
+    )
+    p.add_argument("--overwrite", action="store_true", help="replace an earlier validation there")
+    p.add_argument(
+        "--thresholds",
+        type=Path,
+        default=None,
+        help="TOML/YAML/JSON file: [timing] jitter_max_us, missing_fraction; [kinematics] "
+        "position_rms_mm, orientation_rms_mrad",
+    )
+    p.set_defaults(func=cmd_validate)
+
+
+def default_out(log: Path) -> Path:
+    name = log.name
+    for suffix in (".gz", ".csv", ".parquet"):
+        name = name.removesuffix(suffix)
+    return Path("validations") / (name or "log")
+
+
+def cmd_validate(a: argparse.Namespace) -> int:
+    from validation.validate import validate
+
+    out = a.out or default_out(a.log)
+    record = validate(a.log, out, thresholds=a.thresholds, overwrite=a.overwrite)
+    for name, check in record["checks"].items():
+        if check["status"] != "ok":
+            print(f"{name}: skipped ({check['reason']})")
+            continue
+        for note in check["notes"]:
+            print(f"{name}: {note}")
+    v = record["verdict"]
+    print(
+        "verdict: within the thresholds"
+        if v["within_thresholds"]
+        else f"verdict: outside the thresholds ({', '.join(v['failed'])})"
+    )
+    print(f"report: {out / 'report.md'}")
+    return int(ExitCode.OK if v["within_thresholds"] else ExitCode.OUTSIDE_THRESHOLDS)

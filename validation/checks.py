@@ -1,0 +1,178 @@
+"""Checks of a robot log against the twin, one function each over (log, robot).
+
+Each check names the columns it needs; when the log lacks them it is skipped, with that
+reason, never guessed. Each returns a ``CheckResult``: machine-readable figures (for
+validation.json and the thresholds), sentences for the report, and the series the plots
+draw. Nothing here resamples or edits the log.
+
+- ``timing``: sample period, jitter (of the intervals between rows: a timestamp jitter
+  of s std gives intervals of s sqrt(2) std), gaps (rows the recorder lost) and the
+  exact duplicate rows the reader dropped.
+- ``kinematics``: the twin's forward kinematics of ``actual_q`` against the robot's own
+  ``actual_TCP_pose`` (position and rotation vector, base frame). A constant offset in
+  the tool frame is what a TCP set on the teach pendant looks like: it is estimated
+  (least squares) and the residual reported with and without it. A residual of
+  centimetres after that means the log is not of a UR10e (``looks_like_ur10e``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+from scipy.spatial.transform import Rotation
+
+from twin.model import RobotModel
+from validation.logs import RobotLog
+
+# A gap: an interval longer than 1.5 sample periods (at least one row missing).
+GAP_FACTOR = 1.5
+# The kinematic check's FK runs on at most this many samples, evenly spaced (a 1-hour
+# 500 Hz log has 1.8 M; 100 000 give the same statistics in a second).
+MAX_FK_SAMPLES = 100_000
+# A TCP offset is reported when it is over 1 mm and removes at least half the residual.
+TCP_OFFSET_MIN_M = 1e-3
+# After the TCP offset, a UR10e's FK meets its own reported pose to well under a
+# millimetre (factory calibration deltas); 10 mm RMS is another robot, or other units.
+NOT_A_UR10E_MM = 10.0
+
+
+@dataclass
+class CheckResult:
+    name: str
+    needs: tuple[str, ...]
+    status: str = "ok"  # "ok" or "skipped"
+    reason: str | None = None  # why it was skipped
+    figures: dict = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+    series: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+
+    def to_dict(self) -> dict:
+        out = {"status": self.status, "needs": list(self.needs), "figures": self.figures}
+        if self.reason:
+            out["reason"] = self.reason
+        out["notes"] = self.notes
+        return out
+
+
+def _skip(name: str, needs: tuple[str, ...], log: RobotLog) -> CheckResult | None:
+    missing = [c for c in needs if not log.has(c)]
+    if not missing:
+        return None
+    return CheckResult(name, needs, status="skipped", reason=f"the log has no {', '.join(missing)}")
+
+
+def timing(log: RobotLog) -> CheckResult:
+    needs = ("timestamp",)
+    t = log.t
+    if len(t) < 3:
+        return CheckResult("timing", needs, "skipped", f"{len(t)} samples: too few")
+    dt = np.diff(t)
+    period = float(np.median(dt))
+    gaps = dt > GAP_FACTOR * period
+    regular = dt[~gaps]
+    dev = regular - period
+    missing = int(np.sum(np.rint(dt[gaps] / period) - 1)) if gaps.any() else 0
+    figures = {
+        "samples": len(t),
+        "duration_s": float(t[-1] - t[0]),
+        "period_ms": period * 1e3,
+        "rate_hz": 1.0 / period,
+        "jitter_std_us": float(dev.std()) * 1e6 if len(dev) else 0.0,
+        "jitter_max_us": float(np.abs(dev).max()) * 1e6 if len(dev) else 0.0,
+        "gaps": int(gaps.sum()),
+        "missing_samples": missing,
+        "longest_gap_ms": float(dt[gaps].max()) * 1e3 if gaps.any() else 0.0,
+        "duplicates_dropped": log.duplicates_dropped,
+    }
+    notes = [
+        f"{len(t)} samples over {figures['duration_s']:.3f} s: period {period * 1e3:.4f} ms "
+        f"({1.0 / period:.1f} Hz), interval jitter {figures['jitter_std_us']:.1f} us std, "
+        f"{figures['jitter_max_us']:.1f} us max"
+    ]
+    if gaps.any():
+        notes.append(
+            f"{figures['gaps']} gaps (about {missing} rows missing, the longest "
+            f"{figures['longest_gap_ms']:.1f} ms); kept as logged, not resampled"
+        )
+    if log.duplicates_dropped:
+        notes.append(f"{log.duplicates_dropped} exact duplicate rows dropped")
+    return CheckResult("timing", needs, figures=figures, notes=notes, series={"dt": dt})
+
+
+def _tool_frames(robot: RobotModel, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """tool0's position (n, 3) and rotation (n, 3, 3) in the base frame."""
+    model, data, fid = robot.model, robot.create_data(), robot.tool_id
+    p = np.empty((len(q), 3))
+    R = np.empty((len(q), 3, 3))
+    for i, qi in enumerate(q):
+        pin.forwardKinematics(model, data, qi)
+        m = pin.updateFramePlacement(model, data, fid)
+        p[i] = m.translation
+        R[i] = m.rotation
+    return p, R
+
+
+def _stats(x: np.ndarray) -> dict:
+    return {"rms": float(np.sqrt(np.mean(x**2))), "mean": float(x.mean()), "max": float(x.max())}
+
+
+def kinematics(log: RobotLog, robot: RobotModel) -> CheckResult:
+    needs = ("actual_q", "actual_TCP_pose")
+    skipped = _skip("kinematics", needs, log)
+    if skipped is not None:
+        return skipped
+    q, pose, t = log.get("actual_q"), log.get("actual_TCP_pose"), log.t
+    step = max(1, -(-len(q) // MAX_FK_SAMPLES))
+    q, pose, t = q[::step], pose[::step], t[::step]
+    p_fk, R_fk = _tool_frames(robot, q)
+    p_log = pose[:, :3]
+    R_log = Rotation.from_rotvec(pose[:, 3:6]).as_matrix()
+    e = p_log - p_fk  # base frame
+    # p_log = p_fk + R_fk o: least squares for o (tool frame); R orthonormal, so the
+    # normal equations reduce to the mean of R^T e.
+    offset = np.einsum("nji,nj->ni", R_fk, e).mean(axis=0)
+    e_after = e - np.einsum("nij,j->ni", R_fk, offset)
+    # Rotation: R_log = R_fk R_off; R_off as the mean of R_fk^T R_log.
+    rel = Rotation.from_matrix(np.einsum("nji,njk->nik", R_fk, R_log))
+    r_off = rel.mean()
+    ang = rel.magnitude()
+    ang_after = (r_off.inv() * rel).magnitude()
+    pos_mm, pos_after_mm = np.linalg.norm(e, axis=1) * 1e3, np.linalg.norm(e_after, axis=1) * 1e3
+    before, after = _stats(pos_mm), _stats(pos_after_mm)
+    has_offset = np.linalg.norm(offset) > TCP_OFFSET_MIN_M and after["rms"] < 0.5 * before["rms"]
+    looks_like = after["rms"] <= NOT_A_UR10E_MM
+    figures = {
+        "samples_used": len(q),
+        "every_nth_sample": step,
+        "position_mm": before,
+        "orientation_mrad": _stats(ang * 1e3),
+        "tcp_offset_mm": (offset * 1e3).tolist(),
+        "tcp_rotation_mrad": float(r_off.magnitude() * 1e3),
+        "tcp_offset_detected": bool(has_offset),
+        "after_tcp_offset": {
+            "position_mm": after,
+            "orientation_mrad": _stats(ang_after * 1e3),
+        },
+        "looks_like_ur10e": bool(looks_like),
+    }
+    notes = [
+        f"FK(actual_q) against actual_TCP_pose: position {before['rms']:.3f} mm RMS "
+        f"({before['max']:.3f} max), orientation {figures['orientation_mrad']['rms']:.3f} "
+        "mrad RMS"
+    ]
+    if has_offset:
+        o = offset * 1e3
+        notes.append(
+            f"a constant TCP offset of ({o[0]:.1f}, {o[1]:.1f}, {o[2]:.1f}) mm in the tool0 "
+            "frame explains it (a TCP set on the teach pendant): residual "
+            f"{after['rms']:.3f} mm RMS after it"
+        )
+    if not looks_like:
+        notes.append(
+            f"{after['rms']:.1f} mm RMS remain after fitting a TCP offset: this does not "
+            "look like a UR10e (or actual_q is not in radians)"
+        )
+    series = {"t": t, "position_mm": pos_mm, "position_after_offset_mm": pos_after_mm}
+    return CheckResult("kinematics", needs, figures=figures, notes=notes, series=series)

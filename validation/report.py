@@ -1,0 +1,95 @@
+"""The validation folder's files: validation.json, report.md and its plots."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from validation.checks import CheckResult
+
+
+def _timing_plot(out: Path, r: CheckResult) -> str:
+    dt_ms = r.series["dt"] * 1e3
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.hist(dt_ms, bins=100, log=True)
+    ax.axvline(r.figures["period_ms"], color="k", lw=0.8, ls="--", label="median period")
+    ax.set_xlabel("interval between rows [ms]")
+    ax.set_ylabel("rows")
+    ax.set_title("sample intervals (gaps on the right)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "timing.png", dpi=110)
+    plt.close(fig)
+    return "timing.png"
+
+
+def _tcp_plot(out: Path, r: CheckResult) -> str:
+    s = r.series
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    ax.plot(s["t"] - s["t"][0], s["position_mm"], lw=0.7, label="as logged")
+    if r.figures["tcp_offset_detected"]:
+        ax.plot(s["t"] - s["t"][0], s["position_after_offset_mm"], lw=0.7, label="after TCP offset")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("|p_log - FK(q)| [mm]")
+    ax.set_title("TCP position: the robot's own against the twin's kinematics")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "tcp_error.png", dpi=110)
+    plt.close(fig)
+    return "tcp_error.png"
+
+
+def _markdown(record: dict, results: dict[str, CheckResult], plots: dict[str, str]) -> str:
+    v = record["verdict"]
+    lines = [
+        f"# Validation of the twin against `{Path(record['log']['path']).name}`",
+        "",
+        f"Log: `{record['log']['path']}` ({record['log']['format']}, "
+        f"{record['log']['samples']} rows).",
+        "",
+        "**Verdict: "
+        + ("within the thresholds**" if v["within_thresholds"] else "outside the thresholds**")
+        + ("" if v["within_thresholds"] else f" ({', '.join(v['failed'])})"),
+        "",
+        "| check | figure | value | limit | status |",
+        "|---|---|---|---|---|",
+    ]
+    for row in v["thresholds"]:
+        value = f"{row['value']:.4g}" if "value" in row else "-"
+        status = row["status"] + (f" ({row['reason']})" if row.get("reason") else "")
+        lines.append(
+            f"| {row['check']} | {row['key']} ({row['what']}) | {value} | "
+            f"{row['limit']:g} | {status} |"
+        )
+    for name, r in results.items():
+        lines += ["", f"## {name}", ""]
+        if r.status != "ok":
+            lines.append(f"Skipped: {r.reason} (needs {', '.join(r.needs)}).")
+            continue
+        lines += [f"- {n}" for n in r.notes]
+        if name in plots:
+            lines += ["", f"![{name}]({plots[name]})"]
+    return "\n".join(lines) + "\n"
+
+
+def write_report(folder: Path, record: dict, results: dict[str, CheckResult]) -> None:
+    plots = {}
+    if results["timing"].status == "ok":
+        plots["timing"] = _timing_plot(folder, results["timing"])
+    if results["kinematics"].status == "ok":
+        plots["kinematics"] = _tcp_plot(folder, results["kinematics"])
+    (folder / "report.md").write_text(_markdown(record, results, plots))
+    # The marker of a whole folder: written last.
+    (folder / "validation.json").write_text(json.dumps(record, indent=1, default=_json))
+
+
+def _json(x: object) -> object:
+    if isinstance(x, np.generic):
+        return x.item()
+    raise TypeError(f"not JSON: {type(x).__name__}")
