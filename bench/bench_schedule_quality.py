@@ -1,7 +1,7 @@
 """Does the study's schedule cost optimisation quality? The every-trial refit with
 proposals on the critical path (``--refit-every 1 --propose-ahead off``) against the
 default schedule (``--refit-every 10 --propose-ahead on``), over several seeds, on the
-synthetic problem (12-D, two active dimensions, known optimum J = 1 / 3.6 = 0.278).
+synthetic problem (12-D, two active dimensions; the optimum is J = 0.8 / 3.6 + 0.2 = 0.4222).
 
     .venv/bin/python bench/bench_schedule_quality.py [--seeds 0 1 2 3 4] [--init 30]
         [--iterations 60] [--delay 0.3] [--method saasbo-map]

@@ -55,6 +55,7 @@ def test_validate_finds_the_tcp_offset_gaps_and_duplicates(tmp_path, robot_log, 
         "report.md",
         "timing.png",
         "tcp_error.png",
+        "torque_residual.png",
     }
     report = (out / "report.md").read_text()
     assert "a constant TCP offset of (10.0, -20.0, 150.0) mm" in report
@@ -93,7 +94,7 @@ def test_thresholds_outside_are_exit_5_with_the_report_written(tmp_path, robot_l
     ("text", "message"),
     [
         ("[timing]\njitter_us = 1\n", "unknown key 'jitter_us' in [timing]; its keys are"),
-        ("[dynamics]\nrms = 1\n", "unknown section [dynamics]"),
+        ("[replay]\nrms = 1\n", "unknown section [replay]"),
         ("[timing]\njitter_max_us = 'small'\n", "[timing] jitter_max_us must be a number"),
         ("[timing]\njitter_max_us = -1\n", "must be a finite number >= 0"),
     ],
@@ -151,3 +152,68 @@ def test_an_earlier_validation_is_replaced_only_with_overwrite(tmp_path, robot_l
     assert "pass --overwrite" in capsys.readouterr().err
     assert (out / "validation.json").read_text() == before
     assert main(["validate", str(log), "--out", str(out), "--overwrite"]) == 0
+
+
+def _dyn(tmp_path, truth: RobotTruth, *args: str) -> dict:
+    log = tmp_path / "log.csv"
+    write_ur_rtde(generate(LogSpec(duration=3.0, seed=2, truth=truth)), log)
+    out = tmp_path / f"val{len(list(tmp_path.iterdir()))}"
+    assert main(["validate", str(log), "--out", str(out), *args]) in (0, 5)
+    return json.loads((out / "validation.json").read_text())["checks"]["dynamics"]["figures"]
+
+
+ARMATURE = (0.1,) * 6  # the twin's default: the generated robot has the same
+
+
+def test_dynamics_sees_a_payload_the_twin_lacks_and_not_once_given(tmp_path):
+    truth = RobotTruth(payload_mass=5.0, armature=ARMATURE)
+    without = _dyn(tmp_path, truth)
+    with_it = _dyn(tmp_path, truth, "--payload", "5")
+    # 5 kg at ~1 m from the shoulder: ~50 N m on shoulder_lift, seen as such.
+    assert without["rms_nm"]["shoulder_lift_joint"] > 20.0
+    assert without["worst_rms_percent_of_limit"] > 5.0  # outside the default threshold
+    assert with_it["rms_nm_all"] < 0.01 * without["rms_nm_all"]
+    assert with_it["worst_rms_percent_of_limit"] < 0.5
+
+
+def test_dynamics_with_the_twin_files_friction(tmp_path):
+    viscous = (6.0, 6.0, 3.0, 1.0, 1.0, 1.0)
+    truth = RobotTruth(armature=ARMATURE, viscous=viscous)
+    twin = tmp_path / "twin.toml"
+    twin.write_text(
+        f"[friction]\nviscous = {list(viscous)}\ncoulomb = [0, 0, 0, 0, 0, 0]\n"
+        "compensation = false\n"
+    )
+    bare = _dyn(tmp_path, truth)
+    matched = _dyn(tmp_path, truth, "--twin", str(twin))
+    assert matched["rms_nm_all"] < 0.1 * bare["rms_nm_all"]
+    assert bare["rms_nm"]["shoulder_pan_joint"] > 0.5  # 6 N m s/rad at ~0.3 rad/s
+
+
+def test_dynamics_finds_the_actuation_delay(tmp_path):
+    none = _dyn(tmp_path, RobotTruth(armature=ARMATURE))
+    four = _dyn(tmp_path, RobotTruth(armature=ARMATURE, delay=0.004))
+    # The centred filter reads a held command half a period late: 0 -> ~1 ms, 4 -> ~5 ms.
+    assert none["best_shift_ms"] < 1.5
+    assert 4.0 <= four["best_shift_ms"] <= 5.5 and four["best_shift_samples"] in (2, 3)
+    assert four["rms_nm_at_best_shift"] < 0.5 * four["rms_nm_all"]
+
+
+@pytest.mark.parametrize(
+    ("table", "message"),
+    [("[delay]\nseconds = 0.004\n", "[delay] is not used by validate"),
+     ("[noise]\nq_std = 1e-5\n", "[noise] has no meaning against a log")],
+)  # fmt: skip
+def test_twin_file_tables_that_cannot_apply_are_refused(
+    tmp_path, robot_log, capsys, table, message
+):
+    log = tmp_path / "robot.csv"
+    write_ur_rtde(robot_log.iloc[:100], log)
+    twin = tmp_path / "twin.toml"
+    twin.write_text(table)
+    capsys.readouterr()
+    out = tmp_path / "val"
+    assert main(["validate", str(log), "--out", str(out), "--twin", str(twin)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err
+    assert not out.exists()

@@ -13,6 +13,14 @@ draw. Nothing here resamples or edits the log.
   the tool frame is what a TCP set on the teach pendant looks like: it is estimated
   (least squares) and the residual reported with and without it. A residual of
   centimetres after that means the log is not of a UR10e (``looks_like_ur10e``).
+- ``dynamics``: the twin's inverse dynamics (Pinocchio RNEA with the twin's payload and
+  armature, plus its net joint friction) along the logged motion, against the logged
+  torque (``target_moment``), per joint RMS and maximum in N m and in % of the joint's
+  torque limit. Accelerations: a Savitzky-Golay derivative of ``actual_qd`` (cubic, 21
+  samples = 42 ms at 500 Hz), computed per gap-free stretch of the log, never across a
+  gap. Also the time shift of the logged torque that fits best (an actuation delay),
+  searched over 0-50 ms; the filter is centred while the robot holds each command for a
+  period, so a delay of d reads as about d + half a period.
 """
 
 from __future__ import annotations
@@ -21,8 +29,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pinocchio as pin
+from scipy.signal import savgol_filter
 from scipy.spatial.transform import Rotation
 
+from twin.friction import FrictionParams
 from twin.model import RobotModel
 from validation.logs import RobotLog
 
@@ -36,6 +46,10 @@ TCP_OFFSET_MIN_M = 1e-3
 # After the TCP offset, a UR10e's FK meets its own reported pose to well under a
 # millimetre (factory calibration deltas); 10 mm RMS is another robot, or other units.
 NOT_A_UR10E_MM = 10.0
+# The acceleration filter: Savitzky-Golay, cubic over 21 samples (42 ms at 500 Hz).
+SG_WINDOW, SG_ORDER = 21, 3
+# The torque's time shift is searched over 0..MAX_SHIFT_S.
+MAX_SHIFT_S = 0.05
 
 
 @dataclass
@@ -176,3 +190,95 @@ def kinematics(log: RobotLog, robot: RobotModel) -> CheckResult:
         )
     series = {"t": t, "position_mm": pos_mm, "position_after_offset_mm": pos_after_mm}
     return CheckResult("kinematics", needs, figures=figures, notes=notes, series=series)
+
+
+def accelerations(t: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """dv/dt by the Savitzky-Golay filter, per gap-free stretch; NaN on stretches shorter
+    than the window (too short to differentiate without a raw difference)."""
+    dt = np.diff(t)
+    period = float(np.median(dt))
+    cuts = np.flatnonzero(dt > GAP_FACTOR * period) + 1
+    a = np.full_like(v, np.nan)
+    for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, len(t)]):
+        if hi - lo >= SG_WINDOW:
+            a[lo:hi] = savgol_filter(v[lo:hi], SG_WINDOW, SG_ORDER, deriv=1, delta=period, axis=0)
+    return a
+
+
+def _best_shift(tau_log: np.ndarray, tau_model: np.ndarray, ok: np.ndarray, max_k: int):
+    """(k, RMS) minimising the residual tau_log[i - k] - tau_model[i] over k = 0..max_k,
+    and the fractional k of a parabola through the minimum and its neighbours."""
+    rms = []
+    for k in range(max_k + 1):
+        m = ok[k:] & ok[: len(ok) - k]
+        r = tau_log[: len(ok) - k][m] - tau_model[k:][m]
+        rms.append(float(np.sqrt(np.mean(r**2))) if m.any() else np.inf)
+    rms = np.array(rms)
+    k = int(np.argmin(rms))
+    frac = float(k)
+    if 0 < k < max_k:
+        y0, y1, y2 = rms[k - 1 : k + 2] ** 2
+        den = y0 - 2 * y1 + y2
+        if den > 0:
+            frac = k + 0.5 * (y0 - y2) / den
+    return k, frac, rms
+
+
+def dynamics(
+    log: RobotLog,
+    robot: RobotModel,
+    friction: FrictionParams | None = None,
+    torque: str = "target_moment",
+) -> CheckResult:
+    needs = ("actual_q", "actual_qd", torque)
+    skipped = _skip("dynamics", needs, log)
+    if skipped is not None:
+        return skipped
+    t, q, v, tau_log = log.t, log.get("actual_q"), log.get("actual_qd"), log.get(torque)
+    a = accelerations(t, v)
+    ok = np.isfinite(a).all(axis=1)
+    if ok.sum() < SG_WINDOW:
+        return CheckResult(
+            "dynamics", needs, "skipped", f"no gap-free stretch of {SG_WINDOW} samples"
+        )
+    model, data = robot.model, robot.create_data()
+    tau_model = np.full_like(v, np.nan)
+    for i in np.flatnonzero(ok):
+        tau_model[i] = pin.rnea(model, data, q[i], v[i], a[i])
+    if friction is not None:
+        # The motors overcome the friction: the torque they give is RNEA minus tau_f.
+        tau_model[ok] -= friction.torque(v[ok])
+    res = tau_log[ok] - tau_model[ok]
+    tau_max = robot.tau_max
+    rms = np.sqrt(np.mean(res**2, axis=0))
+    peak = np.abs(res).max(axis=0)
+    period = float(np.median(np.diff(t)))
+    k, k_frac, shift_rms = _best_shift(tau_log, tau_model, ok, round(MAX_SHIFT_S / period))
+    names = robot.joint_names
+    figures = {
+        "torque_column": torque,
+        "samples_used": int(ok.sum()),
+        "filter": {"kind": "savitzky-golay", "window": SG_WINDOW, "order": SG_ORDER},
+        "rms_nm": dict(zip(names, rms.tolist())),
+        "max_nm": dict(zip(names, peak.tolist())),
+        "rms_percent_of_limit": dict(zip(names, (100 * rms / tau_max).tolist())),
+        "rms_nm_all": float(np.sqrt(np.mean(res**2))),
+        "worst_rms_percent_of_limit": float((100 * rms / tau_max).max()),
+        "best_shift_samples": k,
+        "best_shift_ms": k_frac * period * 1e3,
+        "rms_nm_at_best_shift": float(shift_rms[k]),
+    }
+    worst = names[int(np.argmax(rms / tau_max))]
+    notes = [
+        f"inverse dynamics against {torque}: {figures['rms_nm_all']:.3f} N m RMS over all "
+        f"joints; worst {worst} {rms.max():.3f} N m RMS "
+        f"({figures['worst_rms_percent_of_limit']:.2f}% of its limit)"
+    ]
+    if k > 0:
+        notes.append(
+            f"the residual is smallest ({shift_rms[k]:.3f} N m RMS) with the logged torque "
+            f"acting {figures['best_shift_ms']:.1f} ms later: an actuation delay (the "
+            "acceleration filter adds about half a period to it)"
+        )
+    series = {"t": t[ok], "residual_nm": res}
+    return CheckResult("dynamics", needs, figures=figures, notes=notes, series=series)

@@ -45,6 +45,21 @@ def _tcp_plot(out: Path, r: CheckResult) -> str:
     return "tcp_error.png"
 
 
+def _torque_plot(out: Path, r: CheckResult, names: list[str]) -> str:
+    s = r.series
+    fig, ax = plt.subplots(figsize=(7, 3.8))
+    for j, name in enumerate(names):
+        ax.plot(s["t"] - s["t"][0], s["residual_nm"][:, j], lw=0.6, label=name)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("logged - inverse dynamics [N m]")
+    ax.set_title("joint torque residual")
+    ax.legend(ncol=3, fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "torque_residual.png", dpi=110)
+    plt.close(fig)
+    return "torque_residual.png"
+
+
 def _markdown(record: dict, results: dict[str, CheckResult], plots: dict[str, str]) -> str:
     v = record["verdict"]
     lines = [
@@ -84,6 +99,9 @@ def write_report(folder: Path, record: dict, results: dict[str, CheckResult]) ->
         plots["timing"] = _timing_plot(folder, results["timing"])
     if results["kinematics"].status == "ok":
         plots["kinematics"] = _tcp_plot(folder, results["kinematics"])
+    if results["dynamics"].status == "ok":
+        names = list(results["dynamics"].figures["rms_nm"])
+        plots["dynamics"] = _torque_plot(folder, results["dynamics"], names)
     (folder / "report.md").write_text(_markdown(record, results, plots))
     # The marker of a whole folder: written last.
     (folder / "validation.json").write_text(json.dumps(record, indent=1, default=_json))

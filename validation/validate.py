@@ -17,13 +17,15 @@ a key per figure it bounds.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from twin.config_files import number, read_mapping
+from twin.friction import FrictionParams
 from twin.model import RobotModel, Ur10eDescription
 from twin.outcome import InputError
 from twin.outputs import ResultFolder
+from twin.twin_config import load_twin_config
 from validation import checks
 from validation.checks import CheckResult
 from validation.logs import RobotLog, read_log
@@ -45,6 +47,8 @@ class Threshold:
             if self.key == "position_rms_mm":
                 return after["position_mm"]["rms"]
             return after["orientation_mrad"]["rms"]
+        if self.check == "dynamics":
+            return f["worst_rms_percent_of_limit"]
         return f[self.key]
 
 
@@ -59,6 +63,12 @@ THRESHOLDS = (
         "orientation_rms_mrad",
         2.0,
         "FK against the TCP rotation after the TCP rotation offset, mrad",
+    ),
+    Threshold(
+        "dynamics",
+        "rms_percent_of_limit",
+        5.0,
+        "the worst joint's inverse-dynamics torque residual RMS, % of its torque limit",
     ),
 )
 
@@ -91,8 +101,33 @@ def read_thresholds(path: str | Path | None) -> dict[tuple[str, str], float]:
     return limits
 
 
-def run_checks(log: RobotLog, robot: RobotModel) -> dict[str, CheckResult]:
-    return {"timing": checks.timing(log), "kinematics": checks.kinematics(log, robot)}
+def run_checks(
+    log: RobotLog, robot: RobotModel, friction: FrictionParams | None = None
+) -> dict[str, CheckResult]:
+    return {
+        "timing": checks.timing(log),
+        "kinematics": checks.kinematics(log, robot),
+        "dynamics": checks.dynamics(log, robot, friction),
+    }
+
+
+def twin_for_validation(path: str | Path | None) -> FrictionParams | None:
+    """The friction of a twin file; its other tables have no meaning for a log yet."""
+    if path is None:
+        return None
+    twin = load_twin_config(path)
+    where = f"twin file {str(path)!r}"
+    if twin.delay:
+        raise InputError(
+            f"{where}: [delay] is not used by validate (the dynamics check finds the "
+            "torque's best time shift itself); drop it for validation"
+        )
+    if twin.noise is not None:
+        raise InputError(
+            f"{where}: [noise] has no meaning against a log (its noise is the robot's); "
+            "drop it for validation"
+        )
+    return twin.friction
 
 
 def verdict(results: dict[str, CheckResult], limits: dict[tuple[str, str], float]) -> dict:
@@ -116,17 +151,24 @@ def validate(
     out_dir: str | Path,
     thresholds: str | Path | None = None,
     overwrite: bool = False,
+    twin: str | Path | None = None,
+    payload_mass: float = 0.0,
 ) -> dict:
     """Validate the twin against the log at ``log_path``; writes ``out_dir`` whole and
-    returns validation.json's content. InputError (nothing written) for bad input."""
+    returns validation.json's content. ``twin``: a twin file whose friction the dynamics
+    check adds; ``payload_mass``: kg at tool0 (a point mass). InputError (nothing
+    written) for bad input."""
     from twin.versions import versions
     from validation.report import write_report
 
     limits = read_thresholds(thresholds)
+    friction = twin_for_validation(twin)
+    if not (isinstance(payload_mass, (int, float)) and 0.0 <= payload_mass < 1e3):
+        raise InputError(f"payload mass must be a number of kg >= 0, got {payload_mass!r}")
     folder = ResultFolder(out_dir, overwrite, marker="validation.json", what="validation folder")
     log = read_log(log_path)
-    robot = Ur10eDescription().build()
-    results = run_checks(log, robot)
+    robot = Ur10eDescription(payload_mass=float(payload_mass)).build()
+    results = run_checks(log, robot, friction)
     kin = results["kinematics"]
     if kin.status == "ok" and not kin.figures["looks_like_ur10e"]:
         rms = kin.figures["after_tcp_offset"]["position_mm"]["rms"]
@@ -141,6 +183,11 @@ def validate(
             "format": log.format,
             "samples": len(log),
             "columns": sorted(log.columns),
+        },
+        "twin": {
+            "file": None if twin is None else str(Path(twin).resolve()),
+            "payload_mass": float(payload_mass),
+            "friction": None if friction is None else asdict(friction),
         },
         "checks": {name: r.to_dict() for name, r in results.items()},
         "verdict": verdict(results, limits),

@@ -20,7 +20,9 @@ def add_validate_command(sub: argparse._SubParsersAction) -> None:
             "as .csv.gz, or a twin-cosim run folder) and checks the twin against it: timing "
             "(period, jitter, gaps, duplicate rows) and kinematics (the twin's FK of "
             "actual_q against actual_TCP_pose, with the TCP offset set on the pendant "
-            "estimated). A check whose columns the log lacks is skipped, with the reason. "
+            "estimated) and dynamics (the twin's inverse dynamics along the logged motion "
+            "against target_moment, and the torque's best time shift). A check whose "
+            "columns the log lacks is skipped, with the reason. "
             "Writes OUT/validation.json, OUT/report.md and plots. Exit codes: 0 within the "
             "thresholds, 5 outside them (the report says which), 2 bad input (nothing "
             f"written). Default thresholds: {limits}."
@@ -39,7 +41,20 @@ def add_validate_command(sub: argparse._SubParsersAction) -> None:
         type=Path,
         default=None,
         help="TOML/YAML/JSON file: [timing] jitter_max_us, missing_fraction; [kinematics] "
-        "position_rms_mm, orientation_rms_mrad",
+        "position_rms_mm, orientation_rms_mrad; [dynamics] rms_percent_of_limit",
+    )
+    p.add_argument(
+        "--twin",
+        type=Path,
+        default=None,
+        help="twin file whose [friction] the dynamics check adds ([delay] / [noise] are "
+        "refused: the check finds the delay itself, and the log has its own noise)",
+    )
+    p.add_argument(
+        "--payload",
+        type=float,
+        default=0.0,
+        help="payload mass on tool0 [kg] for the dynamics check (default 0)",
     )
     p.set_defaults(func=cmd_validate)
 
@@ -55,7 +70,14 @@ def cmd_validate(a: argparse.Namespace) -> int:
     from validation.validate import validate
 
     out = a.out or default_out(a.log)
-    record = validate(a.log, out, thresholds=a.thresholds, overwrite=a.overwrite)
+    record = validate(
+        a.log,
+        out,
+        thresholds=a.thresholds,
+        overwrite=a.overwrite,
+        twin=a.twin,
+        payload_mass=a.payload,
+    )
     for name, check in record["checks"].items():
         if check["status"] != "ok":
             print(f"{name}: skipped ({check['reason']})")
