@@ -199,21 +199,84 @@ def test_dynamics_finds_the_actuation_delay(tmp_path):
     assert four["rms_nm_at_best_shift"] < 0.5 * four["rms_nm_all"]
 
 
-@pytest.mark.parametrize(
-    ("table", "message"),
-    [("[delay]\nseconds = 0.004\n", "[delay] is not used by validate"),
-     ("[noise]\nq_std = 1e-5\n", "[noise] has no meaning against a log")],
-)  # fmt: skip
-def test_twin_file_tables_that_cannot_apply_are_refused(
-    tmp_path, robot_log, capsys, table, message
-):
+def test_twin_file_noise_is_refused_and_its_delay_used(tmp_path, robot_log, capsys):
     log = tmp_path / "robot.csv"
     write_ur_rtde(robot_log.iloc[:100], log)
     twin = tmp_path / "twin.toml"
-    twin.write_text(table)
+    twin.write_text("[noise]\nq_std = 1e-5\n")
     capsys.readouterr()
     out = tmp_path / "val"
     assert main(["validate", str(log), "--out", str(out), "--twin", str(twin)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "[noise] has no meaning against a log" in err
+    assert not out.exists()
+    # A delayed robot against a twin with that delay: the residual at the twin's delay.
+    truth = RobotTruth(armature=ARMATURE, delay=0.004)
+    twin.write_text("[delay]\nseconds = 0.004\n")
+    bare, delayed = _dyn(tmp_path, truth), _dyn(tmp_path, truth, "--twin", str(twin))
+    assert delayed["twin_delay_samples"] == 2
+    assert delayed["rms_nm_all"] < 0.5 * bare["rms_nm_all"]
+
+
+TRUTH = RobotTruth(
+    payload_mass=3.0,
+    payload_com=(0.02, -0.01, 0.05),
+    armature=(0.12, 0.12, 0.08, 0.03, 0.03, 0.03),
+    viscous=(5.0, 5.0, 3.0, 1.0, 1.0, 1.0),
+    coulomb=(3.0, 3.0, 2.0, 0.5, 0.5, 0.5),
+    delay=0.004,
+)
+
+
+def test_calibration_recovers_the_robot_from_a_60_s_noisy_log(tmp_path, capsys):
+    """Issue 9's acceptance: payload mass within 5%, centre of mass within 1 cm, delay
+    within one 2 ms sample, viscous friction within 10%, armature within 15%; the
+    held-back residual at least halves; the twin file reads back."""
+    from twin.twin_config import load_twin_config
+
+    spec = LogSpec(
+        duration=60.0, seed=1, truth=TRUTH, q_noise=1e-5, qd_noise=1e-4,
+        torque_noise=0.05, clock_jitter=2e-5, drop_fraction=0.002,
+    )  # fmt: skip
+    log = tmp_path / "robot.csv.gz"
+    write_ur_rtde(generate(spec), log)
+    out = tmp_path / "val"
+    rc = main(["validate", str(log), "--out", str(out), "--calibrate"])
+    assert rc == 5  # the uncalibrated twin misses the payload: outside the thresholds
+    c = json.loads((out / "validation.json").read_text())["calibration"]
+    assert c["payload"]["mass_kg"]["value"] == pytest.approx(3.0, rel=0.05)
+    com = np.array(c["payload"]["com_m"]["value"])
+    assert np.linalg.norm(com - TRUTH.payload_com) < 0.01
+    assert abs(c["delay_s"]["value"] - TRUTH.delay) <= 0.002
+    viscous = [e["value"] for e in c["viscous_nm_s_per_rad"]]
+    np.testing.assert_allclose(viscous, TRUTH.viscous, rtol=0.10)
+    armature = [e["value"] for e in c["armature_kg_m2"]]
+    np.testing.assert_allclose(armature, TRUTH.armature, rtol=0.15)
+    assert all(e["identifiable"] for e in c["viscous_nm_s_per_rad"] + c["armature_kg_m2"])
+    held = c["held_back"]
+    assert held["rms_nm_all_after"] < 0.5 * held["rms_nm_all_before"]
+    twin = load_twin_config(out / "twin.toml")
+    np.testing.assert_allclose(twin.friction.viscous, viscous, rtol=1e-5)
+    assert not twin.friction.compensation and twin.delay == pytest.approx(0.004, abs=0.002)
+    assert "payload mass" in (out / "report.md").read_text()
+    assert "calibration: held-back torque residual" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--train-fraction", "0.5"], "--train-fraction acts only with --calibrate"),
+        (["--calibrate", "kinematics"], "--calibrate kinematics (fitted DH deltas) is not"),
+        (["--calibrate", "payload,mass"], "--calibrate: unknown target 'mass'"),
+        (["--calibrate", "--train-fraction", "0.99"], "--train-fraction must be in [0.1, 0.9]"),
+    ],
+)
+def test_calibration_flags_are_checked(tmp_path, robot_log, capsys, args, message):
+    log = tmp_path / "robot.csv"
+    write_ur_rtde(robot_log, log)
+    out = tmp_path / "val"
+    capsys.readouterr()
+    assert main(["validate", str(log), "--out", str(out), *args]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and message in err
     assert not out.exists()

@@ -229,7 +229,10 @@ def dynamics(
     robot: RobotModel,
     friction: FrictionParams | None = None,
     torque: str = "target_moment",
+    delay: float = 0.0,
 ) -> CheckResult:
+    """``delay``: the twin's actuation delay [s]; the logged torque is compared as acting
+    that much later (in whole samples, as the twin's delay block shifts it)."""
     needs = ("actual_q", "actual_qd", torque)
     skipped = _skip("dynamics", needs, log)
     if skipped is not None:
@@ -248,15 +251,20 @@ def dynamics(
     if friction is not None:
         # The motors overcome the friction: the torque they give is RNEA minus tau_f.
         tau_model[ok] -= friction.torque(v[ok])
-    res = tau_log[ok] - tau_model[ok]
+    period = float(np.median(np.diff(t)))
+    k_twin = round(delay / period)
+    if k_twin:
+        ok[:k_twin] = False
+    rows = np.flatnonzero(ok)
+    res = tau_log[rows - k_twin] - tau_model[rows]
     tau_max = robot.tau_max
     rms = np.sqrt(np.mean(res**2, axis=0))
     peak = np.abs(res).max(axis=0)
-    period = float(np.median(np.diff(t)))
     k, k_frac, shift_rms = _best_shift(tau_log, tau_model, ok, round(MAX_SHIFT_S / period))
     names = robot.joint_names
     figures = {
         "torque_column": torque,
+        "twin_delay_samples": k_twin,
         "samples_used": int(ok.sum()),
         "filter": {"kind": "savitzky-golay", "window": SG_WINDOW, "order": SG_ORDER},
         "rms_nm": dict(zip(names, rms.tolist())),

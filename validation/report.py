@@ -90,7 +90,70 @@ def _markdown(record: dict, results: dict[str, CheckResult], plots: dict[str, st
         lines += [f"- {n}" for n in r.notes]
         if name in plots:
             lines += ["", f"![{name}]({plots[name]})"]
+    if "calibration" in record:
+        lines += _calibration_lines(record["calibration"])
     return "\n".join(lines) + "\n"
+
+
+def _cell(e: dict, scale: float = 1.0, digits: int = 4) -> str:
+    text = f"{e['value'] * scale:.{digits}g} ± {e['std_error'] * scale:.2g}"
+    return text if e["identifiable"] else text + " (not identifiable: too little excitation)"
+
+
+def _calibration_lines(c: dict) -> list[str]:
+    lines = [
+        "",
+        "## calibration",
+        "",
+        f"Least squares on the first {c['train_fraction']:.0%} of the log; residuals on the "
+        "rest. Standard errors assume independent residuals (lower bounds).",
+        "",
+    ]
+    if "payload" in c:
+        p = c["payload"]
+        com = p["com_m"]
+        lines.append(f"- payload mass: {_cell(p['mass_kg'])} kg")
+        lines.append(
+            "- payload centre of mass (tool0): ("
+            + ", ".join(f"{x * 1e3:.1f}" for x in com["value"])
+            + ") mm ± ("
+            + ", ".join(f"{x * 1e3:.2g}" for x in com["std_error"])
+            + ") mm"
+            + ("" if com["identifiable"] else " (not identifiable)")
+        )
+    if "delay_s" in c:
+        d = c["delay_s"]
+        lines.append(
+            f"- actuation delay: {d['value'] * 1e3:.1f} ms (resolution "
+            f"{d['resolution_s'] * 1e3:.1f} ms)"
+        )
+    rows = [
+        ("armature [kg m^2]", "armature_kg_m2"),
+        ("viscous [N m s/rad]", "viscous_nm_s_per_rad"),
+        ("Coulomb [N m]", "coulomb_nm"),
+    ]
+    present = [(label, key) for label, key in rows if key in c]
+    if present:
+        lines += ["", "| joint | " + " | ".join(label for label, _ in present) + " |"]
+        lines.append("|---|" + "---|" * len(present))
+        for j in range(6):
+            lines.append(
+                f"| {j + 1} | " + " | ".join(_cell(c[key][j]) for _, key in present) + " |"
+            )
+    h = c["held_back"]
+    lines += [
+        "",
+        f"Held-back torque residual ({h['samples']} samples), RMS N m per joint: before "
+        + ", ".join(f"{x:.3f}" for x in h["rms_nm_before"])
+        + "; after "
+        + ", ".join(f"{x:.3f}" for x in h["rms_nm_after"])
+        + f" (all joints {h['rms_nm_all_before']:.3f} -> {h['rms_nm_all_after']:.3f}).",
+        "",
+        "`twin.toml` holds the calibrated friction and delay for `run --twin` and "
+        "`tune --twin`; the payload and armature are in it as comments (use "
+        "`--payload KG`).",
+    ]
+    return lines
 
 
 def write_report(folder: Path, record: dict, results: dict[str, CheckResult]) -> None:

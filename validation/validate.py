@@ -17,15 +17,14 @@ a key per figure it bounds.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 from twin.config_files import number, read_mapping
-from twin.friction import FrictionParams
 from twin.model import RobotModel, Ur10eDescription
 from twin.outcome import InputError
 from twin.outputs import ResultFolder
-from twin.twin_config import load_twin_config
+from twin.twin_config import TwinConfig, load_twin_config
 from validation import checks
 from validation.checks import CheckResult
 from validation.logs import RobotLog, read_log
@@ -102,32 +101,28 @@ def read_thresholds(path: str | Path | None) -> dict[tuple[str, str], float]:
 
 
 def run_checks(
-    log: RobotLog, robot: RobotModel, friction: FrictionParams | None = None
+    log: RobotLog, robot: RobotModel, twin: TwinConfig | None = None
 ) -> dict[str, CheckResult]:
+    twin = twin or TwinConfig()
     return {
         "timing": checks.timing(log),
         "kinematics": checks.kinematics(log, robot),
-        "dynamics": checks.dynamics(log, robot, friction),
+        "dynamics": checks.dynamics(log, robot, twin.friction, delay=twin.delay),
     }
 
 
-def twin_for_validation(path: str | Path | None) -> FrictionParams | None:
-    """The friction of a twin file; its other tables have no meaning for a log yet."""
+def twin_for_validation(path: str | Path | None) -> TwinConfig:
+    """The twin file's friction and delay (the dynamics check uses both); its [noise] has
+    no meaning against a log and is refused."""
     if path is None:
-        return None
+        return TwinConfig()
     twin = load_twin_config(path)
-    where = f"twin file {str(path)!r}"
-    if twin.delay:
-        raise InputError(
-            f"{where}: [delay] is not used by validate (the dynamics check finds the "
-            "torque's best time shift itself); drop it for validation"
-        )
     if twin.noise is not None:
         raise InputError(
-            f"{where}: [noise] has no meaning against a log (its noise is the robot's); "
-            "drop it for validation"
+            f"twin file {str(path)!r}: [noise] has no meaning against a log (its noise is "
+            "the robot's); drop it for validation"
         )
-    return twin.friction
+    return twin
 
 
 def verdict(results: dict[str, CheckResult], limits: dict[tuple[str, str], float]) -> dict:
@@ -153,22 +148,25 @@ def validate(
     overwrite: bool = False,
     twin: str | Path | None = None,
     payload_mass: float = 0.0,
+    calibrate: tuple[str, ...] = (),
+    train_fraction: float = 0.7,
 ) -> dict:
     """Validate the twin against the log at ``log_path``; writes ``out_dir`` whole and
     returns validation.json's content. ``twin``: a twin file whose friction the dynamics
-    check adds; ``payload_mass``: kg at tool0 (a point mass). InputError (nothing
+    check adds; ``payload_mass``: kg at tool0 (a point mass); ``calibrate``: targets of
+    ``validation.calibration`` (writes ``out_dir/twin.toml``). InputError (nothing
     written) for bad input."""
     from twin.versions import versions
     from validation.report import write_report
 
     limits = read_thresholds(thresholds)
-    friction = twin_for_validation(twin)
+    twin_config = twin_for_validation(twin)
     if not (isinstance(payload_mass, (int, float)) and 0.0 <= payload_mass < 1e3):
         raise InputError(f"payload mass must be a number of kg >= 0, got {payload_mass!r}")
     folder = ResultFolder(out_dir, overwrite, marker="validation.json", what="validation folder")
     log = read_log(log_path)
     robot = Ur10eDescription(payload_mass=float(payload_mass)).build()
-    results = run_checks(log, robot, friction)
+    results = run_checks(log, robot, twin_config)
     kin = results["kinematics"]
     if kin.status == "ok" and not kin.figures["looks_like_ur10e"]:
         rms = kin.figures["after_tcp_offset"]["position_mm"]["rms"]
@@ -177,6 +175,12 @@ def validate(
             "after fitting a TCP offset: it does not look like a UR10e log (or the joint "
             "angles are not in radians)"
         )
+    calibration = None
+    if calibrate:
+        from validation.calibration import calibrate as fit
+
+        desc = Ur10eDescription(payload_mass=float(payload_mass))
+        calibration = fit(log, desc, twin_config.friction, calibrate, train_fraction)
     record = {
         "log": {
             "path": str(Path(log_path).resolve()),
@@ -187,17 +191,61 @@ def validate(
         "twin": {
             "file": None if twin is None else str(Path(twin).resolve()),
             "payload_mass": float(payload_mass),
-            "friction": None if friction is None else asdict(friction),
+            **twin_config.to_dict(),
         },
         "checks": {name: r.to_dict() for name, r in results.items()},
         "verdict": verdict(results, limits),
+        **({"calibration": calibration} if calibration is not None else {}),
         "versions": versions(),
     }
     staging = folder.open()
     try:
         write_report(staging, record, results)
+        if calibration is not None:
+            (staging / "twin.toml").write_text(twin_file(calibration, twin_config))
         folder.commit()
     except BaseException:
         folder.discard()
         raise
     return record
+
+
+def twin_file(calibration: dict, given: TwinConfig) -> str:
+    """A twin file (``run --twin``, ``tune --twin``) of the calibrated friction and delay;
+    what the format cannot hold yet (payload, armature) is written as comments, with the
+    flag that sets the payload mass."""
+
+    def values(key: str) -> str:
+        return "[" + ", ".join(f"{e['value']:.6g}" for e in calibration[key]) + "]"
+
+    lines = ["# Calibrated by twin-cosim validate --calibrate; the estimates and their"]
+    lines.append("# standard errors are in validation.json.")
+    if "payload" in calibration:
+        p = calibration["payload"]
+        c = ", ".join(f"{x * 1e3:.1f}" for x in p["com_m"]["value"])
+        lines += [
+            f"# payload: {p['mass_kg']['value']:.3f} kg, centre of mass ({c}) mm in tool0",
+            f"#   (no [payload] table yet: run/tune --payload {p['mass_kg']['value']:.3f})",
+        ]
+    if "armature_kg_m2" in calibration:
+        lines.append(f"# armature [kg m^2]: {values('armature_kg_m2')} (no table yet)")
+    friction = calibration.get("viscous_nm_s_per_rad")
+    if friction is not None:
+        lines += [
+            "[friction]  # the net friction the log shows",
+            f"viscous = {values('viscous_nm_s_per_rad')}",
+            f"coulomb = {values('coulomb_nm')}",
+            "compensation = false",
+        ]
+    elif given.friction is not None:
+        f = given.friction
+        lines += [
+            "[friction]  # as given (not calibrated)",
+            f"viscous = {list(f.viscous)}",
+            f"coulomb = {list(f.coulomb)}",
+            f"compensation = {str(f.compensation).lower()}",
+        ]
+    delay = calibration.get("delay_s", {}).get("value", given.delay)
+    if delay > 0:
+        lines += ["[delay]", f"seconds = {delay:.6g}"]
+    return "\n".join(lines) + "\n"

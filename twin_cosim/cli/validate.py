@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from twin.outcome import ExitCode
+from twin.outcome import ExitCode, InputError
 
 
 def add_validate_command(sub: argparse._SubParsersAction) -> None:
@@ -56,6 +56,22 @@ def add_validate_command(sub: argparse._SubParsersAction) -> None:
         default=0.0,
         help="payload mass on tool0 [kg] for the dynamics check (default 0)",
     )
+    p.add_argument(
+        "--calibrate",
+        nargs="?",
+        const="payload,armature,friction,delay",
+        default=None,
+        metavar="TARGETS",
+        help="estimate payload, armature, friction, delay (comma-separated; default all) "
+        "by least squares on the inverse dynamics, report them with standard errors, and "
+        "write OUT/twin.toml for run/tune --twin",
+    )
+    p.add_argument(
+        "--train-fraction",
+        type=float,
+        default=None,
+        help="--calibrate: fit on this first share of the log, judge on the rest (default 0.7)",
+    )
     p.set_defaults(func=cmd_validate)
 
 
@@ -67,8 +83,12 @@ def default_out(log: Path) -> Path:
 
 
 def cmd_validate(a: argparse.Namespace) -> int:
+    from validation.calibration import parse_targets
     from validation.validate import validate
 
+    if a.train_fraction is not None and a.calibrate is None:
+        raise InputError("--train-fraction acts only with --calibrate; drop it")
+    targets = parse_targets(a.calibrate) if a.calibrate is not None else ()
     out = a.out or default_out(a.log)
     record = validate(
         a.log,
@@ -77,7 +97,15 @@ def cmd_validate(a: argparse.Namespace) -> int:
         overwrite=a.overwrite,
         twin=a.twin,
         payload_mass=a.payload,
+        calibrate=targets,
+        train_fraction=0.7 if a.train_fraction is None else a.train_fraction,
     )
+    if "calibration" in record:
+        held = record["calibration"]["held_back"]
+        print(
+            f"calibration: held-back torque residual {held['rms_nm_all_before']:.3f} -> "
+            f"{held['rms_nm_all_after']:.3f} N m RMS; twin file {out / 'twin.toml'}"
+        )
     for name, check in record["checks"].items():
         if check["status"] != "ok":
             print(f"{name}: skipped ({check['reason']})")
