@@ -193,9 +193,9 @@ def test_dynamics_with_the_twin_files_friction(tmp_path):
 def test_dynamics_finds_the_actuation_delay(tmp_path):
     none = _dyn(tmp_path, RobotTruth(armature=ARMATURE))
     four = _dyn(tmp_path, RobotTruth(armature=ARMATURE, delay=0.004))
-    # The centred filter reads a held command half a period late: 0 -> ~1 ms, 4 -> ~5 ms.
-    assert none["best_shift_ms"] < 1.5
-    assert 4.0 <= four["best_shift_ms"] <= 5.5 and four["best_shift_samples"] in (2, 3)
+    # The centred filter reads a held command half a period late: corrected for.
+    assert none["best_delay_ms"] == 0.0 and none["best_shift_samples"] == 0.5
+    assert four["best_delay_ms"] == pytest.approx(4.0, abs=1e-3)
     assert four["rms_nm_at_best_shift"] < 0.5 * four["rms_nm_all"]
 
 
@@ -214,7 +214,7 @@ def test_twin_file_noise_is_refused_and_its_delay_used(tmp_path, robot_log, caps
     truth = RobotTruth(armature=ARMATURE, delay=0.004)
     twin.write_text("[delay]\nseconds = 0.004\n")
     bare, delayed = _dyn(tmp_path, truth), _dyn(tmp_path, truth, "--twin", str(twin))
-    assert delayed["twin_delay_samples"] == 2
+    assert delayed["compared_at_shift_samples"] == 2.5
     assert delayed["rms_nm_all"] < 0.5 * bare["rms_nm_all"]
 
 
@@ -280,3 +280,48 @@ def test_calibration_flags_are_checked(tmp_path, robot_log, capsys, args, messag
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and message in err
     assert not out.exists()
+
+
+def test_calibration_of_the_delay_alone_and_of_a_robot_without_friction(tmp_path):
+    """Review findings: the delay alone has no linear parameter; noise around zero
+    friction gives negative estimates, written as 0 so that the twin file reads back; no
+    payload has no centre of mass."""
+    from twin.twin_config import load_twin_config
+
+    truth = RobotTruth(armature=ARMATURE, delay=0.004)
+    log = tmp_path / "log.csv"
+    spec = LogSpec(duration=6.0, seed=3, truth=truth, q_noise=1e-5, torque_noise=0.05)
+    write_ur_rtde(generate(spec), log)
+    out = tmp_path / "delay"
+    assert main(["validate", str(log), "--out", str(out), "--calibrate", "delay"]) in (0, 5)
+    c = json.loads((out / "validation.json").read_text())["calibration"]
+    assert c["delay_s"]["value"] == pytest.approx(0.004, abs=1e-3)
+    assert load_twin_config(out / "twin.toml").delay == pytest.approx(0.004, abs=1e-3)
+    out = tmp_path / "all"
+    assert main(["validate", str(log), "--out", str(out), "--calibrate"]) in (0, 5)
+    c = json.loads((out / "validation.json").read_text())["calibration"]
+    assert abs(c["payload"]["mass_kg"]["value"]) < 0.05
+    assert c["payload"]["com_m"] == {"value": None, "std_error": None, "identifiable": False}
+    twin = load_twin_config(out / "twin.toml")  # reads back: no negative friction
+    assert min(twin.friction.viscous) >= 0.0 and max(twin.friction.viscous) < 0.3
+
+
+def test_short_logs_and_long_twin_delays_skip_instead_of_crashing(tmp_path, robot_log, capsys):
+    log = tmp_path / "short.csv"
+    write_ur_rtde(robot_log.iloc[:10], log)
+    out = tmp_path / "short"
+    assert main(["validate", str(log), "--out", str(out)]) == 0
+    record = json.loads((out / "validation.json").read_text())
+    assert record["checks"]["dynamics"]["status"] == "skipped"
+    assert "1 of 5 thresholds not evaluated (dynamics.rms_percent_of_limit" in (
+        capsys.readouterr().out
+    )
+    assert record["verdict"]["not_evaluated"] == ["dynamics.rms_percent_of_limit"]
+    twin = tmp_path / "twin.toml"
+    twin.write_text("[delay]\nseconds = 0.5\n")
+    log = tmp_path / "mid.csv"
+    write_ur_rtde(robot_log.iloc[:200], log)
+    out = tmp_path / "mid"
+    assert main(["validate", str(log), "--out", str(out), "--twin", str(twin)]) == 0
+    dyn = json.loads((out / "validation.json").read_text())["checks"]["dynamics"]
+    assert dyn["status"] == "skipped" and "beyond the torque shifts" in dyn["reason"]

@@ -32,24 +32,25 @@ import pinocchio as pin
 from twin.friction import FrictionParams
 from twin.model import RobotModel, Ur10eDescription
 from twin.outcome import InputError
-from validation.checks import MAX_SHIFT_S, accelerations
+from validation.checks import (
+    MAX_SHIFT_S,
+    accelerations,
+    after_stretch_starts,
+    delay_for_shift,
+    sample_period,
+    shift_for_delay,
+    shifted,
+)
 from validation.logs import RobotLog
 
 TARGETS = ("payload", "armature", "friction", "delay")
+ALL_TARGETS = ",".join(TARGETS)
 DEFAULT_TARGETS = TARGETS  # kinematics (fitted DH deltas) is not built yet
 NEEDS = ("actual_q", "actual_qd", "target_moment")
 # Below these standard errors a parameter counts as identified whatever its value.
 FLOORS = {"mass": 0.05, "com": 0.005, "armature": 0.005, "viscous": 0.1, "coulomb": 0.1}
 MAX_ROWS = 100_000
 V_MIN = 0.05  # rad/s: slower rows of a joint are left out of the fit (see calibrate)
-
-
-def _shifted(tau: np.ndarray, rows: np.ndarray, s: float) -> np.ndarray:
-    """The logged torque s samples earlier (s a multiple of 1/2: halves interpolated)."""
-    k0 = int(np.floor(s))
-    f = s - k0
-    out = tau[rows - k0]
-    return out if f == 0 else (1 - f) * out + f * tau[rows - k0 - 1]
 
 
 @dataclass(frozen=True)
@@ -59,7 +60,8 @@ class Estimate:
     identifiable: bool
 
     def to_dict(self) -> dict:
-        return {"value": self.value, "std_error": self.std_error, "identifiable": self.identifiable}
+        se = self.std_error if np.isfinite(self.std_error) else None  # JSON has no inf
+        return {"value": self.value, "std_error": se, "identifiable": self.identifiable}
 
 
 def parse_targets(text: str) -> tuple[str, ...]:
@@ -98,6 +100,8 @@ def _columns(robot: RobotModel, q, v, a, eps: float, targets) -> tuple[np.ndarra
         blocks.append(v[:, :, None] * eye)
         blocks.append(np.tanh(v / eps)[:, :, None] * eye)
         names += [f"viscous_{j}" for j in range(6)] + [f"coulomb_{j}" for j in range(6)]
+    if not blocks:  # the delay alone: nothing linear to fit
+        return np.zeros((n * 6, 0)), names
     return np.concatenate(blocks, axis=2).reshape(n * 6, -1), names
 
 
@@ -107,15 +111,24 @@ def _links_torque(robot: RobotModel, q, v, a) -> np.ndarray:
 
 
 def _lstsq(A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
+    """(x, RSS, standard errors); a parameter the data cannot separate from the others (a
+    column of zeros, or one on a direction of the null space) gets an infinite one."""
+    if A.shape[1] == 0:
+        return np.zeros(0), float(b @ b), np.zeros(0)
     # Columns scaled to unit norm: the parameters span kg to kg m^2.
     scale = np.linalg.norm(A, axis=0)
-    scale[scale == 0] = 1.0
-    x, *_ = np.linalg.lstsq(A / scale, b, rcond=None)
-    r = b - (A / scale) @ x
+    dead = scale == 0
+    scale[dead] = 1.0
+    As = A / scale
+    x, *_ = np.linalg.lstsq(As, b, rcond=None)
+    r = b - As @ x
     rss = float(r @ r)
+    _, sv, vt = np.linalg.svd(As, full_matrices=False)
+    null = vt[sv < 1e-8 * sv.max()]
     dof = max(1, len(b) - A.shape[1])
-    cov = rss / dof * np.linalg.pinv((A / scale).T @ (A / scale))
-    return x / scale, rss, np.sqrt(np.diag(cov)) / scale
+    se = np.sqrt(np.diag(rss / dof * np.linalg.pinv(As.T @ As))) / scale
+    se[dead | (np.abs(null) > 1e-3).any(axis=0)] = np.inf
+    return x / scale, rss, se
 
 
 def calibrate(
@@ -124,7 +137,10 @@ def calibrate(
     twin_friction: FrictionParams | None,
     targets: tuple[str, ...] = DEFAULT_TARGETS,
     train_fraction: float = 0.7,
+    twin_delay: float = 0.0,
 ) -> dict:
+    """The estimates of ``targets`` (what is not a target is taken from the twin as
+    given: its description, friction and delay), with the held-back residual."""
     missing = [c for c in NEEDS if not log.has(c)]
     if missing:
         raise InputError(
@@ -136,10 +152,14 @@ def calibrate(
     eps = (twin_friction or FrictionParams()).smoothing
     t, q, v, tau = log.t, log.get("actual_q"), log.get("actual_qd"), log.get("target_moment")
     a = accelerations(t, v)
-    period = float(np.median(np.diff(t)))
-    max_k = round(MAX_SHIFT_S / period) if "delay" in targets else 0
-    ok = np.isfinite(a).all(axis=1)
-    ok[: max_k + 1] = False  # every shift needs its earlier torque
+    period = sample_period(t)
+    # The shifts tried, in half samples: a search when the delay is a target, else the
+    # twin's own delay (``twin_delay``).
+    if "delay" in targets:
+        shifts = [k / 2 for k in range(2 * round(MAX_SHIFT_S / period) + 1)]
+    else:
+        shifts = [shift_for_delay(twin_delay, period)]
+    ok = np.isfinite(a).all(axis=1) & after_stretch_starts(t, int(np.ceil(max(shifts))) + 1)
     idx = np.flatnonzero(ok)
     if len(idx) < 200:
         raise InputError(
@@ -156,25 +176,29 @@ def calibrate(
     links = _links_torque(bare, q[train], v[train], a[train]) + fixed(q[train], v[train], a[train])
     # Rows of a joint moving slower than V_MIN are left out: there the Coulomb law's shape
     # (its smoothing) is the least known part of friction, and its misfit would bias the
-    # rest (a 20-40% error on the viscous terms, measured on generated logs).
+    # rest (6-13% on the viscous terms and 2 ms on the delay, measured on generated logs).
     rows = (np.abs(v[train]) >= V_MIN).reshape(-1)
-    fits = []
-    for s2 in range(2 * max_k + 1):
-        b = (_shifted(tau, train, s2 / 2) - links).reshape(-1)
-        fits.append(_lstsq(A[rows], b[rows]))
-    rss = np.array([f[1] for f in fits])
-    best = int(np.argmin(rss))
-    shift = best / 2
+    fits = [_lstsq(A[rows], (shifted(tau, train, sh) - links).reshape(-1)[rows]) for sh in shifts]
+    best = int(np.argmin([f[1] for f in fits]))
+    shift = shifts[best]
     x, _, se = fits[best]
     est = dict(zip(names, zip(x, se)))
-    result = {"targets": list(targets), "train_fraction": train_fraction}
+    result = {
+        "targets": list(targets),
+        "train_fraction": train_fraction,
+        "friction_smoothing": eps,
+    }
     result.update(_report(est, bare, targets))
     if "delay" in targets:
-        d = max(0.0, (shift - 0.5) * period)
-        result["delay_s"] = {"value": d, "best_shift_samples": shift, "resolution_s": period / 2}
+        result["delay_s"] = {
+            "value": delay_for_shift(shift, period),
+            "best_shift_samples": shift,
+            "resolution_s": period / 2,
+        }
+    twin_shift = shift_for_delay(twin_delay, period)
     result["held_back"] = _held_back(
-        q, v, a, tau, test, twin_description, twin_friction, bare, fixed, x, names,
-        eps, targets, shift,
+        q, v, a, tau, test, twin_description, twin_friction, bare, fixed, x, eps, targets,
+        shift, twin_shift,
     )  # fmt: skip
     return result
 
@@ -202,7 +226,8 @@ def _fixed_model(desc: Ur10eDescription, friction: FrictionParams | None, target
 
 
 def _est(value: float, se: float, floor: float) -> Estimate:
-    return Estimate(float(value), float(se), bool(se < floor or se < 0.2 * abs(value)))
+    ok = bool(np.isfinite(se) and (se < floor or se < 0.2 * abs(value)))
+    return Estimate(float(value), float(se), ok)
 
 
 def _report(est: dict, bare: RobotModel, targets) -> dict:
@@ -213,18 +238,18 @@ def _report(est: dict, bare: RobotModel, targets) -> dict:
         smc = np.array([est[n][1] for n in ("mcx", "mcy", "mcz")])
         # First moments are in the last joint's frame; the com is given in tool0's.
         tool = bare.model.frames[bare.tool_id].placement
-        c_joint = mc / m if m > 1e-3 else np.zeros(3)
-        c_tool = tool.rotation.T @ (c_joint - tool.translation)
-        se_c = smc / max(abs(m), 1e-3)
         mass = _est(m, sm, FLOORS["mass"])
-        out["payload"] = {
-            "mass_kg": mass.to_dict(),
-            "com_m": {
+        if m > max(FLOORS["mass"], 3 * sm):
+            c_tool = tool.rotation.T @ (mc / m - tool.translation)
+            se_c = tool.rotation.T @ (smc / m)  # first order, the mass held
+            com = {
                 "value": c_tool.tolist(),
-                "std_error": se_c.tolist(),
-                "identifiable": bool(mass.identifiable and np.all(se_c < FLOORS["com"])),
-            },
-        }
+                "std_error": np.abs(se_c).tolist(),
+                "identifiable": bool(mass.identifiable and np.all(np.abs(se_c) < FLOORS["com"])),
+            }
+        else:  # no payload to speak of: it has no centre of mass
+            com = {"value": None, "std_error": None, "identifiable": False}
+        out["payload"] = {"mass_kg": mass.to_dict(), "com_m": com}
     if "armature" in targets:
         out["armature_kg_m2"] = [
             _est(*est[f"armature_{j}"], FLOORS["armature"]).to_dict() for j in range(6)
@@ -239,17 +264,16 @@ def _report(est: dict, bare: RobotModel, targets) -> dict:
     return out
 
 
-def _held_back(q, v, a, tau, test, desc, friction, bare, fixed, x, names, eps, targets, shift):
-    """Per-joint RMS torque residual on the held-back samples: the twin as given, and
-    the calibrated one."""
+def _held_back(q, v, a, tau, test, desc, friction, bare, fixed, x, eps, targets, shift, twin_shift):
+    """Per-joint RMS torque residual on the held-back samples: the twin as given (at its
+    own delay), and the calibrated one (at the calibrated delay)."""
     qt, vt, at = q[test], v[test], a[test]
-    twin_model = desc.build()
-    before = tau[test] - _links_torque(twin_model, qt, vt, at)
+    before = shifted(tau, test, twin_shift) - _links_torque(desc.build(), qt, vt, at)
     if friction is not None:
         before += friction.torque(vt)
     A, _ = _columns(bare, qt, vt, at, eps, targets)
     pred = _links_torque(bare, qt, vt, at) + fixed(qt, vt, at) + (A @ x).reshape(-1, 6)
-    after = _shifted(tau, test, shift) - pred
+    after = shifted(tau, test, shift) - pred
     rms = lambda r: np.sqrt(np.mean(r**2, axis=0))  # noqa: E731
     return {
         "samples": len(test),

@@ -19,8 +19,9 @@ draw. Nothing here resamples or edits the log.
   torque limit. Accelerations: a Savitzky-Golay derivative of ``actual_qd`` (cubic, 21
   samples = 42 ms at 500 Hz), computed per gap-free stretch of the log, never across a
   gap. Also the time shift of the logged torque that fits best (an actuation delay),
-  searched over 0-50 ms; the filter is centred while the robot holds each command for a
-  period, so a delay of d reads as about d + half a period.
+  searched over 0-50 ms in half samples; the filter is centred while the robot holds
+  each command for a period, so a delay d fits at d / period + 1/2 samples
+  (``shift_for_delay``), and the residual is given at the twin's own delay.
 """
 
 from __future__ import annotations
@@ -195,33 +196,53 @@ def kinematics(log: RobotLog, robot: RobotModel) -> CheckResult:
 def accelerations(t: np.ndarray, v: np.ndarray) -> np.ndarray:
     """dv/dt by the Savitzky-Golay filter, per gap-free stretch; NaN on stretches shorter
     than the window (too short to differentiate without a raw difference)."""
-    dt = np.diff(t)
-    period = float(np.median(dt))
-    cuts = np.flatnonzero(dt > GAP_FACTOR * period) + 1
     a = np.full_like(v, np.nan)
-    for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, len(t)]):
+    period = sample_period(t)
+    for lo, hi in _stretches(t, period):
         if hi - lo >= SG_WINDOW:
             a[lo:hi] = savgol_filter(v[lo:hi], SG_WINDOW, SG_ORDER, deriv=1, delta=period, axis=0)
     return a
 
 
-def _best_shift(tau_log: np.ndarray, tau_model: np.ndarray, ok: np.ndarray, max_k: int):
-    """(k, RMS) minimising the residual tau_log[i - k] - tau_model[i] over k = 0..max_k,
-    and the fractional k of a parabola through the minimum and its neighbours."""
-    rms = []
-    for k in range(max_k + 1):
-        m = ok[k:] & ok[: len(ok) - k]
-        r = tau_log[: len(ok) - k][m] - tau_model[k:][m]
-        rms.append(float(np.sqrt(np.mean(r**2))) if m.any() else np.inf)
-    rms = np.array(rms)
-    k = int(np.argmin(rms))
-    frac = float(k)
-    if 0 < k < max_k:
-        y0, y1, y2 = rms[k - 1 : k + 2] ** 2
-        den = y0 - 2 * y1 + y2
-        if den > 0:
-            frac = k + 0.5 * (y0 - y2) / den
-    return k, frac, rms
+def sample_period(t: np.ndarray) -> float:
+    return float(np.median(np.diff(t)))
+
+
+def _stretches(t: np.ndarray, period: float) -> list[tuple[int, int]]:
+    cuts = np.flatnonzero(np.diff(t) > GAP_FACTOR * period) + 1
+    return list(zip(np.r_[0, cuts].tolist(), np.r_[cuts, len(t)].tolist()))
+
+
+def after_stretch_starts(t: np.ndarray, n: int) -> np.ndarray:
+    """False on the first n rows of each gap-free stretch: a row that far back from them
+    would be across a gap (a shift counted in rows is then not a time shift)."""
+    ok = np.ones(len(t), dtype=bool)
+    for lo, hi in _stretches(t, sample_period(t)):
+        ok[lo : min(hi, lo + n)] = False
+    return ok
+
+
+# The filter is centred while the robot holds each command for one period: a torque
+# acting d late fits best shifted by d / period + 1/2 samples.
+FILTER_LAG_SAMPLES = 0.5
+
+
+def shift_for_delay(delay: float, period: float) -> float:
+    """The shift, in half samples, at which a torque delayed by ``delay`` fits."""
+    return round(2.0 * (delay / period + FILTER_LAG_SAMPLES)) / 2.0
+
+
+def delay_for_shift(shift: float, period: float) -> float:
+    return max(0.0, (shift - FILTER_LAG_SAMPLES) * period)
+
+
+def shifted(tau: np.ndarray, rows: np.ndarray, s: float) -> np.ndarray:
+    """The logged torque s samples before ``rows`` (s a multiple of 1/2: the halves
+    interpolated). The caller keeps rows at least ceil(s) + 1 from a stretch's start."""
+    k0 = int(np.floor(s))
+    f = s - k0
+    out = tau[rows - k0]
+    return out if f == 0 else (1 - f) * out + f * tau[rows - k0 - 1]
 
 
 def dynamics(
@@ -251,20 +272,33 @@ def dynamics(
     if friction is not None:
         # The motors overcome the friction: the torque they give is RNEA minus tau_f.
         tau_model[ok] -= friction.torque(v[ok])
-    period = float(np.median(np.diff(t)))
-    k_twin = round(delay / period)
-    if k_twin:
-        ok[:k_twin] = False
+    period = sample_period(t)
+    max_shift = round(MAX_SHIFT_S / period)
+    s_twin = shift_for_delay(delay, period)
+    # The same rows for every shift: none within max_shift + 1 of a stretch's start.
+    ok &= after_stretch_starts(t, max(max_shift, int(np.ceil(s_twin))) + 1)
     rows = np.flatnonzero(ok)
-    res = tau_log[rows - k_twin] - tau_model[rows]
+    if len(rows) < SG_WINDOW:
+        return CheckResult(
+            "dynamics", needs, "skipped",
+            f"fewer than {SG_WINDOW} samples beyond the torque shifts searched",
+        )  # fmt: skip
+    res = shifted(tau_log, rows, s_twin) - tau_model[rows]
     tau_max = robot.tau_max
     rms = np.sqrt(np.mean(res**2, axis=0))
     peak = np.abs(res).max(axis=0)
-    k, k_frac, shift_rms = _best_shift(tau_log, tau_model, ok, round(MAX_SHIFT_S / period))
+    shift_rms = np.array(
+        [
+            np.sqrt(np.mean((shifted(tau_log, rows, k / 2) - tau_model[rows]) ** 2))
+            for k in range(2 * max_shift + 1)
+        ]
+    )
+    best = int(np.argmin(shift_rms))
     names = robot.joint_names
     figures = {
         "torque_column": torque,
-        "twin_delay_samples": k_twin,
+        "twin_delay_s": delay,
+        "compared_at_shift_samples": s_twin,
         "samples_used": int(ok.sum()),
         "filter": {"kind": "savitzky-golay", "window": SG_WINDOW, "order": SG_ORDER},
         "rms_nm": dict(zip(names, rms.tolist())),
@@ -272,9 +306,9 @@ def dynamics(
         "rms_percent_of_limit": dict(zip(names, (100 * rms / tau_max).tolist())),
         "rms_nm_all": float(np.sqrt(np.mean(res**2))),
         "worst_rms_percent_of_limit": float((100 * rms / tau_max).max()),
-        "best_shift_samples": k,
-        "best_shift_ms": k_frac * period * 1e3,
-        "rms_nm_at_best_shift": float(shift_rms[k]),
+        "best_shift_samples": best / 2,
+        "best_delay_ms": delay_for_shift(best / 2, period) * 1e3,
+        "rms_nm_at_best_shift": float(shift_rms[best]),
     }
     worst = names[int(np.argmax(rms / tau_max))]
     notes = [
@@ -282,11 +316,12 @@ def dynamics(
         f"joints; worst {worst} {rms.max():.3f} N m RMS "
         f"({figures['worst_rms_percent_of_limit']:.2f}% of its limit)"
     ]
-    if k > 0:
+    if best / 2 != s_twin:
         notes.append(
-            f"the residual is smallest ({shift_rms[k]:.3f} N m RMS) with the logged torque "
-            f"acting {figures['best_shift_ms']:.1f} ms later: an actuation delay (the "
-            "acceleration filter adds about half a period to it)"
+            f"the residual is smallest ({shift_rms[best]:.3f} N m RMS, against "
+            f"{figures['rms_nm_all']:.3f}) with the torque acting "
+            f"{figures['best_delay_ms']:.1f} ms after it was logged (the twin: "
+            f"{delay * 1e3:.1f} ms): an actuation delay to calibrate"
         )
     series = {"t": t[ok], "residual_nm": res}
     return CheckResult("dynamics", needs, figures=figures, notes=notes, series=series)

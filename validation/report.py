@@ -17,7 +17,10 @@ from validation.checks import CheckResult
 def _timing_plot(out: Path, r: CheckResult) -> str:
     dt_ms = r.series["dt"] * 1e3
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    ax.hist(dt_ms, bins=100, log=True)
+    # Bins no finer than the data allow (a short or perfectly regular log has one value).
+    lo, hi = float(dt_ms.min()), float(dt_ms.max())
+    bins = max(1, min(100, len(dt_ms) // 5))
+    ax.hist(dt_ms, bins=bins, range=(lo - 1e-6, hi + 1e-6), log=True)
     ax.axvline(r.figures["period_ms"], color="k", lw=0.8, ls="--", label="median period")
     ax.set_xlabel("interval between rows [ms]")
     ax.set_ylabel("rows")
@@ -96,7 +99,8 @@ def _markdown(record: dict, results: dict[str, CheckResult], plots: dict[str, st
 
 
 def _cell(e: dict, scale: float = 1.0, digits: int = 4) -> str:
-    text = f"{e['value'] * scale:.{digits}g} ± {e['std_error'] * scale:.2g}"
+    se = "?" if e["std_error"] is None else f"{e['std_error'] * scale:.2g}"
+    text = f"{e['value'] * scale:.{digits}g} ± {se}"
     return text if e["identifiable"] else text + " (not identifiable: too little excitation)"
 
 
@@ -113,14 +117,17 @@ def _calibration_lines(c: dict) -> list[str]:
         p = c["payload"]
         com = p["com_m"]
         lines.append(f"- payload mass: {_cell(p['mass_kg'])} kg")
-        lines.append(
-            "- payload centre of mass (tool0): ("
-            + ", ".join(f"{x * 1e3:.1f}" for x in com["value"])
-            + ") mm ± ("
-            + ", ".join(f"{x * 1e3:.2g}" for x in com["std_error"])
-            + ") mm"
-            + ("" if com["identifiable"] else " (not identifiable)")
-        )
+        if com["value"] is None:
+            lines.append("- payload centre of mass: none (no payload to speak of)")
+        else:
+            lines.append(
+                "- payload centre of mass (tool0): ("
+                + ", ".join(f"{x * 1e3:.1f}" for x in com["value"])
+                + ") mm ± ("
+                + ", ".join(f"{x * 1e3:.2g}" for x in com["std_error"])
+                + ") mm"
+                + ("" if com["identifiable"] else " (not identifiable)")
+            )
     if "delay_s" in c:
         d = c["delay_s"]
         lines.append(

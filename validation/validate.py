@@ -138,7 +138,13 @@ def verdict(results: dict[str, CheckResult], limits: dict[tuple[str, str], float
             row.update(value=v, status="pass" if v <= row["limit"] else "fail")
         rows.append(row)
     failed = [f"{r['check']}.{r['key']}" for r in rows if r["status"] == "fail"]
-    return {"within_thresholds": not failed, "failed": failed, "thresholds": rows}
+    skipped = [f"{r['check']}.{r['key']}" for r in rows if r["status"] == "not evaluated"]
+    return {
+        "within_thresholds": not failed,
+        "failed": failed,
+        "not_evaluated": skipped,
+        "thresholds": rows,
+    }
 
 
 def validate(
@@ -152,8 +158,9 @@ def validate(
     train_fraction: float = 0.7,
 ) -> dict:
     """Validate the twin against the log at ``log_path``; writes ``out_dir`` whole and
-    returns validation.json's content. ``twin``: a twin file whose friction the dynamics
-    check adds; ``payload_mass``: kg at tool0 (a point mass); ``calibrate``: targets of
+    returns validation.json's content. ``twin``: a twin file whose friction and delay the
+    dynamics check and the calibration use (its [noise] is refused); ``payload_mass``: kg
+    at tool0 (a point mass); ``calibrate``: targets of
     ``validation.calibration`` (writes ``out_dir/twin.toml``). InputError (nothing
     written) for bad input."""
     from twin.versions import versions
@@ -162,7 +169,9 @@ def validate(
     limits = read_thresholds(thresholds)
     twin_config = twin_for_validation(twin)
     if not (isinstance(payload_mass, (int, float)) and 0.0 <= payload_mass < 1e3):
-        raise InputError(f"payload mass must be a number of kg >= 0, got {payload_mass!r}")
+        raise InputError(
+            f"payload mass (--payload) must be a number of kg in [0, 1000), got {payload_mass!r}"
+        )
     folder = ResultFolder(out_dir, overwrite, marker="validation.json", what="validation folder")
     log = read_log(log_path)
     robot = Ur10eDescription(payload_mass=float(payload_mass)).build()
@@ -180,7 +189,9 @@ def validate(
         from validation.calibration import calibrate as fit
 
         desc = Ur10eDescription(payload_mass=float(payload_mass))
-        calibration = fit(log, desc, twin_config.friction, calibrate, train_fraction)
+        calibration = fit(
+            log, desc, twin_config.friction, calibrate, train_fraction, twin_config.delay
+        )
     record = {
         "log": {
             "path": str(Path(log_path).resolve()),
@@ -213,38 +224,54 @@ def validate(
 def twin_file(calibration: dict, given: TwinConfig) -> str:
     """A twin file (``run --twin``, ``tune --twin``) of the calibrated friction and delay;
     what the format cannot hold yet (payload, armature) is written as comments, with the
-    flag that sets the payload mass."""
-
-    def values(key: str) -> str:
-        return "[" + ", ".join(f"{e['value']:.6g}" for e in calibration[key]) + "]"
-
+    flag that sets the payload mass. Friction below zero (noise around a joint without
+    friction) is written as 0, and said so."""
     lines = ["# Calibrated by twin-cosim validate --calibrate; the estimates and their"]
     lines.append("# standard errors are in validation.json.")
+
+    def values(key: str, clamp: bool = False) -> str:
+        xs = [e["value"] for e in calibration[key]]
+        if clamp and min(xs) < 0:
+            lines.append(f"# {key}: negative estimates written as 0 (noise about none)")
+            xs = [max(0.0, x) for x in xs]
+        return "[" + ", ".join(f"{x:.6g}" for x in xs) + "]"
+
     if "payload" in calibration:
         p = calibration["payload"]
-        c = ", ".join(f"{x * 1e3:.1f}" for x in p["com_m"]["value"])
+        com = p["com_m"]["value"]
+        where = (
+            "centre of mass (" + ", ".join(f"{x * 1e3:.1f}" for x in com) + ") mm in tool0"
+            if com is not None
+            else "no centre of mass (no payload to speak of)"
+        )
+        mass = max(0.0, p["mass_kg"]["value"])
         lines += [
-            f"# payload: {p['mass_kg']['value']:.3f} kg, centre of mass ({c}) mm in tool0",
-            f"#   (no [payload] table yet: run/tune --payload {p['mass_kg']['value']:.3f})",
+            f"# payload: {p['mass_kg']['value']:.3f} kg, {where}",
+            f"#   (no [payload] table yet: run/tune --payload {mass:.3f})",
         ]
     if "armature_kg_m2" in calibration:
         lines.append(f"# armature [kg m^2]: {values('armature_kg_m2')} (no table yet)")
-    friction = calibration.get("viscous_nm_s_per_rad")
-    if friction is not None:
-        lines += [
+    table: list[str] = []
+    if "viscous_nm_s_per_rad" in calibration:
+        table = [
             "[friction]  # the net friction the log shows",
-            f"viscous = {values('viscous_nm_s_per_rad')}",
-            f"coulomb = {values('coulomb_nm')}",
+            f"viscous = {values('viscous_nm_s_per_rad', clamp=True)}",
+            f"coulomb = {values('coulomb_nm', clamp=True)}",
+            f"smoothing = {calibration['friction_smoothing']:.6g}",
             "compensation = false",
         ]
     elif given.friction is not None:
         f = given.friction
-        lines += [
+        table = [
             "[friction]  # as given (not calibrated)",
             f"viscous = {list(f.viscous)}",
             f"coulomb = {list(f.coulomb)}",
+            f"smoothing = {f.smoothing:.6g}",
             f"compensation = {str(f.compensation).lower()}",
+            f"viscous_scale = {list(f.viscous_scale)}",
+            f"coulomb_scale = {list(f.coulomb_scale)}",
         ]
+    lines += table
     delay = calibration.get("delay_s", {}).get("value", given.delay)
     if delay > 0:
         lines += ["[delay]", f"seconds = {delay:.6g}"]

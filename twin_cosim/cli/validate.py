@@ -9,6 +9,7 @@ from twin.outcome import ExitCode, InputError
 
 
 def add_validate_command(sub: argparse._SubParsersAction) -> None:
+    from validation.calibration import ALL_TARGETS
     from validation.validate import THRESHOLDS
 
     limits = ", ".join(f"{t.check}.{t.key} {t.default:g}" for t in THRESHOLDS)
@@ -47,8 +48,8 @@ def add_validate_command(sub: argparse._SubParsersAction) -> None:
         "--twin",
         type=Path,
         default=None,
-        help="twin file whose [friction] the dynamics check adds ([delay] / [noise] are "
-        "refused: the check finds the delay itself, and the log has its own noise)",
+        help="twin file whose [friction] and [delay] the dynamics check and --calibrate use "
+        "([noise] is refused: the log has its own)",
     )
     p.add_argument(
         "--payload",
@@ -59,7 +60,7 @@ def add_validate_command(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--calibrate",
         nargs="?",
-        const="payload,armature,friction,delay",
+        const=ALL_TARGETS,
         default=None,
         metavar="TARGETS",
         help="estimate payload, armature, friction, delay (comma-separated; default all) "
@@ -113,10 +114,15 @@ def cmd_validate(a: argparse.Namespace) -> int:
         for note in check["notes"]:
             print(f"{name}: {note}")
     v = record["verdict"]
-    print(
-        "verdict: within the thresholds"
-        if v["within_thresholds"]
-        else f"verdict: outside the thresholds ({', '.join(v['failed'])})"
+    unjudged = (
+        f"; {len(v['not_evaluated'])} of {len(v['thresholds'])} thresholds not evaluated "
+        f"({', '.join(v['not_evaluated'])}: their checks were skipped)"
+        if v["not_evaluated"]
+        else ""
     )
+    print(
+        ("verdict: within the thresholds" if v["within_thresholds"] else
+         f"verdict: outside the thresholds ({', '.join(v['failed'])})") + unjudged
+    )  # fmt: skip
     print(f"report: {out / 'report.md'}")
     return int(ExitCode.OK if v["within_thresholds"] else ExitCode.OUTSIDE_THRESHOLDS)
