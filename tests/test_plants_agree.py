@@ -76,3 +76,19 @@ def test_default_integrators_and_refusals(robot):
     with pytest.raises(ValueError, match="Exudyn has no semi-implicit Euler"):
         find_integrator("semi-implicit-euler", "exudyn")
     assert sorted(r.fmu_code for r in INTEGRATORS.values()) == [0, 1, 2]  # the FMU's range
+
+
+def test_the_fmu_carries_the_payload_the_run_is_given(fmu_path):
+    """--payload reaches every plant: the FMU's payload_mass is set, not left at 0 while
+    the MPC and the other plants carry the mass (found: the FMU ran without it)."""
+    from twin.outcome import InputError
+
+    task = replace(TASK, stop_time=0.5, payload_mass=10.0)
+    pin_run = simulate(task, progress=False)
+    fmu_run = simulate(replace(task, plant=str(fmu_path)), progress=False)
+    np.testing.assert_allclose(fmu_run.error, pin_run.error, atol=1e-9)  # metres
+    bare = simulate(replace(TASK, stop_time=0.5), progress=False)
+    assert np.abs(pin_run.error - bare.error).max() > 1e-4  # 10 kg shows
+    twice = replace(task, plant=str(fmu_path), start_values=(("payload_mass", 3.0),))
+    with pytest.raises(InputError, match="the payload is given twice"):
+        simulate(twice, progress=False)

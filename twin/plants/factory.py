@@ -10,6 +10,7 @@ from twin.component import Component
 from twin.friction import FrictionParams
 from twin.integrators import DEFAULT_INTEGRATOR, find_integrator
 from twin.model import RobotModel
+from twin.outcome import InputError
 
 PLANT_NAMES = ("pinocchio", "exudyn")
 
@@ -73,7 +74,34 @@ def make_plant(
         defaults["integrator"] = find_integrator(integrator, "fmu").fmu_code
     if friction is not None:
         defaults.update(friction_start_values(friction))
+    start_values = dict(start_values or {})
+    payload = payload_start_values(robot)
+    if payload:
+        # The robot carries a payload: the FMU must carry it too (required variables: an
+        # FMU without them is refused, not run without the payload the MPC assumes).
+        given = sorted(set(payload) & set(start_values))
+        if given:
+            raise InputError(
+                f"the payload is given twice: by the payload mass and by --start-value "
+                f"{given[0]}; give it once"
+            )
+        start_values.update(payload)
     return FmuPlant(spec, q0, start_values=start_values, optional_start_values=defaults)
+
+
+def payload_start_values(robot: RobotModel) -> dict:
+    """The FMU parameters (fmus/ur10e's names) of the robot's payload; {} without one."""
+    d = robot.description
+    if d.payload_mass == 0.0:
+        return {}
+    if any(d.payload_inertia):
+        raise InputError(
+            "the FMU's payload is a point mass (payload_mass, payload_com): a payload "
+            "inertia cannot be given to it; use the pinocchio or exudyn plant"
+        )
+    sv: dict = {"payload_mass": d.payload_mass}
+    sv.update({f"payload_com[{i + 1}]": x for i, x in enumerate(d.payload_com)})
+    return sv
 
 
 def friction_start_values(f: FrictionParams) -> dict:
