@@ -24,12 +24,14 @@ import itertools
 import multiprocessing as mp
 import os
 import signal
+import time
 from dataclasses import dataclass
 
 from tuning.objective import run_trial
 from twin.outcome import InputError
 
 EXECUTOR_SPECS = "local, ray or ray://HOST:PORT"
+JOIN_ATTEMPTS, JOIN_RETRY_S = 3, 2.0  # joining a cluster through Ray Client
 
 
 @dataclass(frozen=True)
@@ -205,12 +207,25 @@ class RayExecutor:
             kwargs = {"log_to_driver": False}
             if address is None:
                 kwargs.update(num_cpus=workers, include_dashboard=False)
-            try:
-                ray.init(address=address, **kwargs)
-            except (ConnectionError, RuntimeError, TimeoutError) as e:
-                raise InputError(
-                    f"cannot join the Ray cluster at {address}: {str(e).splitlines()[0]}"
-                ) from None
+            for attempt in range(1, JOIN_ATTEMPTS + 1):
+                try:
+                    ray.init(address=address, **kwargs)
+                    break
+                except (ConnectionError, RuntimeError, TimeoutError) as e:
+                    # Ray Client starts a server process per session; on a busy machine
+                    # the first sessions can fail ("Initialization failure from server")
+                    # while a later one works: a few tries for that failure only (a
+                    # server that does not answer fails at once).
+                    transient = "Initialization failure from server" in str(e)
+                    if address is None or not transient or attempt == JOIN_ATTEMPTS:
+                        tries = f" ({attempt} tries)" if attempt > 1 else ""
+                        raise InputError(
+                            f"cannot join the Ray cluster at {address}{tries}: "
+                            f"{str(e).splitlines()[0]}"
+                        ) from None
+                    with contextlib.suppress(Exception):
+                        ray.shutdown()  # whatever the failed session left
+                    time.sleep(JOIN_RETRY_S)
         self._remote = ray.remote(num_cpus=1)(run_trial)
         self.workers = workers
 
