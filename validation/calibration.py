@@ -37,6 +37,7 @@ from validation.checks import (
     accelerations,
     after_stretch_starts,
     delay_for_shift,
+    inverse_dynamics,
     sample_period,
     shift_for_delay,
     shifted,
@@ -105,11 +106,6 @@ def _columns(robot: RobotModel, q, v, a, eps: float, targets) -> tuple[np.ndarra
     return np.concatenate(blocks, axis=2).reshape(n * 6, -1), names
 
 
-def _links_torque(robot: RobotModel, q, v, a) -> np.ndarray:
-    model, data = robot.model, robot.create_data()
-    return np.array([pin.rnea(model, data, q[i], v[i], a[i]) for i in range(len(q))])
-
-
 def _lstsq(A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
     """(x, RSS, standard errors); a parameter the data cannot separate from the others (a
     column of zeros, or one on a direction of the null space) gets an infinite one."""
@@ -171,9 +167,11 @@ def calibrate(
     train = train[:: max(1, -(-len(train) // MAX_ROWS))]
     # The published arm alone: the targets are what is added to it.
     bare = Ur10eDescription(armature=(0.0,) * 6, gravity=twin_description.gravity).build()
-    fixed = _fixed_model(twin_description, twin_friction, targets)
+    fixed = _fixed_model(twin_description, twin_friction, targets, bare)
     A, names = _columns(bare, q[train], v[train], a[train], eps, targets)
-    links = _links_torque(bare, q[train], v[train], a[train]) + fixed(q[train], v[train], a[train])
+    links = inverse_dynamics(bare, q[train], v[train], a[train]) + fixed(
+        q[train], v[train], a[train]
+    )
     # Rows of a joint moving slower than V_MIN are left out: there the Coulomb law's shape
     # (its smoothing) is the least known part of friction, and its misfit would bias the
     # rest (6-13% on the viscous terms and 2 ms on the delay, measured on generated logs).
@@ -203,8 +201,17 @@ def calibrate(
     return result
 
 
-def _fixed_model(desc: Ur10eDescription, friction: FrictionParams | None, targets):
-    """The torque of what is not calibrated, taken from the twin as given."""
+def _fixed_model(
+    desc: Ur10eDescription, friction: FrictionParams | None, targets, bare: RobotModel
+):
+    """The torque of what is not calibrated, taken from the twin as given, over the bare
+    arm's (``bare``: no payload, no armature)."""
+    loaded = None
+    if "payload" not in targets and desc.payload_mass > 0:
+        loaded = Ur10eDescription(
+            payload_mass=desc.payload_mass, payload_com=desc.payload_com,
+            armature=(0.0,) * 6, gravity=desc.gravity,
+        ).build()  # fmt: skip
 
     def torque(q, v, a) -> np.ndarray:
         out = np.zeros_like(v)
@@ -212,14 +219,8 @@ def _fixed_model(desc: Ur10eDescription, friction: FrictionParams | None, target
             out += a * np.asarray(desc.armature)
         if "friction" not in targets and friction is not None:
             out -= friction.torque(v)
-        if "payload" not in targets and desc.payload_mass > 0:
-            with_payload = Ur10eDescription(
-                payload_mass=desc.payload_mass, payload_com=desc.payload_com,
-                armature=(0.0,) * 6, gravity=desc.gravity,
-            ).build()  # fmt: skip
-            out += _links_torque(with_payload, q, v, a) - _links_torque(
-                Ur10eDescription(armature=(0.0,) * 6, gravity=desc.gravity).build(), q, v, a
-            )
+        if loaded is not None:
+            out += inverse_dynamics(loaded, q, v, a) - inverse_dynamics(bare, q, v, a)
         return out
 
     return torque
@@ -268,11 +269,9 @@ def _held_back(q, v, a, tau, test, desc, friction, bare, fixed, x, eps, targets,
     """Per-joint RMS torque residual on the held-back samples: the twin as given (at its
     own delay), and the calibrated one (at the calibrated delay)."""
     qt, vt, at = q[test], v[test], a[test]
-    before = shifted(tau, test, twin_shift) - _links_torque(desc.build(), qt, vt, at)
-    if friction is not None:
-        before += friction.torque(vt)
+    before = shifted(tau, test, twin_shift) - inverse_dynamics(desc.build(), qt, vt, at, friction)
     A, _ = _columns(bare, qt, vt, at, eps, targets)
-    pred = _links_torque(bare, qt, vt, at) + fixed(qt, vt, at) + (A @ x).reshape(-1, 6)
+    pred = inverse_dynamics(bare, qt, vt, at) + fixed(qt, vt, at) + (A @ x).reshape(-1, 6)
     after = shifted(tau, test, shift) - pred
     rms = lambda r: np.sqrt(np.mean(r**2, axis=0))  # noqa: E731
     return {

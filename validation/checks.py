@@ -193,6 +193,22 @@ def kinematics(log: RobotLog, robot: RobotModel) -> CheckResult:
     return CheckResult("kinematics", needs, figures=figures, notes=notes, series=series)
 
 
+def inverse_dynamics(
+    robot: RobotModel,
+    q: np.ndarray,
+    v: np.ndarray,
+    a: np.ndarray,
+    friction: FrictionParams | None = None,
+) -> np.ndarray:
+    """The motor torques (n, 6) of the motion: RNEA (armature and payload included), and
+    the friction they overcome (RNEA minus tau_f)."""
+    model, data = robot.model, robot.create_data()
+    tau = np.array([pin.rnea(model, data, q[i], v[i], a[i]) for i in range(len(q))])
+    if friction is not None:
+        tau -= friction.torque(v)
+    return tau.reshape(len(q), robot.nq)
+
+
 def accelerations(t: np.ndarray, v: np.ndarray) -> np.ndarray:
     """dv/dt by the Savitzky-Golay filter, per gap-free stretch; NaN on stretches shorter
     than the window (too short to differentiate without a raw difference)."""
@@ -265,13 +281,8 @@ def dynamics(
         return CheckResult(
             "dynamics", needs, "skipped", f"no gap-free stretch of {SG_WINDOW} samples"
         )
-    model, data = robot.model, robot.create_data()
     tau_model = np.full_like(v, np.nan)
-    for i in np.flatnonzero(ok):
-        tau_model[i] = pin.rnea(model, data, q[i], v[i], a[i])
-    if friction is not None:
-        # The motors overcome the friction: the torque they give is RNEA minus tau_f.
-        tau_model[ok] -= friction.torque(v[ok])
+    tau_model[ok] = inverse_dynamics(robot, q[ok], v[ok], a[ok], friction)
     period = sample_period(t)
     max_shift = round(MAX_SHIFT_S / period)
     s_twin = shift_for_delay(delay, period)

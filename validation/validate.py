@@ -17,10 +17,11 @@ a key per figure it bounds.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from twin.config_files import number, read_mapping
+from twin.config_files import is_number, number, read_mapping
 from twin.model import RobotModel, Ur10eDescription
 from twin.outcome import InputError
 from twin.outputs import ResultFolder
@@ -36,40 +37,36 @@ class Threshold:
     key: str
     default: float
     what: str
+    figure: Callable[[dict], float]  # the value it bounds, from the check's figures
 
-    def value(self, result: CheckResult) -> float:
-        f = result.figures
-        if self.check == "timing" and self.key == "missing_fraction":
-            return f["missing_samples"] / max(1, f["samples"] + f["missing_samples"])
-        if self.check == "kinematics":
-            after = f["after_tcp_offset"]
-            if self.key == "position_rms_mm":
-                return after["position_mm"]["rms"]
-            return after["orientation_mrad"]["rms"]
-        if self.check == "dynamics":
-            return f["worst_rms_percent_of_limit"]
-        return f[self.key]
+
+def _missing_fraction(f: dict) -> float:
+    return f["missing_samples"] / max(1, f["samples"] + f["missing_samples"])
 
 
 THRESHOLDS = (
-    Threshold("timing", "jitter_max_us", 1000.0, "largest deviation from the period, us"),
-    Threshold("timing", "missing_fraction", 0.01, "share of rows lost in gaps"),
     Threshold(
-        "kinematics", "position_rms_mm", 1.0, "FK against the TCP pose after the TCP offset, mm"
+        "timing", "jitter_max_us", 1000.0, "largest deviation from the period, us",
+        lambda f: f["jitter_max_us"],
     ),
     Threshold(
-        "kinematics",
-        "orientation_rms_mrad",
-        2.0,
+        "timing", "missing_fraction", 0.01, "share of rows lost in gaps", _missing_fraction
+    ),
+    Threshold(
+        "kinematics", "position_rms_mm", 1.0, "FK against the TCP pose after the TCP offset, mm",
+        lambda f: f["after_tcp_offset"]["position_mm"]["rms"],
+    ),
+    Threshold(
+        "kinematics", "orientation_rms_mrad", 2.0,
         "FK against the TCP rotation after the TCP rotation offset, mrad",
+        lambda f: f["after_tcp_offset"]["orientation_mrad"]["rms"],
     ),
     Threshold(
-        "dynamics",
-        "rms_percent_of_limit",
-        5.0,
+        "dynamics", "rms_percent_of_limit", 5.0,
         "the worst joint's inverse-dynamics torque residual RMS, % of its torque limit",
+        lambda f: f["worst_rms_percent_of_limit"],
     ),
-)
+)  # fmt: skip
 
 
 def read_thresholds(path: str | Path | None) -> dict[tuple[str, str], float]:
@@ -134,7 +131,7 @@ def verdict(results: dict[str, CheckResult], limits: dict[tuple[str, str], float
         if r.status != "ok":
             row.update(status="not evaluated", reason=r.reason)
         else:
-            v = float(t.value(r))
+            v = float(t.figure(r.figures))
             row.update(value=v, status="pass" if v <= row["limit"] else "fail")
         rows.append(row)
     failed = [f"{r['check']}.{r['key']}" for r in rows if r["status"] == "fail"]
@@ -168,7 +165,7 @@ def validate(
 
     limits = read_thresholds(thresholds)
     twin_config = twin_for_validation(twin)
-    if not (isinstance(payload_mass, (int, float)) and 0.0 <= payload_mass < 1e3):
+    if not (is_number(payload_mass) and 0.0 <= payload_mass < 1e3):
         raise InputError(
             f"payload mass (--payload) must be a number of kg in [0, 1000), got {payload_mass!r}"
         )
