@@ -29,7 +29,7 @@ from controller.trajectories import Trajectory
 from twin.blocks import DelayBlock, NoiseBlock
 from twin.component import Component, StopSimulation
 from twin.master import Execution
-from twin.model import RobotModel, Ur10eDescription
+from twin.model import RobotModel
 from twin.observers import DivergenceMonitor, TimeSeriesRecorder
 from twin.outcome import InputError, deferred_signals
 from twin.outputs import ResultFolder
@@ -77,7 +77,7 @@ class ClosedLoop:
 def assemble(config: RunConfig) -> ClosedLoop:
     """Check the configuration and wire the execution; raises ``InputError``."""
     traj = validate(config)
-    robot = Ur10eDescription(payload_mass=config.payload_mass).build()
+    robot = config.robot_description().build()
     q0 = start_configuration(robot, traj)
     plant = make_plant(
         config.plant,

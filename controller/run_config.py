@@ -11,6 +11,7 @@ from dataclasses import asdict, dataclass, field
 from controller.mpc import MpcConfig
 from controller.params import MpcParams
 from controller.trajectories import DEFAULT_CENTER, Trajectory, make_trajectory
+from twin.model import Ur10eDescription
 from twin.outcome import InputError
 from twin.plants.factory import check_plant_spec
 from twin.timebase import period_steps, to_ns
@@ -42,6 +43,11 @@ class RunConfig:
     payload_mass: float = 0.0
     twin: TwinConfig = field(default_factory=TwinConfig)
     seed: int = 0
+
+    def robot_description(self) -> Ur10eDescription:
+        """The robot the plant simulates and the controller's model carries: the
+        published UR10e with the payload and the twin file's payload and armature."""
+        return self.twin.robot_description(Ur10eDescription(payload_mass=self.payload_mass))
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -105,6 +111,11 @@ def _validate(config: RunConfig) -> Trajectory:
     )
     period_steps(config.mpc_rate, to_ns(BASE_STEP))
     check_delay_period(config.twin.delay)
+    if config.payload_mass and config.twin.payload is not None:
+        raise InputError(
+            "the payload is given twice: by --payload and by the twin file's [payload]; "
+            "give it once"
+        )
     if config.stop_time is not None and not (0.0 < config.stop_time < 1e6):
         raise ValueError(f"stop time must be > 0 s, got {config.stop_time}")
     threads = config.mpc.nthreads

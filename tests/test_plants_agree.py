@@ -90,5 +90,5 @@ def test_the_fmu_carries_the_payload_the_run_is_given(fmu_path):
     bare = simulate(replace(TASK, stop_time=0.5), progress=False)
     assert np.abs(pin_run.error - bare.error).max() > 1e-4  # 10 kg shows
     twice = replace(task, plant=str(fmu_path), start_values=(("payload_mass", 3.0),))
-    with pytest.raises(InputError, match="the payload is given twice"):
+    with pytest.raises(InputError, match="payload_mass is given twice"):
         simulate(twice, progress=False)

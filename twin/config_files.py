@@ -68,8 +68,9 @@ def number(value: object, where: str, example: str, minimum: float = 0.0) -> flo
         raise InputError(f"{where} must be a number, got {describe(value)}; write e.g. {example}")
     x = float(value)
     if not math.isfinite(x) or x < minimum:
+        bound = f" >= {minimum:g}" if math.isfinite(minimum) else ""
         raise InputError(
-            f"{where} must be a finite number >= {minimum:g}, got {value!r}; write e.g. {example}"
+            f"{where} must be a finite number{bound}, got {value!r}; write e.g. {example}"
         )
     return x
 

@@ -1,4 +1,5 @@
-"""How realistic the twin is: friction, actuation delay and sensor noise, each optional.
+"""How the twin differs from the published UR10e: payload, armature, friction, actuation
+delay and sensor noise, each optional.
 
 The same configuration applies to every plant. Friction lives inside the plant (it must
 be integrated with the dynamics: implicitly, by ``twin.friction.implicit_velocity``, in
@@ -8,8 +9,19 @@ own ``delay`` / ``noise`` parameters, for other FMI tools, mean the same), so th
 recorded state is the true one and only the controller sees the noisy measurement.
 ``NoiseParams`` holds the noise defaults, the only copy of them.
 
-A twin file (``--twin FILE``, TOML); a table turns its block on, its keys are optional::
+Payload and armature are the robot's own numbers (``robot_description``): the plant
+simulates them and the controller's model carries them, as the teach pendant's payload
+setting tells the UR controller. Friction, delay and noise are what the controller does
+not know.
 
+A twin file (``--twin FILE``, TOML); a table turns its block on, its keys are optional
+(but [payload] needs its mass, [armature] its values)::
+
+    [payload]             # on the tool0 flange, a point mass
+    mass = 2.5            # kg
+    com = [0.0, 0.0, 0.05]  # m, in the tool0 frame
+    [armature]            # reflected rotor inertia, replaces Ur10eDescription's 0.1 each
+    values = [0.1, 0.1, 0.1, 0.1, 0.1, 0.1]  # kg m^2
     [friction]            # twin/friction.py's defaults for anything not given
     viscous = [8.0, 8.0, 4.0, 1.5, 1.5, 1.5]
     coulomb = [10.0, 10.0, 6.0, 2.0, 2.0, 2.0]
@@ -23,15 +35,21 @@ A twin file (``--twin FILE``, TOML); a table turns its block on, its keys are op
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+import math
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
 from twin.config_files import describe, flag, is_number, number, read_mapping
 from twin.friction import FrictionParams
+from twin.model import Ur10eDescription
 from twin.outcome import InputError
 
-TABLES = ("friction", "delay", "noise")
+TABLES = ("payload", "armature", "friction", "delay", "noise")
 MAX_DELAY = 1.0  # s: anything longer is a typo (ms for s), not an actuator
+# Typo guards, far beyond a UR10e's 12.5 kg payload and any geared joint's rotor.
+MAX_PAYLOAD_KG = 100.0
+MAX_PAYLOAD_COM_M = 1.0
+MAX_ARMATURE = 10.0  # kg m^2
 FRICTION_VECTORS = ("viscous", "coulomb", "viscous_scale", "coulomb_scale")
 
 
@@ -48,20 +66,47 @@ class NoiseParams:
 
 
 @dataclass(frozen=True)
+class PayloadParams:
+    """A point mass on the flange: mass [kg], centre of mass in tool0 [m]."""
+
+    mass: float
+    com: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        _payload_mass(self.mass, "payload mass")
+        object.__setattr__(self, "mass", float(self.mass))
+        object.__setattr__(self, "com", _payload_com(self.com, "payload com"))
+
+
+@dataclass(frozen=True)
 class TwinConfig:
     friction: FrictionParams | None = None
     delay: float = 0.0
     noise: NoiseParams | None = None
+    payload: PayloadParams | None = None
+    armature: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "delay", _delay_seconds(self.delay, "delay"))
+        if self.armature is not None:
+            object.__setattr__(self, "armature", _armature(self.armature, "armature values"))
 
-    @property
-    def ideal(self) -> bool:
-        return self.friction is None and self.delay == 0.0 and self.noise is None
+    def robot_description(self, base: Ur10eDescription | None = None) -> Ur10eDescription:
+        """``base`` (default: the published UR10e) with this twin's payload and armature."""
+        base = base if base is not None else Ur10eDescription()
+        changes: dict = {}
+        if self.payload is not None:
+            changes.update(payload_mass=self.payload.mass, payload_com=self.payload.com)
+        if self.armature is not None:
+            changes["armature"] = self.armature
+        return replace(base, **changes) if changes else base
 
     def to_dict(self) -> dict:
         d: dict = {}
+        if self.payload is not None:
+            d["payload"] = {"mass": self.payload.mass, "com": list(self.payload.com)}
+        if self.armature is not None:
+            d["armature"] = {"values": list(self.armature)}
         if self.friction is not None:
             d["friction"] = {
                 k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self.friction).items()
@@ -72,19 +117,95 @@ class TwinConfig:
             d["noise"] = asdict(self.noise)
         return d
 
+    def to_toml(self) -> str:
+        """The twin file of this twin (``load_twin_config`` reads it back equal); lists on
+        one line, and the compensated shares left out where compensation is off and they
+        are the defaults (they would do nothing)."""
+        lines: list[str] = []
+        for table, keys in self.to_dict().items():
+            if table == "friction" and not keys["compensation"]:
+                for name in ("viscous_scale", "coulomb_scale"):
+                    if tuple(keys[name]) == _default(FrictionParams, name):
+                        del keys[name]
+            lines += ["" if lines else None, f"[{table}]"]
+            lines += [f"{k} = {_toml_value(v)}" for k, v in keys.items()]
+        return "\n".join(x for x in lines if x is not None) + "\n"
+
     @classmethod
     def from_dict(cls, d: dict, source: str = "twin config") -> TwinConfig:
         """Every key checked before use, so a misspelt or mistyped value is refused with
         one line naming ``source``, the table and the key; never guessed."""
         if not isinstance(d, dict):
-            raise InputError(f"{source} must hold tables [friction], [delay], [noise]")
+            raise InputError(f"{source} must hold tables like [friction], [delay]")
         unknown = sorted(str(k) for k in set(d) - set(TABLES))
         if unknown:
-            raise InputError(f"{source}: unknown table {unknown[0]!r}; use friction, delay, noise")
+            raise InputError(f"{source}: unknown table {unknown[0]!r}; use {', '.join(TABLES)}")
         friction = _friction(d["friction"], f"{source} [friction]") if "friction" in d else None
         noise = _noise(d["noise"], f"{source} [noise]") if "noise" in d else None
         delay = _delay_table(d["delay"], f"{source} [delay]") if "delay" in d else 0.0
-        return cls(friction=friction, delay=delay, noise=noise)
+        payload = _payload(d["payload"], f"{source} [payload]") if "payload" in d else None
+        armature = (
+            _armature_table(d["armature"], f"{source} [armature]") if "armature" in d else None
+        )
+        return cls(friction, delay, noise, payload, armature)
+
+
+def _payload_mass(value: object, where: str) -> float:
+    mass = number(value, where, "mass = 2.5")
+    if mass > MAX_PAYLOAD_KG:
+        raise InputError(f"{where} must be at most {MAX_PAYLOAD_KG:g} kg, got {value!r}")
+    return mass
+
+
+def _payload_com(value: object, where: str) -> tuple[float, float, float]:
+    example = "com = [0.0, 0.0, 0.05]"
+    if not isinstance(value, (list, tuple)) or len(value) != 3:
+        raise InputError(
+            f"{where} must be a list of 3 numbers (m, tool0 frame), got {describe(value)}; "
+            f"write e.g. {example}"
+        )
+    com = tuple(number(x, f"{where}[{i}]", example, minimum=-math.inf) for i, x in enumerate(value))
+    if max(map(abs, com)) > MAX_PAYLOAD_COM_M:
+        raise InputError(
+            f"{where} must be within {MAX_PAYLOAD_COM_M:g} m of the flange (metres, not mm?), "
+            f"got {list(value)!r}"
+        )
+    return com
+
+
+def _payload(table: object, where: str) -> PayloadParams:
+    _known(table, where, {"mass", "com"})
+    if "mass" not in table:
+        raise InputError(f"{where} needs mass (kg), e.g. mass = 2.5; or leave the table out")
+    com = _payload_com(table["com"], f"{where} com") if "com" in table else (0.0, 0.0, 0.0)
+    return PayloadParams(_payload_mass(table["mass"], f"{where} mass"), com)
+
+
+def _armature(value: object, where: str) -> tuple[float, ...]:
+    values = _six_numbers(value, where, Ur10eDescription().armature)
+    if max(values) > MAX_ARMATURE:
+        raise InputError(
+            f"{where} must be at most {MAX_ARMATURE:g} kg m^2 per joint, got {list(value)!r}"
+        )
+    return values
+
+
+def _armature_table(table: object, where: str) -> tuple[float, ...]:
+    _known(table, where, {"values"})
+    if "values" not in table:
+        raise InputError(
+            f"{where} needs values (6 numbers, kg m^2), e.g. values = [0.1, 0.1, 0.1, 0.1, "
+            "0.1, 0.1]; or leave the table out"
+        )
+    return _armature(table["values"], f"{where} values")
+
+
+def _toml_value(v: object) -> str:
+    if isinstance(v, bool):
+        return str(v).lower()
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return repr(float(v))
 
 
 def _delay_seconds(value: object, where: str) -> float:

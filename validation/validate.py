@@ -18,14 +18,15 @@ a key per figure it bounds.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from twin.config_files import is_number, number, read_mapping
+from twin.friction import FrictionParams
 from twin.model import RobotModel, Ur10eDescription
 from twin.outcome import InputError
 from twin.outputs import ResultFolder
-from twin.twin_config import TwinConfig, load_twin_config
+from twin.twin_config import PayloadParams, TwinConfig, load_twin_config
 from validation import checks
 from validation.checks import CheckResult
 from validation.logs import RobotLog, read_log
@@ -109,8 +110,9 @@ def run_checks(
 
 
 def twin_for_validation(path: str | Path | None) -> TwinConfig:
-    """The twin file's friction and delay (the dynamics check uses both); its [noise] has
-    no meaning against a log and is refused."""
+    """The twin file: its payload, armature, friction and delay (the dynamics check and
+    the calibration use them all); its [noise] has no meaning against a log and is
+    refused."""
     if path is None:
         return TwinConfig()
     twin = load_twin_config(path)
@@ -155,8 +157,9 @@ def validate(
     train_fraction: float = 0.7,
 ) -> dict:
     """Validate the twin against the log at ``log_path``; writes ``out_dir`` whole and
-    returns validation.json's content. ``twin``: a twin file whose friction and delay the
-    dynamics check and the calibration use (its [noise] is refused); ``payload_mass``: kg
+    returns validation.json's content. ``twin``: a twin file whose payload, armature,
+    friction and delay the checks and the calibration use (its [noise] is refused);
+    ``payload_mass``: kg
     at tool0 (a point mass); ``calibrate``: targets of
     ``validation.calibration`` (writes ``out_dir/twin.toml``). InputError (nothing
     written) for bad input."""
@@ -169,9 +172,16 @@ def validate(
         raise InputError(
             f"payload mass (--payload) must be a number of kg in [0, 1000), got {payload_mass!r}"
         )
+    if payload_mass and twin_config.payload is not None:
+        raise InputError(
+            f"the payload is given twice: by --payload and by twin file {str(twin)!r} "
+            "[payload]; give it once"
+        )
     folder = ResultFolder(out_dir, overwrite, marker="validation.json", what="validation folder")
     log = read_log(log_path)
-    robot = Ur10eDescription(payload_mass=float(payload_mass)).build()
+    base = Ur10eDescription(payload_mass=float(payload_mass))
+    desc = twin_config.robot_description(base)
+    robot = desc.build()
     results = run_checks(log, robot, twin_config)
     kin = results["kinematics"]
     if kin.status == "ok" and not kin.figures["looks_like_ur10e"]:
@@ -185,7 +195,6 @@ def validate(
     if calibrate:
         from validation.calibration import calibrate as fit
 
-        desc = Ur10eDescription(payload_mass=float(payload_mass))
         calibration = fit(
             log, desc, twin_config.friction, calibrate, train_fraction, twin_config.delay
         )
@@ -210,7 +219,7 @@ def validate(
     try:
         write_report(staging, record, results)
         if calibration is not None:
-            (staging / "twin.toml").write_text(twin_file(calibration, twin_config))
+            (staging / "twin.toml").write_text(twin_file(calibration, twin_config, base))
         folder.commit()
     except BaseException:
         folder.discard()
@@ -218,58 +227,77 @@ def validate(
     return record
 
 
-def twin_file(calibration: dict, given: TwinConfig) -> str:
-    """A twin file (``run --twin``, ``tune --twin``) of the calibrated friction and delay;
-    what the format cannot hold yet (payload, armature) is written as comments, with the
-    flag that sets the payload mass. Friction below zero (noise around a joint without
-    friction) is written as 0, and said so."""
-    lines = ["# Calibrated by twin-cosim validate --calibrate; the estimates and their"]
-    lines.append("# standard errors are in validation.json.")
-
-    def values(key: str, clamp: bool = False) -> str:
-        xs = [e["value"] for e in calibration[key]]
-        if clamp and min(xs) < 0:
-            lines.append(f"# {key}: negative estimates written as 0 (noise about none)")
-            xs = [max(0.0, x) for x in xs]
-        return "[" + ", ".join(f"{x:.6g}" for x in xs) + "]"
-
+def calibrated_twin(
+    calibration: dict, given: TwinConfig, base: Ur10eDescription
+) -> tuple[TwinConfig, list[str]]:
+    """The twin the calibration describes: each identifiable estimate replaces the given
+    value (the twin file's, else ``base``'s), and what was not identified stays as given;
+    returns the twin and one note per choice made, for the file's comments."""
+    notes: list[str] = []
+    payload, armature = given.payload, given.armature
     if "payload" in calibration:
-        p = calibration["payload"]
-        com = p["com_m"]["value"]
-        where = (
-            "centre of mass (" + ", ".join(f"{x * 1e3:.1f}" for x in com) + ") mm in tool0"
-            if com is not None
-            else "no centre of mass (no payload to speak of)"
-        )
-        mass = max(0.0, p["mass_kg"]["value"])
-        lines += [
-            f"# payload: {p['mass_kg']['value']:.3f} kg, {where}",
-            f"#   (no [payload] table yet: run/tune --payload {mass:.3f})",
-        ]
+        payload, note = _calibrated_payload(calibration["payload"], given.payload)
+        notes.append(note)
     if "armature_kg_m2" in calibration:
-        lines.append(f"# armature [kg m^2]: {values('armature_kg_m2')} (no table yet)")
-    table: list[str] = []
+        old = given.armature or base.armature
+        est = calibration["armature_kg_m2"]
+        kept = [j + 1 for j, e in enumerate(est) if not (e["identifiable"] and e["value"] > 0)]
+        armature = tuple(old[j] if j + 1 in kept else _sig(e["value"]) for j, e in enumerate(est))
+        if kept:
+            notes.append(f"armature of joint(s) {kept} not identified: kept as given")
+    friction = given.friction
     if "viscous_nm_s_per_rad" in calibration:
-        table = [
-            "[friction]  # the net friction the log shows",
-            f"viscous = {values('viscous_nm_s_per_rad', clamp=True)}",
-            f"coulomb = {values('coulomb_nm', clamp=True)}",
-            f"smoothing = {calibration['friction_smoothing']:.6g}",
-            "compensation = false",
-        ]
-    elif given.friction is not None:
-        f = given.friction
-        table = [
-            "[friction]  # as given (not calibrated)",
-            f"viscous = {list(f.viscous)}",
-            f"coulomb = {list(f.coulomb)}",
-            f"smoothing = {f.smoothing:.6g}",
-            f"compensation = {str(f.compensation).lower()}",
-            f"viscous_scale = {list(f.viscous_scale)}",
-            f"coulomb_scale = {list(f.coulomb_scale)}",
-        ]
-    lines += table
-    delay = calibration.get("delay_s", {}).get("value", given.delay)
-    if delay > 0:
-        lines += ["[delay]", f"seconds = {delay:.6g}"]
-    return "\n".join(lines) + "\n"
+        viscous = [e["value"] for e in calibration["viscous_nm_s_per_rad"]]
+        coulomb = [e["value"] for e in calibration["coulomb_nm"]]
+        if min(viscous + coulomb) < 0:
+            notes.append("friction: negative estimates written as 0 (noise about none)")
+        friction = FrictionParams(
+            viscous=tuple(_sig(max(0.0, x)) for x in viscous),
+            coulomb=tuple(_sig(max(0.0, x)) for x in coulomb),
+            smoothing=calibration["friction_smoothing"],
+            compensation=False,  # the net friction the log shows
+        )
+        notes.append("friction: the net friction the log shows (compensation = false)")
+    delay = given.delay
+    if "delay_s" in calibration:
+        from controller.run_config import FEEDBACK_RATE
+
+        fitted = calibration["delay_s"]["value"]
+        period = 1.0 / FEEDBACK_RATE
+        delay = round(fitted / period) * period
+        if abs(delay - fitted) > 0.25e-3:  # more than the log's timing shows
+            notes.append(
+                f"delay: {fitted * 1e3:.1f} ms fitted, written {delay * 1e3:.0f} ms (the twin's "
+                f"delay holds whole {period * 1e3:.0f} ms control periods)"
+            )
+    return replace(given, payload=payload, armature=armature, friction=friction, delay=delay), notes
+
+
+def _sig(x: float) -> float:
+    """Six significant digits: estimates carry standard errors far above that."""
+    return float(f"{x:.6g}")
+
+
+def _calibrated_payload(p: dict, given: PayloadParams | None) -> tuple[PayloadParams | None, str]:
+    mass, com = p["mass_kg"], p["com_m"]
+    if com["value"] is None:  # no payload to speak of
+        return None, f"payload: {mass['value']:.3f} kg, none to speak of: no [payload]"
+    if not mass["identifiable"]:
+        return given, "payload: its mass is not identified by this log: kept as given"
+    where = "" if com["identifiable"] else " (centre of mass not identified: at the flange)"
+    value = tuple(map(_sig, com["value"])) if com["identifiable"] else (0.0, 0.0, 0.0)
+    payload = PayloadParams(_sig(max(0.0, mass["value"])), value)
+    at = ", ".join(f"{x * 1e3:.1f}" for x in payload.com)
+    return payload, f"payload: {payload.mass:.3f} kg at ({at}) mm in tool0{where}"
+
+
+def twin_file(calibration: dict, given: TwinConfig, base: Ur10eDescription) -> str:
+    """The text of twin.toml (``run --twin``, ``tune --twin``, ``fmu build --twin``): the
+    calibrated twin, with comments saying what was calibrated and what kept."""
+    twin, notes = calibrated_twin(calibration, given, base)
+    lines = [
+        "# Calibrated by twin-cosim validate --calibrate; the estimates and their",
+        "# standard errors are in validation.json.",
+        *(f"# {n}" for n in notes),
+    ]
+    return "\n".join(lines) + "\n" + twin.to_toml()

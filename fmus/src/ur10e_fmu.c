@@ -437,9 +437,14 @@ static int apply_parameters(Instance *inst) {
         REQUIRE(r[UR_VR_VISCOUS + i] >= 0.0 && r[UR_VR_COULOMB + i] >= 0.0 &&
                     r[UR_VR_VISCOUS_SCALE + i] >= 0.0 && r[UR_VR_COULOMB_SCALE + i] >= 0.0,
                 "friction coefficients and scales of joint %d must be >= 0", i + 1);
+        REQUIRE(r[UR_VR_ARMATURE + i] >= 0.0, "armature[%d] = %g kg.m2 must be >= 0", i + 1,
+                r[UR_VR_ARMATURE + i]);
     }
 #undef REQUIRE
     ur_model_init(&inst->model);
+    /* The armature is a parameter (a calibrated twin sets it); its start value is the
+       model's own, so an FMU run without it is the model it was built from. */
+    for (int i = 0; i < N; ++i) inst->model.armature[i] = r[UR_VR_ARMATURE + i];
     for (int i = 0; i < N; ++i) {
         double q0 = r[UR_VR_Q0 + i];
         if (q0 < inst->model.q_min[i] || q0 > inst->model.q_max[i]) {

@@ -13,6 +13,7 @@ import io
 import tempfile
 import uuid
 import zipfile
+from dataclasses import replace
 from pathlib import Path
 
 from twin.fmu import FmuBuildError
@@ -20,19 +21,35 @@ from twin.fmu.codegen import model_header, variables_header
 from twin.fmu.compiler import compile_binary
 from twin.fmu.locations import BINARY_PLATFORM, DEFAULT_OUTPUT, MODEL_IDENTIFIER, read_sources
 from twin.fmu.model_description import model_description
-from twin.fmu.variables import fmu_variables
+from twin.fmu.variables import fmu_variables, twin_start_values
 from twin.model import Ur10eDescription
 from twin.outputs import check_output_file, write_atomic
+from twin.twin_config import TwinConfig
 
 # GUIDs are uuid5 of the generated sources: the same model gives the same GUID.
 _GUID_NAMESPACE = uuid.UUID("6f1c2b1e-3c0a-4d55-9a43-0e7f3b2d9c11")
 
 
 def build_fmu(
-    output: str | Path = DEFAULT_OUTPUT, description: Ur10eDescription | None = None
+    output: str | Path = DEFAULT_OUTPUT,
+    description: Ur10eDescription | None = None,
+    twin: TwinConfig | None = None,
 ) -> Path:
-    """Generate, compile and pack the FMU; returns its path."""
+    """Generate, compile and pack the FMU; returns its path. ``twin``: a twin file's
+    numbers become the FMU's start values (payload, armature, friction on, its own delay
+    and noise), so that the FMU is that twin in any FMI tool; twin-cosim's own runs set
+    every one of them from the twin they are given."""
     import fmpy
+
+    description = description if description is not None else Ur10eDescription()
+    starts: dict = {}
+    if twin is not None:
+        if description.payload_mass:
+            raise ValueError("give the payload once: in the description or in the twin")
+        full = twin.robot_description(description)
+        # The payload stays a parameter (payload_mass, payload_com), not part of the tree.
+        description = replace(description, armature=full.armature)
+        starts = twin_start_values(twin, full.build())
 
     output = check_output_file(output, "FMU file")
     if fmpy.platform != BINARY_PLATFORM:
@@ -40,9 +57,8 @@ def build_fmu(
             f"building needs {BINARY_PLATFORM} (this is {fmpy.platform}); on other platforms "
             "unpack the sources and use `fmpy compile`"
         )
-    description = description if description is not None else Ur10eDescription()
     robot = description.build()
-    variables = fmu_variables(robot)
+    variables = fmu_variables(robot, starts)
     sources = read_sources()
     sources["ur10e_model.h"] = model_header(robot)
     digest = hashlib.sha256()
@@ -54,7 +70,8 @@ def build_fmu(
         variables,
         guid,
         f"UR10e arm, payload {description.payload_mass:g} kg, gravity {description.gravity}, "
-        f"armature {description.armature}",
+        f"armature {description.armature}"
+        + (f"; start values of twin {twin.to_dict()}" if twin is not None else ""),
     )
     with tempfile.TemporaryDirectory(prefix="ur10e_fmu_") as tmp:
         src = Path(tmp) / "sources"

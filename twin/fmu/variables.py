@@ -8,15 +8,16 @@ Friction defaults come from ``twin.friction.FrictionParams``, noise defaults fro
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from twin.friction import FrictionParams
 from twin.integrators import INTEGRATORS
 from twin.model import RobotModel, Ur10eDescription
-from twin.twin_config import NoiseParams
+from twin.outcome import InputError
+from twin.twin_config import NoiseParams, TwinConfig
 
 NJ = 6
-UNITS = ("rad", "rad/s", "N.m", "N.m.s/rad", "m", "kg", "s")
+UNITS = ("rad", "rad/s", "N.m", "N.m.s/rad", "m", "kg", "kg.m2", "s")
 
 
 @dataclass(frozen=True)
@@ -58,10 +59,20 @@ def _scalar(name, type_, start, description, unit=None, min=None, max=None):
     return [Variable(name, type_, "parameter", start, description, unit, name.upper(), min, max)]
 
 
-def fmu_variables(robot: RobotModel | None = None) -> list[Variable]:
+def fmu_variables(robot: RobotModel | None = None, starts: dict | None = None) -> list[Variable]:
     """The FMU's variables in value-reference order: Reals, then Integers, then Booleans
-    (value reference = position in this list)."""
+    (value reference = position in this list). ``starts``: start values by variable name
+    that replace the defaults (``twin_start_values``)."""
     robot = robot if robot is not None else Ur10eDescription().build()
+    variables = _variables(robot)
+    starts = dict(starts or {})
+    unknown = sorted(set(starts) - {v.name for v in variables})
+    if unknown:
+        raise ValueError(f"the FMU has no variable {unknown[0]!r}")
+    return [replace(v, start=starts[v.name]) if v.name in starts else v for v in variables]
+
+
+def _variables(robot: RobotModel) -> list[Variable]:
     fp = FrictionParams()
     noise = NoiseParams()
     z6 = [0.0] * NJ
@@ -75,6 +86,16 @@ def fmu_variables(robot: RobotModel | None = None) -> list[Variable]:
         + _array("tcp", 3, "Real", "output", None, "tool0 position in base", "m")
         + _scalar("payload_mass", "Real", 0.0, "point-mass payload on tool0", "kg", min=0.0)
         + _array("payload_com", 3, "Real", "parameter", [0.0] * 3, "payload CoM in tool0", "m")
+        + _array(
+            "armature",
+            NJ,
+            "Real",
+            "parameter",
+            list(robot.description.armature),
+            "reflected rotor inertia, added to M's diagonal",
+            "kg.m2",
+            [0.0] * NJ,
+        )
         + _array("viscous", NJ, "Real", "parameter", fp.viscous, "viscous friction", "N.m.s/rad")
         + _array("coulomb", NJ, "Real", "parameter", fp.coulomb, "Coulomb friction", "N.m")
         + _scalar("friction_smoothing", "Real", fp.smoothing, "tanh smoothing velocity", "rad/s")
@@ -115,3 +136,51 @@ def fmu_variables(robot: RobotModel | None = None) -> list[Variable]:
         + _scalar("noise", "Boolean", False, "Gaussian noise on the q and v outputs")
     )
     return real + integer + boolean
+
+
+# ---- start values by name: what a twin's blocks mean in this FMU's parameters ----------
+
+
+def robot_start_values(robot: RobotModel) -> tuple[dict, dict]:
+    """The FMU parameters (fmus/ur10e's names) of the robot's payload and armature, as
+    (required, optional): required where the robot differs from the published UR10e,
+    optional (set where the FMU has them) where it does not."""
+    d = robot.description
+    if any(d.payload_inertia):
+        raise InputError(
+            "the FMU's payload is a point mass (payload_mass, payload_com): a payload "
+            "inertia cannot be given to it; use the pinocchio or exudyn plant"
+        )
+    payload: dict = {"payload_mass": d.payload_mass}
+    payload.update({f"payload_com[{i + 1}]": x for i, x in enumerate(d.payload_com)})
+    armature = {f"armature[{i + 1}]": x for i, x in enumerate(d.armature)}
+    required, optional = {}, {}
+    (required if d.payload_mass > 0.0 else optional).update(payload)
+    (required if d.armature != Ur10eDescription().armature else optional).update(armature)
+    return required, optional
+
+
+def friction_start_values(f: FrictionParams) -> dict:
+    """The FMU parameters (fmus/ur10e's names) that switch on this friction model."""
+    sv: dict = {
+        "friction": True,
+        "friction_smoothing": f.smoothing,
+        "friction_compensation": f.compensation,
+    }
+    for name in ("viscous", "coulomb", "viscous_scale", "coulomb_scale"):
+        sv.update({f"{name}[{i + 1}]": x for i, x in enumerate(getattr(f, name))})
+    return sv
+
+
+def twin_start_values(twin: TwinConfig, robot: RobotModel) -> dict:
+    """Every FMU parameter that a twin file sets, for an FMU that *is* that twin on its
+    own (``fmu build --twin``, for other FMI tools): the robot's payload and armature,
+    friction on with its coefficients, the FMU's own delay and noise."""
+    required, optional = robot_start_values(robot)
+    sv = {**optional, **required}
+    if twin.friction is not None:
+        sv.update(friction_start_values(twin.friction))
+    sv["delay"] = twin.delay
+    if twin.noise is not None:
+        sv.update(noise=True, noise_q_std=twin.noise.q_std, noise_v_std=twin.noise.v_std)
+    return sv

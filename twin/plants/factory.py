@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from twin.component import Component
+from twin.fmu.variables import friction_start_values, robot_start_values
 from twin.friction import FrictionParams
 from twin.integrators import DEFAULT_INTEGRATOR, find_integrator
 from twin.model import RobotModel
@@ -68,49 +69,26 @@ def make_plant(
         )
     from twin.plants.fmu_plant import FmuPlant
 
-    # Our FMU's own integrator settings follow the master's, like the other plants'.
-    defaults: dict = {"internal_step": internal_step}
+    # Our FMU's own integrator settings follow the master's, like the other plants'. The
+    # run is the twin it describes, whatever an FMU built from a twin file has as start
+    # values: friction as given (or off), and no delay or noise of the FMU's own (those
+    # are the master's blocks).
+    defaults: dict = {"internal_step": internal_step, "delay": 0.0, "noise": False}
     if integrator is not None:
         defaults["integrator"] = find_integrator(integrator, "fmu").fmu_code
-    if friction is not None:
-        defaults.update(friction_start_values(friction))
+    defaults.update(
+        friction_start_values(friction) if friction is not None else {"friction": False}
+    )
     start_values = dict(start_values or {})
-    payload = payload_start_values(robot)
-    if payload:
-        # The robot carries a payload: the FMU must carry it too (required variables: an
-        # FMU without them is refused, not run without the payload the MPC assumes).
-        given = sorted(set(payload) & set(start_values))
-        if given:
-            raise InputError(
-                f"the payload is given twice: by the payload mass and by --start-value "
-                f"{given[0]}; give it once"
-            )
-        start_values.update(payload)
-    return FmuPlant(spec, q0, start_values=start_values, optional_start_values=defaults)
-
-
-def payload_start_values(robot: RobotModel) -> dict:
-    """The FMU parameters (fmus/ur10e's names) of the robot's payload; {} without one."""
-    d = robot.description
-    if d.payload_mass == 0.0:
-        return {}
-    if any(d.payload_inertia):
+    required, optional = robot_start_values(robot)
+    defaults.update(optional)
+    # What the model differs in (a payload, a calibrated armature) the FMU must carry too:
+    # required variables, so an FMU without them is refused, not run without them.
+    given = sorted(set(required) & set(start_values))
+    if given:
         raise InputError(
-            "the FMU's payload is a point mass (payload_mass, payload_com): a payload "
-            "inertia cannot be given to it; use the pinocchio or exudyn plant"
+            f"{given[0]} is given twice: by the robot model (a payload or a twin file) and "
+            f"by --start-value {given[0]}; give it once"
         )
-    sv: dict = {"payload_mass": d.payload_mass}
-    sv.update({f"payload_com[{i + 1}]": x for i, x in enumerate(d.payload_com)})
-    return sv
-
-
-def friction_start_values(f: FrictionParams) -> dict:
-    """The FMU parameters (fmus/ur10e's names) that switch on this friction model."""
-    sv: dict = {
-        "friction": True,
-        "friction_smoothing": f.smoothing,
-        "friction_compensation": f.compensation,
-    }
-    for name in ("viscous", "coulomb", "viscous_scale", "coulomb_scale"):
-        sv.update({f"{name}[{i + 1}]": x for i, x in enumerate(getattr(f, name))})
-    return sv
+    start_values.update(required)
+    return FmuPlant(spec, q0, start_values=start_values, optional_start_values=defaults)

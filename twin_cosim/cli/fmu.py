@@ -19,8 +19,13 @@ def _build(args: argparse.Namespace) -> int:
     from twin.fmu.inspection import validate_fmu
     from twin.fmu.pack import build_fmu
 
+    twin = None
+    if args.twin is not None:
+        from twin.twin_config import load_twin_config
+
+        twin = load_twin_config(args.twin)
     try:
-        path = build_fmu(args.output)
+        path = build_fmu(args.output, twin=twin)
     except FmuBuildError as e:  # multi-line (the compiler's output): printed whole
         print(f"twin-cosim fmu build: error: {e}", file=sys.stderr)
         return ExitCode.PROBLEMS
@@ -69,6 +74,13 @@ def add_fmu_commands(subparsers: argparse._SubParsersAction) -> argparse.Argumen
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     b.add_argument("--output", default=str(DEFAULT_OUTPUT), help="FMU file to write")
+    b.add_argument(
+        "--twin",
+        metavar="FILE",
+        help="a twin file (e.g. validate --calibrate's twin.toml): its payload, armature, "
+        "friction, delay and noise become the FMU's start values, for other FMI tools "
+        "(twin-cosim's runs set them from their own --twin)",
+    )
     b.set_defaults(func=_build)
     v = sub.add_parser(
         "validate",

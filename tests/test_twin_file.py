@@ -1,0 +1,128 @@
+"""A twin file's [payload] and [armature]: read, checked, honoured by every plant and by
+the FMU build, and written back by validate --calibrate."""
+
+import re
+import tomllib
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from fmpy import read_model_description
+
+from controller.closed_loop import RunConfig, simulate
+from tests.conftest import Q_START
+from twin.outcome import InputError
+from twin.plants.factory import make_plant
+from twin.timebase import to_ns
+from twin.twin_config import PayloadParams, TwinConfig, load_twin_config
+from twin_cosim.cli import main
+
+CALIBRATED = TwinConfig(
+    payload=PayloadParams(3.0, (0.01, -0.02, 0.06)),
+    armature=(0.3, 0.25, 0.2, 0.05, 0.04, 0.03),
+)
+
+
+def _open_loop(plant, steps: int = 250) -> np.ndarray:
+    plant.setup(0)
+    dt = to_ns(0.002)
+    try:
+        for k in range(steps):
+            plant.inputs["tau"][:] = 5.0 * np.sin(np.arange(6) + 0.02 * k)
+            plant.step(k * dt, dt)
+        return plant.outputs["q"].copy()
+    finally:
+        plant.teardown()
+
+
+def test_tables_read_back_equal_and_bad_values_are_refused(tmp_path):
+    path = tmp_path / "twin.toml"
+    path.write_text(CALIBRATED.to_toml())
+    assert load_twin_config(path) == CALIBRATED
+    assert "com = [0.01, -0.02, 0.06]" in path.read_text()  # one line, as a user writes it
+    d = CALIBRATED.robot_description()
+    assert (d.payload_mass, d.payload_com) == (3.0, (0.01, -0.02, 0.06))
+    assert d.armature == CALIBRATED.armature
+    bad = {
+        "[payload]\ncom = [0, 0, 0.05]\n": "[payload] needs mass (kg), e.g. mass = 2.5",
+        "[payload]\nmass = 2\ncom = [0, 0, 50]\n": "com must be within 1 m of the flange",
+        "[payload]\nmass = -1\n": "[payload] mass must be a finite number >= 0",
+        "[payload]\nmass = 2\ncom = [0, 0]\n": "com must be a list of 3 numbers",
+        "[payload]\nmass = 2\ninertia = 1\n": "[payload]: unknown key 'inertia'",
+        "[armature]\nvalues = [0.1, 0.1]\n": "values must be a list of 6 numbers",
+        "[armature]\n": "[armature] needs values (6 numbers, kg m^2)",
+        "[armature]\nvalues = [0.1, 0.1, 0.1, 0.1, 0.1, 50]\n": "at most 10 kg m^2 per joint",
+        "[payloads]\nmass = 2\n": "unknown table 'payloads'; use payload, armature, friction",
+    }
+    for text, message in bad.items():
+        path.write_text(text)
+        with pytest.raises(InputError, match=re.escape(message)):
+            load_twin_config(path)
+
+
+def test_every_plant_honours_the_payload_centre_of_mass_and_the_armature(fmu_path):
+    robot = CALIBRATED.robot_description().build()
+    q = {
+        spec: _open_loop(make_plant(spec, robot, Q_START, integrator="rk4"))
+        for spec in ("pinocchio", "exudyn", str(fmu_path))
+    }
+    assert np.abs(q["exudyn"] - q["pinocchio"]).max() < 1e-12
+    assert np.abs(q[str(fmu_path)] - q["pinocchio"]).max() < 1e-12
+    # ... and the calibrated numbers matter: the published model moves otherwise.
+    published = _open_loop(make_plant("pinocchio", TwinConfig().robot_description().build(),
+                                      Q_START, integrator="rk4"))  # fmt: skip
+    assert np.abs(published - q["pinocchio"]).max() > 1e-3
+
+
+def test_an_fmu_built_from_a_twin_file_is_that_twin_and_runs_as_told(tmp_path, fmu_path):
+    """fmu build --twin: the file's numbers are the FMU's start values (for other FMI
+    tools); a twin-cosim run of it sets every one from its own twin, so with none it is
+    the published robot again, bit for bit."""
+    twin = tmp_path / "twin.toml"
+    twin.write_text(CALIBRATED.to_toml() + "[friction]\n[delay]\nseconds = 0.004\n")
+    built = tmp_path / "calibrated.fmu"
+    assert main(["fmu", "build", "--twin", str(twin), "--output", str(built)]) == 0
+    starts = {v.name: v.start for v in read_model_description(built).modelVariables}
+    assert float(starts["payload_mass"]) == 3.0 and float(starts["payload_com[3]"]) == 0.06
+    assert float(starts["armature[1]"]) == 0.3 and starts["friction"] == "true"
+    assert float(starts["delay"]) == 0.004
+    published = TwinConfig().robot_description().build()
+    as_built = _open_loop(make_plant(str(built), published, Q_START))
+    default = _open_loop(make_plant(str(fmu_path), published, Q_START))
+    np.testing.assert_array_equal(as_built, default)
+
+
+def test_run_uses_the_twin_files_payload_and_refuses_it_twice(tmp_path):
+    task = RunConfig(stop_time=0.3, twin=TwinConfig(payload=PayloadParams(10.0)))
+    with_file = simulate(task, progress=False)
+    with_flag = simulate(replace(task, twin=TwinConfig(), payload_mass=10.0), progress=False)
+    np.testing.assert_array_equal(with_file.error, with_flag.error)
+    with pytest.raises(InputError, match="the payload is given twice: by --payload and by the"):
+        simulate(replace(task, payload_mass=2.0), progress=False)
+    twin = tmp_path / "twin.toml"
+    twin.write_text("[payload]\nmass = 2\n")
+    out = tmp_path / "run"
+    args = ["run", "--twin", str(twin), "--payload", "2", "--stop-time", "0.1", "--out", str(out)]
+    assert main(args) == 2 and not out.exists()
+
+
+def test_calibrated_twin_file_keeps_what_the_log_cannot_identify():
+    from twin.model import Ur10eDescription
+    from validation.validate import calibrated_twin
+
+    def est(value, ok=True):
+        return {"value": value, "std_error": 0.01, "identifiable": ok}
+
+    calibration = {
+        "payload": {"mass_kg": est(2.0), "com_m": {**est([0.0, 0.0, 0.04]), "identifiable": False}},
+        "armature_kg_m2": [est(0.2), est(0.2, ok=False), *[est(0.05)] * 3, est(-0.01)],
+        "delay_s": {"value": 0.0031},
+    }
+    given = TwinConfig(armature=(0.15,) * 6)
+    twin, notes = calibrated_twin(calibration, given, Ur10eDescription())
+    assert twin.payload == PayloadParams(2.0, (0.0, 0.0, 0.0))  # CoM not identified
+    assert twin.armature == (0.2, 0.15, 0.05, 0.05, 0.05, 0.15)  # joints 2 and 6 kept
+    assert twin.delay == pytest.approx(0.004)  # whole 2 ms periods
+    assert "armature of joint(s) [2, 6] not identified: kept as given" in notes
+    assert any("3.1 ms fitted, written 4 ms" in n for n in notes)
+    assert TwinConfig.from_dict(tomllib.loads(twin.to_toml())) == twin
