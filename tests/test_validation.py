@@ -325,3 +325,52 @@ def test_short_logs_and_long_twin_delays_skip_instead_of_crashing(tmp_path, robo
     assert main(["validate", str(log), "--out", str(out), "--twin", str(twin)]) == 0
     dyn = json.loads((out / "validation.json").read_text())["checks"]["dynamics"]
     assert dyn["status"] == "skipped" and "beyond the torque shifts" in dyn["reason"]
+
+
+def test_the_motor_current_times_torque_constants_as_the_torque(tmp_path, capsys):
+    """--torque actual_current: the current acts now (no delay to shift it), so the twin
+    with the right friction meets it; the current check finds the torque constants and
+    the command-to-current lag from target_moment; flags that cannot apply are refused."""
+    from validation.generator import TORQUE_CONSTANTS
+
+    truth = RobotTruth(armature=ARMATURE, viscous=TRUTH.viscous, delay=0.004)
+    log = tmp_path / "robot.csv"
+    write_ur_rtde(generate(LogSpec(duration=8.0, seed=5, truth=truth, q_noise=1e-5)), log)
+    twin = tmp_path / "twin.toml"
+    twin.write_text(
+        "[armature]\nvalues = [0.12, 0.12, 0.08, 0.03, 0.03, 0.03]\n"
+        "[friction]\nviscous = [5.0, 5.0, 3.0, 1.0, 1.0, 1.0]\ncoulomb = [0, 0, 0, 0, 0, 0]\n"
+        "compensation = false\n"
+    )
+    kt = ",".join(f"{k:g}" for k in TORQUE_CONSTANTS)
+    out = tmp_path / "current"
+    args = ["validate", str(log), "--twin", str(twin), "--torque", "actual_current"]
+    assert main([*args, "--torque-constants", kt, "--out", str(out)]) == 0
+    record = json.loads((out / "validation.json").read_text())
+    current = record["checks"]["current"]["figures"]
+    np.testing.assert_allclose(current["torque_constants_fit"], TORQUE_CONSTANTS, rtol=0.01)
+    assert current["current_lags_command_ms"] == pytest.approx(4.0, abs=1.0)
+    dyn = record["checks"]["dynamics"]["figures"]
+    assert dyn["torque_column"] == "actual_current_torque" and dyn["twin_delay_s"] == 0.0
+    assert dyn["rms_nm_all"] < 0.5  # 0.064 measured (the generator: RK4 at 0.25 ms)
+    assert record["torque"] == {
+        "column": "actual_current",
+        "torque_constants": list(TORQUE_CONSTANTS),
+    }
+    # Torque constants 20% off: the current check says so.
+    wrong = ",".join(f"{1.2 * k:g}" for k in TORQUE_CONSTANTS)
+    assert main([*args, "--torque-constants", wrong, "--out", str(tmp_path / "w")]) in (0, 5)
+    assert "differ from the log's by up to +20% (joint 1)" in capsys.readouterr().out
+    refused = {
+        ("--torque-constants", kt): "--torque-constants act only with --torque actual_current",
+        ("--torque", "actual_current"): "--torque actual_current needs --torque-constants",
+        ("--torque", "actual_current", "--torque-constants", "1,2"): "must be 6 numbers",
+        ("--torque", "actual_current", "--torque-constants", kt, "--calibrate", "delay"): (
+            "--calibrate delay needs the commanded torque"
+        ),
+    }
+    for extra, message in refused.items():
+        bad = tmp_path / "bad"
+        assert main(["validate", str(log), "--out", str(bad), *extra]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and message in err and not bad.exists()

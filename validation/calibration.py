@@ -33,6 +33,7 @@ from twin.friction import FrictionParams
 from twin.model import RobotModel, Ur10eDescription
 from twin.outcome import InputError
 from validation.checks import (
+    CURRENT_TORQUE,
     MAX_SHIFT_S,
     accelerations,
     after_stretch_starts,
@@ -63,6 +64,15 @@ class Estimate:
     def to_dict(self) -> dict:
         se = self.std_error if np.isfinite(self.std_error) else None  # JSON has no inf
         return {"value": self.value, "std_error": se, "identifiable": self.identifiable}
+
+
+def check_targets(targets: tuple[str, ...], torque: str) -> None:
+    """The delay is seen only in the commanded torque, not in the current that acts now."""
+    if torque == CURRENT_TORQUE and "delay" in targets:
+        raise InputError(
+            "--calibrate delay needs the commanded torque: the motor current acts now, "
+            "with no delay to see; drop delay, or use --torque target_moment"
+        )
 
 
 def parse_targets(text: str) -> tuple[str, ...]:
@@ -134,19 +144,24 @@ def calibrate(
     targets: tuple[str, ...] = DEFAULT_TARGETS,
     train_fraction: float = 0.7,
     twin_delay: float = 0.0,
+    torque: str = "target_moment",
 ) -> dict:
     """The estimates of ``targets`` (what is not a target is taken from the twin as
-    given: its description, friction and delay), with the held-back residual."""
-    missing = [c for c in NEEDS if not log.has(c)]
+    given: its description, friction and delay), with the held-back residual.
+    ``torque``: the log's torque column (``checks.CURRENT_TORQUE``: the motor current
+    as a torque, which acts now: no delay to fit)."""
+    needs = (*NEEDS[:2], torque)
+    missing = [c for c in needs if not log.has(c)]
     if missing:
         raise InputError(
-            f"log {str(log.path)!r}: --calibrate needs {', '.join(NEEDS)}; it has no "
+            f"log {str(log.path)!r}: --calibrate needs {', '.join(needs)}; it has no "
             f"{', '.join(missing)}"
         )
+    check_targets(targets, torque)
     if not 0.1 <= train_fraction <= 0.9:
         raise InputError(f"--train-fraction must be in [0.1, 0.9], got {train_fraction:g}")
     eps = (twin_friction or FrictionParams()).smoothing
-    t, q, v, tau = log.t, log.get("actual_q"), log.get("actual_qd"), log.get("target_moment")
+    t, q, v, tau = log.t, log.get("actual_q"), log.get("actual_qd"), log.get(torque)
     a = accelerations(t, v)
     period = sample_period(t)
     # The shifts tried, in half samples: a search when the delay is a target, else the

@@ -26,7 +26,7 @@ draw. Nothing here resamples or edits the log.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pinocchio as pin
@@ -336,3 +336,65 @@ def dynamics(
         )
     series = {"t": t[ok], "residual_nm": res}
     return CheckResult("dynamics", needs, figures=figures, notes=notes, series=series)
+
+
+# ---- the motor current as a torque -------------------------------------------------------
+
+# The column ``with_current_torque`` adds: actual_current times the torque constants.
+CURRENT_TORQUE = "actual_current_torque"
+
+
+def with_current_torque(log: RobotLog, torque_constants: tuple[float, ...]) -> RobotLog:
+    """``log`` with ``actual_current`` x ``torque_constants`` [N m/A] as a torque column.
+    The current is the torque acting now (the command's delay is behind it)."""
+    kt = np.asarray(torque_constants, dtype=float)
+    columns = {**log.columns, CURRENT_TORQUE: log.get("actual_current") * kt}
+    return replace(log, columns=columns)
+
+
+def motor_current(log: RobotLog, torque_constants: tuple[float, ...] | None = None) -> CheckResult:
+    """The torque constants that map ``actual_current`` onto ``target_moment`` (least
+    squares per joint, at the time shift between them that fits best): a cross-check of
+    the constants a user gives, and the command-to-current lag."""
+    needs = ("actual_current", "target_moment")
+    skipped = _skip("current", needs, log)
+    if skipped is not None:
+        return skipped
+    t, cur, tau = log.t, log.get("actual_current"), log.get("target_moment")
+    period = sample_period(t)
+    max_shift = round(MAX_SHIFT_S / period)
+    rows = np.flatnonzero(after_stretch_starts(t, max_shift + 1))
+    if len(rows) < SG_WINDOW:
+        return CheckResult("current", needs, "skipped", "too few samples after the shifts")
+    i = cur[rows]
+    fits = []
+    for k in range(2 * max_shift + 1):  # the command k/2 samples before the current
+        u = shifted(tau, rows, k / 2)
+        kt = np.sum(u * i, axis=0) / np.maximum(np.sum(i * i, axis=0), 1e-300)
+        fits.append((float(np.sqrt(np.mean((u - i * kt) ** 2))), k / 2, kt, u))
+    rms, best, kt, u = min(fits, key=lambda f: f[0])
+    res = u - i * kt
+    dof = max(1, len(rows) - 1)
+    se = np.sqrt(np.sum(res**2, axis=0) / dof / np.maximum(np.sum(i * i, axis=0), 1e-300))
+    figures = {
+        "torque_constants_fit": kt.tolist(),
+        "std_error": se.tolist(),
+        # Both are samples of held values, no filter between them: the lag is the shift.
+        "current_lags_command_ms": best * period * 1e3,
+        "residual_rms_nm": rms,
+    }
+    notes = [
+        "actual_current against target_moment: torque constants "
+        + ", ".join(f"{k:.3g}" for k in kt)
+        + f" N m/A, the current {figures['current_lags_command_ms']:.1f} ms behind the command"
+    ]
+    if torque_constants is not None:
+        ratio = np.asarray(torque_constants) / kt
+        figures["given_over_fit"] = ratio.tolist()
+        if np.abs(ratio - 1).max() > 0.05:
+            j = int(np.argmax(np.abs(ratio - 1)))
+            notes.append(
+                f"the torque constants given differ from the log's by up to "
+                f"{100 * (ratio[j] - 1):+.0f}% (joint {j + 1})"
+            )
+    return CheckResult("current", needs, figures=figures, notes=notes)

@@ -98,15 +98,55 @@ def read_thresholds(path: str | Path | None) -> dict[tuple[str, str], float]:
     return limits
 
 
+TORQUES = ("target_moment", "actual_current")
+
+
 def run_checks(
-    log: RobotLog, robot: RobotModel, twin: TwinConfig | None = None
+    log: RobotLog,
+    robot: RobotModel,
+    twin: TwinConfig | None = None,
+    torque_constants: tuple[float, ...] | None = None,
 ) -> dict[str, CheckResult]:
+    """``torque_constants`` [N m/A]: the dynamics check compares against actual_current
+    times them (the torque acting now, so at no delay) instead of target_moment."""
     twin = twin or TwinConfig()
+    if torque_constants is None:
+        dynamics = checks.dynamics(log, robot, twin.friction, delay=twin.delay)
+    else:
+        current = checks.with_current_torque(log, torque_constants)
+        dynamics = checks.dynamics(current, robot, twin.friction, checks.CURRENT_TORQUE)
     return {
         "timing": checks.timing(log),
         "kinematics": checks.kinematics(log, robot),
-        "dynamics": checks.dynamics(log, robot, twin.friction, delay=twin.delay),
+        "dynamics": dynamics,
+        "current": checks.motor_current(log, torque_constants),
     }
+
+
+def check_torque(
+    torque: str, torque_constants: object, log_columns: dict | None = None
+) -> tuple[float, ...] | None:
+    """The torque constants in force: None for target_moment; 6 positive numbers
+    (N m/A) for actual_current. InputError for a combination that cannot apply."""
+    if torque not in TORQUES:
+        raise InputError(f"--torque must be one of {', '.join(TORQUES)}, got {torque!r}")
+    if torque == "target_moment":
+        if torque_constants is not None:
+            raise InputError("--torque-constants act only with --torque actual_current; drop them")
+        return None
+    if torque_constants is None:
+        raise InputError(
+            "--torque actual_current needs --torque-constants K1,...,K6 (N m/A; Universal "
+            "Robots publish none: the current check of a log with target_moment estimates "
+            "them)"
+        )
+    example = "--torque-constants 13,13,9.3,4.5,4.5,4.5"
+    if not isinstance(torque_constants, (list, tuple)) or len(torque_constants) != 6:
+        raise InputError(f"--torque-constants must be 6 numbers, one per joint; e.g. {example}")
+    kt = tuple(number(k, "--torque-constants", example) for k in torque_constants)
+    if min(kt) <= 0.0:
+        raise InputError(f"--torque-constants must all be > 0 N m/A, got {list(kt)}")
+    return kt
 
 
 def twin_for_validation(path: str | Path | None) -> TwinConfig:
@@ -155,19 +195,28 @@ def validate(
     payload_mass: float = 0.0,
     calibrate: tuple[str, ...] = (),
     train_fraction: float = 0.7,
+    torque: str = "target_moment",
+    torque_constants: tuple[float, ...] | None = None,
 ) -> dict:
     """Validate the twin against the log at ``log_path``; writes ``out_dir`` whole and
     returns validation.json's content. ``twin``: a twin file whose payload, armature,
     friction and delay the checks and the calibration use (its [noise] is refused);
     ``payload_mass``: kg
     at tool0 (a point mass); ``calibrate``: targets of
-    ``validation.calibration`` (writes ``out_dir/twin.toml``). InputError (nothing
-    written) for bad input."""
+    ``validation.calibration`` (writes ``out_dir/twin.toml``); ``torque``:
+    ``target_moment`` or ``actual_current`` (times ``torque_constants``, N m/A) as the
+    torque the dynamics check and the calibration hold the twin against. InputError
+    (nothing written) for bad input."""
     from twin.versions import versions
     from validation.report import write_report
 
     limits = read_thresholds(thresholds)
     twin_config = twin_for_validation(twin)
+    kt = check_torque(torque, torque_constants)
+    if kt is not None:
+        from validation.calibration import check_targets
+
+        check_targets(calibrate, checks.CURRENT_TORQUE)
     if not (is_number(payload_mass) and 0.0 <= payload_mass < 1e3):
         raise InputError(
             f"payload mass (--payload) must be a number of kg in [0, 1000), got {payload_mass!r}"
@@ -182,7 +231,9 @@ def validate(
     base = Ur10eDescription(payload_mass=float(payload_mass))
     desc = twin_config.robot_description(base)
     robot = desc.build()
-    results = run_checks(log, robot, twin_config)
+    if kt is not None and not log.has("actual_current"):
+        raise InputError(f"log {str(log_path)!r} has no actual_current for --torque actual_current")
+    results = run_checks(log, robot, twin_config, kt)
     kin = results["kinematics"]
     if kin.status == "ok" and not kin.figures["looks_like_ur10e"]:
         rms = kin.figures["after_tcp_offset"]["position_mm"]["rms"]
@@ -195,9 +246,13 @@ def validate(
     if calibrate:
         from validation.calibration import calibrate as fit
 
+        torque_log, column = log, "target_moment"
+        if kt is not None:
+            torque_log, column = checks.with_current_torque(log, kt), checks.CURRENT_TORQUE
         calibration = fit(
-            log, desc, twin_config.friction, calibrate, train_fraction, twin_config.delay
-        )
+            torque_log, desc, twin_config.friction, calibrate, train_fraction,
+            twin_config.delay, column,
+        )  # fmt: skip
     record = {
         "log": {
             "path": str(Path(log_path).resolve()),
@@ -210,6 +265,7 @@ def validate(
             "payload_mass": float(payload_mass),
             **twin_config.to_dict(),
         },
+        "torque": {"column": torque, "torque_constants": None if kt is None else list(kt)},
         "checks": {name: r.to_dict() for name, r in results.items()},
         "verdict": verdict(results, limits),
         **({"calibration": calibration} if calibration is not None else {}),

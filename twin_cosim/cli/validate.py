@@ -7,9 +7,11 @@ from pathlib import Path
 
 from twin.outcome import ExitCode, InputError
 
+# --calibrate without a list: every target the chosen torque can show.
+DEFAULT_CALIBRATION = "default"
+
 
 def add_validate_command(sub: argparse._SubParsersAction) -> None:
-    from validation.calibration import ALL_TARGETS
     from validation.validate import THRESHOLDS
 
     limits = ", ".join(f"{t.check}.{t.key} {t.default:g}" for t in THRESHOLDS)
@@ -58,12 +60,26 @@ def add_validate_command(sub: argparse._SubParsersAction) -> None:
         help="payload mass on tool0 [kg] for the dynamics check (default 0)",
     )
     p.add_argument(
+        "--torque",
+        choices=("target_moment", "actual_current"),
+        default="target_moment",
+        help="the logged torque the dynamics check and --calibrate use: the commanded "
+        "target_moment, or the motor current actual_current times --torque-constants",
+    )
+    p.add_argument(
+        "--torque-constants",
+        metavar="K1,...,K6",
+        default=None,
+        help="with --torque actual_current: per-joint torque constants [N m/A]",
+    )
+    p.add_argument(
         "--calibrate",
         nargs="?",
-        const=ALL_TARGETS,
+        const=DEFAULT_CALIBRATION,
         default=None,
         metavar="TARGETS",
-        help="estimate payload, armature, friction, delay (comma-separated; default all) "
+        help="estimate payload, armature, friction, delay (comma-separated; default all; "
+        "no delay with --torque actual_current) "
         "by least squares on the inverse dynamics, report them with standard errors, and "
         "write OUT/twin.toml for run/tune --twin",
     )
@@ -83,13 +99,26 @@ def default_out(log: Path) -> Path:
     return Path("validations") / (name or "log")
 
 
+def _numbers(text: str, flag: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise InputError(f"{flag} must be comma-separated numbers, got {text!r}") from None
+
+
 def cmd_validate(a: argparse.Namespace) -> int:
-    from validation.calibration import parse_targets
+    from validation.calibration import ALL_TARGETS, TARGETS, parse_targets
     from validation.validate import validate
 
     if a.train_fraction is not None and a.calibrate is None:
         raise InputError("--train-fraction acts only with --calibrate; drop it")
+    if a.calibrate is DEFAULT_CALIBRATION:  # not typed: every target the torque shows
+        no_delay = ",".join(t for t in TARGETS if t != "delay")
+        a.calibrate = ALL_TARGETS if a.torque == "target_moment" else no_delay
     targets = parse_targets(a.calibrate) if a.calibrate is not None else ()
+    kt = None
+    if a.torque_constants is not None:
+        kt = _numbers(a.torque_constants, "--torque-constants")
     out = a.out or default_out(a.log)
     record = validate(
         a.log,
@@ -100,6 +129,8 @@ def cmd_validate(a: argparse.Namespace) -> int:
         payload_mass=a.payload,
         calibrate=targets,
         train_fraction=0.7 if a.train_fraction is None else a.train_fraction,
+        torque=a.torque,
+        torque_constants=kt,
     )
     if "calibration" in record:
         held = record["calibration"]["held_back"]
