@@ -56,6 +56,7 @@ def test_validate_finds_the_tcp_offset_gaps_and_duplicates(tmp_path, robot_log, 
         "timing.png",
         "tcp_error.png",
         "torque_residual.png",
+        "replay_drift.png",
     }
     report = (out / "report.md").read_text()
     assert "a constant TCP offset of (10.0, -20.0, 150.0) mm" in report
@@ -72,6 +73,9 @@ def test_record_py_format_reads_the_same(tmp_path, robot_log):
     ra = json.loads((tmp_path / "va" / "validation.json").read_text())
     rb = json.loads((tmp_path / "vb" / "validation.json").read_text())
     assert ra["log"]["format"] == "ur_rtde" and rb["log"]["format"] == "record.py"
+    for r in (ra, rb):  # the replay's wall time is the one figure that is not the log's
+        for plant in r["checks"]["replay"]["figures"]["plants"].values():
+            assert plant.pop("wall_s") > 0
     assert ra["checks"] == rb["checks"]
 
 
@@ -260,6 +264,22 @@ def test_calibration_recovers_the_robot_from_a_60_s_noisy_log(tmp_path, capsys):
     assert not twin.friction.compensation and twin.delay == pytest.approx(0.004, abs=0.002)
     assert "payload mass" in (out / "report.md").read_text()
     assert "calibration: held-back torque residual" in capsys.readouterr().out
+    # The twin file closes the loop: validated with it, the twin meets the log.
+    before = json.loads((out / "validation.json").read_text())["checks"]
+    again = tmp_path / "again"
+    args = ["--twin", str(out / "twin.toml"), "--replay", "pinocchio", "--out", str(again)]
+    assert main(["validate", str(log), *args]) == 0
+    after = json.loads((again / "validation.json").read_text())["checks"]
+    assert (
+        after["dynamics"]["figures"]["rms_nm_all"]
+        < 0.2 * before["dynamics"]["figures"]["rms_nm_all"]
+    )
+    drift = [
+        r["figures"]["plants"]["pinocchio"]["windows"]["0.25"]["tcp_mm"]["median"]
+        for r in (before["replay"], after["replay"])
+    ]
+    assert drift[1] < 0.2 * drift[0]
+    assert list(after["replay"]["figures"]["plants"]) == ["pinocchio"]
 
 
 @pytest.mark.parametrize(

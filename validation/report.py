@@ -12,6 +12,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from validation.checks import CheckResult
+from validation.replay import replay_plot
 
 
 def _timing_plot(out: Path, r: CheckResult) -> str:
@@ -156,9 +157,9 @@ def _calibration_lines(c: dict) -> list[str]:
         + ", ".join(f"{x:.3f}" for x in h["rms_nm_after"])
         + f" (all joints {h['rms_nm_all_before']:.3f} -> {h['rms_nm_all_after']:.3f}).",
         "",
-        "`twin.toml` holds the calibrated friction and delay for `run --twin` and "
-        "`tune --twin`; the payload and armature are in it as comments (use "
-        "`--payload KG`).",
+        "`twin.toml` holds the calibrated twin (payload, armature, friction, delay; what "
+        "the log could not identify kept as given, said in its comments) for `run --twin`, "
+        "`tune --twin` and `fmu build --twin`.",
     ]
     return lines
 
@@ -172,6 +173,8 @@ def write_report(folder: Path, record: dict, results: dict[str, CheckResult]) ->
     if results["dynamics"].status == "ok":
         names = list(results["dynamics"].figures["rms_nm"])
         plots["dynamics"] = _torque_plot(folder, results["dynamics"], names)
+    if "replay" in results and results["replay"].status == "ok":
+        plots["replay"] = replay_plot(folder, results["replay"])
     (folder / "report.md").write_text(_markdown(record, results, plots))
     # The marker of a whole folder: written last.
     (folder / "validation.json").write_text(json.dumps(record, indent=1, default=_json))

@@ -28,8 +28,9 @@ from twin.outcome import InputError
 from twin.outputs import ResultFolder
 from twin.twin_config import PayloadParams, TwinConfig, load_twin_config
 from validation import checks
-from validation.checks import CheckResult
+from validation.checks import CURRENT_TORQUE, CheckResult
 from validation.logs import RobotLog, read_log
+from validation.replay import replay
 
 
 @dataclass(frozen=True)
@@ -106,21 +107,45 @@ def run_checks(
     robot: RobotModel,
     twin: TwinConfig | None = None,
     torque_constants: tuple[float, ...] | None = None,
+    replay_plants: tuple[str, ...] = (),
 ) -> dict[str, CheckResult]:
-    """``torque_constants`` [N m/A]: the dynamics check compares against actual_current
-    times them (the torque acting now, so at no delay) instead of target_moment."""
+    """``torque_constants`` [N m/A]: the dynamics check and the replay use actual_current
+    times them (the torque acting now, so at no delay) instead of target_moment;
+    ``replay_plants``: the plants the logged torques are replayed open loop on."""
     twin = twin or TwinConfig()
-    if torque_constants is None:
-        dynamics = checks.dynamics(log, robot, twin.friction, delay=twin.delay)
-    else:
-        current = checks.with_current_torque(log, torque_constants)
-        dynamics = checks.dynamics(current, robot, twin.friction, checks.CURRENT_TORQUE)
-    return {
+    torque_log, column = log, "target_moment"
+    if torque_constants is not None:  # the current acts now: the twin's delay is behind it
+        torque_log, column = checks.with_current_torque(log, torque_constants), CURRENT_TORQUE
+        twin = replace(twin, delay=0.0)
+    results = {
         "timing": checks.timing(log),
         "kinematics": checks.kinematics(log, robot),
-        "dynamics": dynamics,
+        "dynamics": checks.dynamics(torque_log, robot, twin.friction, column, twin.delay),
         "current": checks.motor_current(log, torque_constants),
     }
+    if replay_plants:
+        results["replay"] = replay(torque_log, robot, replay_plants, twin, torque=column)
+    return results
+
+
+def default_replay_plants() -> tuple[str, ...]:
+    """pinocchio, the default FMU where it is built, exudyn."""
+    from twin.fmu.locations import DEFAULT_OUTPUT
+
+    fmu = (str(DEFAULT_OUTPUT),) if DEFAULT_OUTPUT.is_file() else ()
+    return ("pinocchio", *fmu, "exudyn")
+
+
+def check_replay_plants(plants: tuple[str, ...]) -> tuple[str, ...]:
+    """Each a plant a run accepts (pinocchio, exudyn, an .fmu); InputError otherwise."""
+    from twin.plants.factory import check_plant_spec
+
+    for spec in plants:
+        try:
+            check_plant_spec(spec)
+        except ValueError as e:
+            raise InputError(f"--replay: {e}") from None
+    return tuple(dict.fromkeys(plants))
 
 
 def check_torque(
@@ -197,6 +222,7 @@ def validate(
     train_fraction: float = 0.7,
     torque: str = "target_moment",
     torque_constants: tuple[float, ...] | None = None,
+    replay_plants: tuple[str, ...] | None = None,
 ) -> dict:
     """Validate the twin against the log at ``log_path``; writes ``out_dir`` whole and
     returns validation.json's content. ``twin``: a twin file whose payload, armature,
@@ -205,18 +231,22 @@ def validate(
     at tool0 (a point mass); ``calibrate``: targets of
     ``validation.calibration`` (writes ``out_dir/twin.toml``); ``torque``:
     ``target_moment`` or ``actual_current`` (times ``torque_constants``, N m/A) as the
-    torque the dynamics check and the calibration hold the twin against. InputError
-    (nothing written) for bad input."""
+    torque the dynamics check and the calibration hold the twin against;
+    ``replay_plants``: the plants of the replay check (None: ``default_replay_plants``;
+    () for none). InputError (nothing written) for bad input."""
     from twin.versions import versions
     from validation.report import write_report
 
     limits = read_thresholds(thresholds)
     twin_config = twin_for_validation(twin)
     kt = check_torque(torque, torque_constants)
+    plants = check_replay_plants(
+        default_replay_plants() if replay_plants is None else tuple(replay_plants)
+    )
     if kt is not None:
         from validation.calibration import check_targets
 
-        check_targets(calibrate, checks.CURRENT_TORQUE)
+        check_targets(calibrate, CURRENT_TORQUE)
     if not (is_number(payload_mass) and 0.0 <= payload_mass < 1e3):
         raise InputError(
             f"payload mass (--payload) must be a number of kg in [0, 1000), got {payload_mass!r}"
@@ -233,7 +263,7 @@ def validate(
     robot = desc.build()
     if kt is not None and not log.has("actual_current"):
         raise InputError(f"log {str(log_path)!r} has no actual_current for --torque actual_current")
-    results = run_checks(log, robot, twin_config, kt)
+    results = run_checks(log, robot, twin_config, kt, plants)
     kin = results["kinematics"]
     if kin.status == "ok" and not kin.figures["looks_like_ur10e"]:
         rms = kin.figures["after_tcp_offset"]["position_mm"]["rms"]
@@ -248,7 +278,7 @@ def validate(
 
         torque_log, column = log, "target_moment"
         if kt is not None:
-            torque_log, column = checks.with_current_torque(log, kt), checks.CURRENT_TORQUE
+            torque_log, column = checks.with_current_torque(log, kt), CURRENT_TORQUE
         calibration = fit(
             torque_log, desc, twin_config.friction, calibrate, train_fraction,
             twin_config.delay, column,

@@ -43,9 +43,11 @@ def make_plant(
     integrator: str | None = None,
     start_values: dict | None = None,
     friction: FrictionParams | None = None,
+    v0: np.ndarray | None = None,
 ) -> Component:
     """``integrator`` None: the plant's own default (``twin.integrators.DEFAULT_INTEGRATOR``:
-    semi-implicit Euler for Pinocchio and the FMU, RK4 for Exudyn)."""
+    semi-implicit Euler for Pinocchio and the FMU, RK4 for Exudyn); ``v0``: the start
+    velocity (default at rest)."""
     check_plant_spec(spec)
     if spec == "pinocchio":
         from twin.plants.pinocchio_plant import PinocchioPlant
@@ -53,6 +55,7 @@ def make_plant(
         return PinocchioPlant(
             robot,
             q0,
+            v0,
             internal_step=internal_step,
             integrator=integrator or DEFAULT_INTEGRATOR["pinocchio"],
             friction=friction,
@@ -63,6 +66,7 @@ def make_plant(
         return ExudynPlant(
             robot,
             q0,
+            v0,
             internal_step=internal_step,
             integrator=integrator or DEFAULT_INTEGRATOR["exudyn"],
             friction=friction,
@@ -91,4 +95,4 @@ def make_plant(
             f"by --start-value {given[0]}; give it once"
         )
     start_values.update(required)
-    return FmuPlant(spec, q0, start_values=start_values, optional_start_values=defaults)
+    return FmuPlant(spec, q0, v0, start_values=start_values, optional_start_values=defaults)

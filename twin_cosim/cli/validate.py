@@ -73,6 +73,14 @@ def add_validate_command(sub: argparse._SubParsersAction) -> None:
         help="with --torque actual_current: per-joint torque constants [N m/A]",
     )
     p.add_argument(
+        "--replay",
+        metavar="PLANTS",
+        default=None,
+        help="plants to replay the logged torques on, open loop from the logged state over "
+        "short windows (comma-separated: pinocchio, exudyn, fmu for the built FMU, or an "
+        ".fmu path; 'none' for no replay; default pinocchio, the built FMU, exudyn)",
+    )
+    p.add_argument(
         "--calibrate",
         nargs="?",
         const=DEFAULT_CALIBRATION,
@@ -106,6 +114,17 @@ def _numbers(text: str, flag: str) -> tuple[float, ...]:
         raise InputError(f"{flag} must be comma-separated numbers, got {text!r}") from None
 
 
+def _replay_plants(text: str) -> tuple[str, ...]:
+    from twin.fmu.locations import DEFAULT_OUTPUT
+
+    names = [x.strip() for x in text.split(",") if x.strip()]
+    if names == ["none"]:
+        return ()
+    if not names or "none" in names:
+        raise InputError(f"--replay: give plants, or none alone; got {text!r}")
+    return tuple(str(DEFAULT_OUTPUT) if n == "fmu" else n for n in names)
+
+
 def cmd_validate(a: argparse.Namespace) -> int:
     from validation.calibration import ALL_TARGETS, TARGETS, parse_targets
     from validation.validate import validate
@@ -120,6 +139,7 @@ def cmd_validate(a: argparse.Namespace) -> int:
     if a.torque_constants is not None:
         kt = _numbers(a.torque_constants, "--torque-constants")
     out = a.out or default_out(a.log)
+    plants = None if a.replay is None else _replay_plants(a.replay)
     record = validate(
         a.log,
         out,
@@ -131,6 +151,7 @@ def cmd_validate(a: argparse.Namespace) -> int:
         train_fraction=0.7 if a.train_fraction is None else a.train_fraction,
         torque=a.torque,
         torque_constants=kt,
+        replay_plants=plants,
     )
     if "calibration" in record:
         held = record["calibration"]["held_back"]
