@@ -394,3 +394,27 @@ def test_the_motor_current_times_torque_constants_as_the_torque(tmp_path, capsys
         assert main(["validate", str(log), "--out", str(bad), *extra]) == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and message in err and not bad.exists()
+
+
+def test_a_run_folders_task_is_rerun_on_the_twin(tmp_path):
+    """The closed-loop check: the run's own twin reproduces its path exactly (the same
+    simulate); a twin without the friction and delay the run had parts from it."""
+    from controller.closed_loop import RunConfig, simulate
+    from twin.friction import FrictionParams
+    from twin.twin_config import TwinConfig
+
+    twin = TwinConfig(friction=FrictionParams(), delay=0.004)
+    simulate(RunConfig(stop_time=1.0, twin=twin), tmp_path / "run", progress=False)
+    twin_file = tmp_path / "twin.toml"
+    twin_file.write_text(twin.to_toml())
+    same, bare = tmp_path / "same", tmp_path / "bare"
+    args = ["validate", str(tmp_path / "run"), "--replay", "pinocchio"]
+    assert main([*args, "--twin", str(twin_file), "--out", str(same)]) in (0, 5)
+    assert main([*args, "--out", str(bare)]) in (0, 5)
+    loop = json.loads((same / "validation.json").read_text())["checks"]["closed_loop"]
+    assert loop["status"] == "ok" and loop["figures"]["seconds"] == pytest.approx(1.0, abs=0.003)
+    assert loop["figures"]["tcp_twin_vs_log_mm"]["max"] < 1e-9
+    assert loop["figures"]["tracking_mm_twin"] == loop["figures"]["tracking_mm_log"]
+    parted = json.loads((bare / "validation.json").read_text())["checks"]["closed_loop"]
+    assert parted["figures"]["tcp_twin_vs_log_mm"]["max"] > 0.05
+    assert (same / "closed_loop.png").is_file()

@@ -64,6 +64,22 @@ def _torque_plot(out: Path, r: CheckResult, names: list[str]) -> str:
     return "torque_residual.png"
 
 
+def _closed_loop_plot(out: Path, r: CheckResult) -> str:
+    fig, ax = plt.subplots(figsize=(8, 3.2))
+    ax.plot(r.series["t"], r.series["tracking_mm_log"], lw=0.8, label="log")
+    ax.plot(
+        r.series["t"], r.series["tracking_mm_twin"], lw=0.8, label=f"twin ({r.figures['plant']})"
+    )
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("tracking error [mm]")
+    ax.set_title("the log's task rerun on the twin")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "closed_loop.png", dpi=110)
+    plt.close(fig)
+    return "closed_loop.png"
+
+
 def _markdown(record: dict, results: dict[str, CheckResult], plots: dict[str, str]) -> str:
     v = record["verdict"]
     lines = [
@@ -173,6 +189,8 @@ def write_report(folder: Path, record: dict, results: dict[str, CheckResult]) ->
     if results["dynamics"].status == "ok":
         names = list(results["dynamics"].figures["rms_nm"])
         plots["dynamics"] = _torque_plot(folder, results["dynamics"], names)
+    if "closed_loop" in results and results["closed_loop"].status == "ok":
+        plots["closed_loop"] = _closed_loop_plot(folder, results["closed_loop"])
     if "replay" in results and results["replay"].status == "ok":
         plots["replay"] = replay_plot(folder, results["replay"])
     (folder / "report.md").write_text(_markdown(record, results, plots))

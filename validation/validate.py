@@ -128,6 +128,14 @@ def run_checks(
     return results
 
 
+def closed_loop_check(
+    log: RobotLog, twin: TwinConfig, plant: str, payload_mass: float
+) -> CheckResult:
+    from validation.rerun import rerun, task_of
+
+    return rerun(log, task_of(log), twin, plant, payload_mass)
+
+
 def default_replay_plants() -> tuple[str, ...]:
     """pinocchio, the default FMU where it is built, exudyn."""
     from twin.fmu.locations import DEFAULT_OUTPUT
@@ -264,6 +272,9 @@ def validate(
     if kt is not None and not log.has("actual_current"):
         raise InputError(f"log {str(log_path)!r} has no actual_current for --torque actual_current")
     results = run_checks(log, robot, twin_config, kt, plants)
+    results["closed_loop"] = closed_loop_check(
+        log, twin_config, plants[0] if plants else "pinocchio", float(payload_mass)
+    )
     kin = results["kinematics"]
     if kin.status == "ok" and not kin.figures["looks_like_ur10e"]:
         rms = kin.figures["after_tcp_offset"]["position_mm"]["rms"]
