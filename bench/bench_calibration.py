@@ -1,11 +1,13 @@
-"""How long ``validate --calibrate`` takes on a 60 s, 500 Hz log, and what it recovers.
+"""How long ``validate --calibrate`` takes on a 60 s, 500 Hz log, and what it recovers,
+over several seeds (the worst and the median: a calibration claim holds on all of them).
 
-    .venv/bin/python bench/bench_calibration.py [--duration 60] [--repeats 3]
+    .venv/bin/python bench/bench_calibration.py [--duration 60] [--seeds 5]
 
-The log is generated (``validation.generator``: a robot with a known payload, armature,
-friction and 4 ms delay, noisy, jittered, with dropped rows) and written as ur_rtde's
-CSV.gz, outside the timing; then the median wall time of reading it and calibrating
-(all targets), and the estimates against the truth.
+Each seed's log is generated (``validation.generator``: a robot with a known payload,
+armature, friction, 4 ms delay and calibrated kinematics, noisy, jittered, with dropped
+rows) and written as ur_rtde's CSV.gz, outside the timing; then the wall time of reading
+it, calibrating the dynamics (payload, armature, friction, delay) and the kinematics (DH
+deltas), and replaying it on the three plants, and each estimate's error.
 """
 
 from __future__ import annotations
@@ -18,10 +20,13 @@ from pathlib import Path
 
 import numpy as np
 
-from twin.model import Ur10eDescription
+from twin.fmu.locations import DEFAULT_OUTPUT
+from twin.model import DhDeltas, Ur10eDescription
 from validation.calibration import calibrate
 from validation.generator import LogSpec, RobotTruth, generate, write_ur_rtde
+from validation.kinematics_fit import fit_kinematics
 from validation.logs import read_log
+from validation.replay import replay
 
 TRUTH = RobotTruth(
     payload_mass=3.0,
@@ -30,45 +35,78 @@ TRUTH = RobotTruth(
     viscous=(5.0, 5.0, 3.0, 1.0, 1.0, 1.0),
     coulomb=(3.0, 3.0, 2.0, 0.5, 0.5, 0.5),
     delay=0.004,
+    tcp_offset=(0.0, 0.0, 0.1),
+    dh_deltas=DhDeltas(
+        a=(0.0, 4e-4, -3e-4, 0.0, 0.0, 0.0),
+        d=(2e-4, 0.0, 0.0, -5e-4, 3e-4, 0.0),
+        alpha=(5e-4, -3e-4, 2e-4, 4e-4, -2e-4, 0.0),
+        theta=(3e-4, -4e-4, 5e-4, -2e-4, 3e-4, 0.0),
+    ),
 )
+
+
+def _worst_percent(c: dict, key: str, truth: tuple[float, ...]) -> float:
+    est = np.array([e["value"] for e in c[key]])
+    return float(np.max(np.abs(est / np.array(truth) - 1)) * 100)
+
+
+def one_seed(seed: int, duration: float, tmp: Path) -> dict:
+    spec = LogSpec(
+        duration=duration, seed=seed, truth=TRUTH, q_noise=1e-5, qd_noise=1e-4,
+        torque_noise=0.05, clock_jitter=2e-5, drop_fraction=0.002,
+    )  # fmt: skip
+    path = tmp / f"robot{seed}.csv.gz"
+    write_ur_rtde(generate(spec), path)
+    t0 = time.perf_counter()
+    log = read_log(path)
+    t1 = time.perf_counter()
+    c = calibrate(log, Ur10eDescription(), None)
+    t2 = time.perf_counter()
+    k = fit_kinematics(log, Ur10eDescription())
+    t3 = time.perf_counter()
+    plants = ("pinocchio", str(DEFAULT_OUTPUT), "exudyn") if DEFAULT_OUTPUT.is_file() else (
+        "pinocchio", "exudyn")  # fmt: skip
+    replay(log, TRUTH.description().build(), plants)
+    t4 = time.perf_counter()
+    com = np.array(c["payload"]["com_m"]["value"])
+    h = c["held_back"]
+    return {
+        "rows": len(log),
+        "read_s": t1 - t0,
+        "dynamics_s": t2 - t1,
+        "kinematics_s": t3 - t2,
+        "replay_s": t4 - t3,
+        "mass_%": abs(c["payload"]["mass_kg"]["value"] / TRUTH.payload_mass - 1) * 100,
+        "com_mm": float(np.linalg.norm(com - TRUTH.payload_com) * 1e3),
+        "delay_ms": abs(c["delay_s"]["value"] - TRUTH.delay) * 1e3,
+        "armature_%": _worst_percent(c, "armature_kg_m2", TRUTH.armature),
+        "viscous_%": _worst_percent(c, "viscous_nm_s_per_rad", TRUTH.viscous),
+        "coulomb_%": _worst_percent(c, "coulomb_nm", TRUTH.coulomb),
+        "torque_after/before": h["rms_nm_all_after"] / h["rms_nm_all_before"],
+        "tcp_before_mm": k["held_back"]["before"]["position_mm"]["rms"],
+        "tcp_after_mm": k["held_back"]["after"]["position_mm"]["rms"],
+    }
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=60.0)
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--seeds", type=int, default=5)
     a = ap.parse_args()
-    spec = LogSpec(
-        duration=a.duration, seed=1, truth=TRUTH, q_noise=1e-5, qd_noise=1e-4,
-        torque_noise=0.05, clock_jitter=2e-5, drop_fraction=0.002,
-    )  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "robot.csv.gz"
-        write_ur_rtde(generate(spec), path)
-        times, result = [], None
-        for _ in range(a.repeats):
-            t0 = time.perf_counter()
-            log = read_log(path)
-            result = calibrate(log, Ur10eDescription(), None)
-            times.append(time.perf_counter() - t0)
-    c = result
-
-    def worst(key: str, truth: tuple[float, ...]) -> float:
-        est = np.array([e["value"] for e in c[key]])
-        return float(np.max(np.abs(est / np.array(truth) - 1)) * 100)
-
-    com = np.array(c["payload"]["com_m"]["value"])
-    runs = ", ".join(f"{x:.2f}" for x in times)
-    print(f"{a.duration:g} s log, {len(log)} rows: read + calibrate median "
-          f"{statistics.median(times):.2f} s ({runs})")  # fmt: skip
-    print(f"payload mass {c['payload']['mass_kg']['value']:.4f} kg (truth 3.0), centre of "
-          f"mass error {np.linalg.norm(com - TRUTH.payload_com) * 1e3:.2f} mm")  # fmt: skip
-    print(f"delay {c['delay_s']['value'] * 1e3:.2f} ms (truth 4.0)")
-    print(f"worst errors: armature {worst('armature_kg_m2', TRUTH.armature):.1f}%, viscous "
-          f"{worst('viscous_nm_s_per_rad', TRUTH.viscous):.1f}%, Coulomb "
-          f"{worst('coulomb_nm', TRUTH.coulomb):.1f}%")  # fmt: skip
-    h = c["held_back"]
-    print(f"held-back residual {h['rms_nm_all_before']:.3f} -> {h['rms_nm_all_after']:.3f} N m RMS")
+        rows = []
+        for seed in range(1, a.seeds + 1):
+            rows.append(one_seed(seed, a.duration, Path(tmp)))
+            r = rows[-1]
+            print(f"seed {seed}: read {r['read_s']:.2f} s, dynamics {r['dynamics_s']:.2f} s, "
+                  f"kinematics {r['kinematics_s']:.2f} s, replay {r['replay_s']:.2f} s",
+                  flush=True)  # fmt: skip
+    print(f"\n{a.duration:g} s log ({rows[0]['rows']} rows), {a.seeds} seeds: median / worst")
+    for key in rows[0]:
+        if key == "rows":
+            continue
+        values = [r[key] for r in rows]
+        print(f"  {key:22s} {statistics.median(values):10.4g} / {max(values):10.4g}")
 
 
 if __name__ == "__main__":

@@ -52,7 +52,7 @@ def test_tables_read_back_equal_and_bad_values_are_refused(tmp_path):
         "[armature]\nvalues = [0.1, 0.1]\n": "values must be a list of 6 numbers",
         "[armature]\n": "[armature] needs values (6 numbers, kg m^2)",
         "[armature]\nvalues = [0.1, 0.1, 0.1, 0.1, 0.1, 50]\n": "at most 10 kg m^2 per joint",
-        "[payloads]\nmass = 2\n": "unknown table 'payloads'; use payload, armature, friction",
+        "[payloads]\nmass = 2\n": "unknown table 'payloads'; use payload, armature, kinematics",
     }
     for text, message in bad.items():
         path.write_text(text)
@@ -126,3 +126,25 @@ def test_calibrated_twin_file_keeps_what_the_log_cannot_identify():
     assert "armature of joint(s) [2, 6] not identified: kept as given" in notes
     assert any("3.1 ms fitted, written 4 ms" in n for n in notes)
     assert TwinConfig.from_dict(tomllib.loads(twin.to_toml())) == twin
+
+
+def test_calibrated_kinematics_need_an_fmu_built_from_them(tmp_path, fmu_path):
+    """The FMU's geometry is compiled in: with a twin's [kinematics], the default FMU is
+    refused (its tool0 is elsewhere), and one built from that twin agrees with Pinocchio."""
+    from twin.model import DhDeltas
+    from twin.plants.fmu_plant import FmuError
+
+    kinematics = TwinConfig(kinematics=DhDeltas(a=(0.0, 4e-4, -3e-4, 0.0, 0.0, 0.0)))
+    twin = tmp_path / "twin.toml"
+    twin.write_text(kinematics.to_toml())
+    built = tmp_path / "calibrated.fmu"
+    assert main(["fmu", "build", "--twin", str(twin), "--output", str(built)]) == 0
+    robot = kinematics.robot_description().build()
+    pin_q = _open_loop(make_plant("pinocchio", robot, Q_START))
+    np.testing.assert_allclose(
+        _open_loop(make_plant(str(built), robot, Q_START)), pin_q, atol=1e-12
+    )
+    with pytest.raises(
+        FmuError, match=r"another geometry than the run's robot: its tool0 is 0\.\d+ mm"
+    ):
+        _open_loop(make_plant(str(fmu_path), robot, Q_START))

@@ -286,7 +286,7 @@ def test_calibration_recovers_the_robot_from_a_60_s_noisy_log(tmp_path, capsys):
     ("args", "message"),
     [
         (["--train-fraction", "0.5"], "--train-fraction acts only with --calibrate"),
-        (["--calibrate", "kinematics"], "--calibrate kinematics (fitted DH deltas) is not"),
+        (["--calibrate", "kinematics,dh"], "--calibrate: unknown target 'dh'"),
         (["--calibrate", "payload,mass"], "--calibrate: unknown target 'mass'"),
         (["--calibrate", "--train-fraction", "0.99"], "--train-fraction must be in [0.1, 0.9]"),
     ],
@@ -418,3 +418,33 @@ def test_a_run_folders_task_is_rerun_on_the_twin(tmp_path):
     parted = json.loads((bare / "validation.json").read_text())["checks"]["closed_loop"]
     assert parted["figures"]["tcp_twin_vs_log_mm"]["max"] > 0.05
     assert (same / "closed_loop.png").is_file()
+
+
+def test_fitted_kinematics_go_into_the_twin_file_and_the_twin_then_meets_the_pose(tmp_path):
+    """--calibrate kinematics: the DH deltas of a calibrated arm are fitted, written as
+    [kinematics], and the kinematic check with that twin file meets the log's pose."""
+    from twin.model import DhDeltas
+
+    deltas = DhDeltas(
+        a=(0.0, 4e-4, -3e-4, 0.0, 0.0, 0.0),
+        d=(2e-4, 0.0, 0.0, -5e-4, 3e-4, 0.0),
+        alpha=(5e-4, -3e-4, 2e-4, 4e-4, -2e-4, 0.0),
+        theta=(3e-4, -4e-4, 5e-4, -2e-4, 3e-4, 0.0),
+    )
+    truth = RobotTruth(tcp_offset=OFFSET, dh_deltas=deltas)
+    log = tmp_path / "robot.csv"
+    write_ur_rtde(generate(LogSpec(duration=8.0, seed=6, truth=truth)), log)
+    out = tmp_path / "kin"
+    args = ["validate", str(log), "--replay", "none", "--calibrate", "kinematics"]
+    assert main([*args, "--out", str(out)]) in (0, 5)
+    record = json.loads((out / "validation.json").read_text())
+    before = record["checks"]["kinematics"]["figures"]["after_tcp_offset"]["position_mm"]["rms"]
+    fit = record["calibration"]["kinematics"]
+    assert fit["held_back"]["after"]["position_mm"]["rms"] < 0.01 < 0.1 < before  # 0.21 mm
+    text = (out / "twin.toml").read_text()
+    assert "[kinematics]" in text and "is the teach pendant's TCP, not the arm's" in text
+    again = tmp_path / "again"
+    twin = ["--twin", str(out / "twin.toml"), "--replay", "none", "--out", str(again)]
+    assert main(["validate", str(log), *twin]) == 0
+    check = json.loads((again / "validation.json").read_text())["checks"]["kinematics"]
+    assert check["figures"]["after_tcp_offset"]["position_mm"]["rms"] < 0.01

@@ -9,10 +9,10 @@ own ``delay`` / ``noise`` parameters, for other FMI tools, mean the same), so th
 recorded state is the true one and only the controller sees the noisy measurement.
 ``NoiseParams`` holds the noise defaults, the only copy of them.
 
-Payload and armature are the robot's own numbers (``robot_description``): the plant
-simulates them and the controller's model carries them, as the teach pendant's payload
-setting tells the UR controller. Friction, delay and noise are what the controller does
-not know.
+Payload, armature and kinematics are the robot's own numbers (``robot_description``):
+the plant simulates them and the controller's model carries them, as the teach
+pendant's payload setting and the factory calibration tell the UR controller.
+Friction, delay and noise are what the controller does not know.
 
 A twin file (``--twin FILE``, TOML); a table turns its block on, its keys are optional
 (but [payload] needs its mass, [armature] its values)::
@@ -22,6 +22,8 @@ A twin file (``--twin FILE``, TOML); a table turns its block on, its keys are op
     com = [0.0, 0.0, 0.05]  # m, in the tool0 frame
     [armature]            # reflected rotor inertia, replaces Ur10eDescription's 0.1 each
     values = [0.1, 0.1, 0.1, 0.1, 0.1, 0.1]  # kg m^2
+    [kinematics]          # corrections to the published DH table (twin.model.DhDeltas)
+    a = [0.0, 1e-4, -2e-4, 0.0, 0.0, 0.0]    # m per joint; d (m), alpha, theta, beta (rad)
     [friction]            # twin/friction.py's defaults for anything not given
     viscous = [8.0, 8.0, 4.0, 1.5, 1.5, 1.5]
     coulomb = [10.0, 10.0, 6.0, 2.0, 2.0, 2.0]
@@ -41,10 +43,10 @@ from pathlib import Path
 
 from twin.config_files import describe, flag, is_number, number, read_mapping
 from twin.friction import FrictionParams
-from twin.model import Ur10eDescription
+from twin.model import DhDeltas, Ur10eDescription
 from twin.outcome import InputError
 
-TABLES = ("payload", "armature", "friction", "delay", "noise")
+TABLES = ("payload", "armature", "kinematics", "friction", "delay", "noise")
 MAX_DELAY = 1.0  # s: anything longer is a typo (ms for s), not an actuator
 # Typo guards, far beyond a UR10e's 12.5 kg payload and any geared joint's rotor.
 MAX_PAYLOAD_KG = 100.0
@@ -85,6 +87,7 @@ class TwinConfig:
     noise: NoiseParams | None = None
     payload: PayloadParams | None = None
     armature: tuple[float, ...] | None = None
+    kinematics: DhDeltas | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "delay", _delay_seconds(self.delay, "delay"))
@@ -99,6 +102,8 @@ class TwinConfig:
             changes.update(payload_mass=self.payload.mass, payload_com=self.payload.com)
         if self.armature is not None:
             changes["armature"] = self.armature
+        if self.kinematics is not None:
+            changes["dh_deltas"] = self.kinematics
         return replace(base, **changes) if changes else base
 
     def to_dict(self) -> dict:
@@ -107,6 +112,8 @@ class TwinConfig:
             d["payload"] = {"mass": self.payload.mass, "com": list(self.payload.com)}
         if self.armature is not None:
             d["armature"] = {"values": list(self.armature)}
+        if self.kinematics is not None:
+            d["kinematics"] = {k: list(v) for k, v in asdict(self.kinematics).items()}
         if self.friction is not None:
             d["friction"] = {
                 k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self.friction).items()
@@ -147,7 +154,10 @@ class TwinConfig:
         armature = (
             _armature_table(d["armature"], f"{source} [armature]") if "armature" in d else None
         )
-        return cls(friction, delay, noise, payload, armature)
+        kinematics = (
+            _kinematics(d["kinematics"], f"{source} [kinematics]") if "kinematics" in d else None
+        )
+        return cls(friction, delay, noise, payload, armature, kinematics)
 
 
 def _payload_mass(value: object, where: str) -> float:
@@ -188,6 +198,27 @@ def _armature(value: object, where: str) -> tuple[float, ...]:
             f"{where} must be at most {MAX_ARMATURE:g} kg m^2 per joint, got {list(value)!r}"
         )
     return values
+
+
+def _kinematics(table: object, where: str) -> DhDeltas:
+    """Each row of DH corrections optional (zeros), signed, six numbers."""
+    checked: dict = {}
+    for name, value in _known(table, where, _names(DhDeltas)).items():
+        key, example = f"{where} {name}", f"{name} = [0.0, 1e-4, 0.0, 0.0, 0.0, 0.0]"
+        if not isinstance(value, (list, tuple)) or len(value) != 6:
+            raise InputError(
+                f"{key} must be a list of 6 numbers, one per joint, got {describe(value)}; "
+                f"write e.g. {example}"
+            )
+        checked[name] = tuple(
+            number(x, f"{key}[{i}]", example, minimum=-math.inf) for i, x in enumerate(value)
+        )
+    if not checked:
+        raise InputError(f"{where} needs at least one of {', '.join(DhDeltas.NAMES)}")
+    try:
+        return DhDeltas(**checked)
+    except ValueError as e:  # the bounds: a correction, not another arm
+        raise InputError(f"{where}: {e}") from None
 
 
 def _armature_table(table: object, where: str) -> tuple[float, ...]:

@@ -45,9 +45,12 @@ from validation.checks import (
 )
 from validation.logs import RobotLog
 
-TARGETS = ("payload", "armature", "friction", "delay")
-ALL_TARGETS = ",".join(TARGETS)
-DEFAULT_TARGETS = TARGETS  # kinematics (fitted DH deltas) is not built yet
+# What the inverse dynamics identify; kinematics (DH deltas, from the TCP pose) is
+# validation.kinematics_fit's, asked for by name only.
+DYNAMIC_TARGETS = ("payload", "armature", "friction", "delay")
+TARGETS = (*DYNAMIC_TARGETS, "kinematics")
+ALL_TARGETS = ",".join(DYNAMIC_TARGETS)  # --calibrate without a list
+DEFAULT_TARGETS = DYNAMIC_TARGETS
 NEEDS = ("actual_q", "actual_qd", "target_moment")
 # Below these standard errors a parameter counts as identified whatever its value.
 FLOORS = {"mass": 0.05, "com": 0.005, "armature": 0.005, "viscous": 0.1, "coulomb": 0.1}
@@ -79,11 +82,6 @@ def parse_targets(text: str) -> tuple[str, ...]:
     """``payload,friction`` -> ("payload", "friction"); InputError naming a bad one."""
     names = tuple(t.strip() for t in text.split(",") if t.strip())
     bad = [t for t in names if t not in TARGETS]
-    if "kinematics" in bad:
-        raise InputError(
-            "--calibrate kinematics (fitted DH deltas) is not available yet; calibrate "
-            f"{','.join(TARGETS)}"
-        )
     if bad or not names:
         raise InputError(
             f"--calibrate: unknown target {bad[0] if bad else text!r}; choose from "

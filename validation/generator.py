@@ -26,7 +26,10 @@ actual_q / actual_qd of the exact state (plus noise), target_moment = tau_cmd (p
 target_current = tau_cmd / ``TORQUE_CONSTANTS``, actual_current = tau_applied /
 ``TORQUE_CONSTANTS`` (the motor current that acts now: the delayed command), and the TCP
 pose and speed from the logged (noisy) q, qd, as the robot computes them from its
-encoders. Clock jitter, drops and duplicates apply to the logged rows, after simulation.
+encoders, with the truth's own kinematics (``RobotTruth.dh_deltas``: its factory
+calibration, which the twin's published DH table does not have) and its pendant TCP.
+Clock jitter, drops and duplicates apply to the logged rows, after simulation; the
+pose's own noise (``LogSpec.pose_noise``, a recorder's rounding) after them.
 """
 
 from __future__ import annotations
@@ -42,7 +45,7 @@ from scipy.linalg import eigh
 
 from controller.ik import Q_SEED
 from twin import ur10e_params as ur
-from twin.model import TOOL_FRAME, Ur10eDescription
+from twin.model import TOOL_FRAME, DhDeltas, Ur10eDescription
 
 INTEGRATION_STEP = 0.25e-3  # s: RK4 step; the twin's plants step 1 ms (semi-implicit Euler)
 CONTROL_PERIOD = ur.CONTROL_PERIOD  # s: the robot's own controller runs at 500 Hz
@@ -129,6 +132,8 @@ class RobotTruth:
     coulomb: tuple[float, ...] = (0.0,) * 6  # N m, tanh(v / COULOMB_VELOCITY_SCALE)
     delay: float = 0.0  # s: the torque commanded at t acts at t + delay
     tcp_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m, tool0 frame (pendant TCP)
+    # The arm's calibrated kinematics (its geometry: the motion and the TCP pose follow it).
+    dh_deltas: DhDeltas = field(default_factory=DhDeltas)
 
     def __post_init__(self) -> None:
         for name in ("viscous", "coulomb"):
@@ -146,6 +151,7 @@ class RobotTruth:
             payload_mass=self.payload_mass,
             payload_com=self.payload_com,
             armature=tuple(self.armature),
+            dh_deltas=self.dh_deltas,
         )
 
     def friction(self, v: np.ndarray) -> np.ndarray:
@@ -168,11 +174,15 @@ class LogSpec:
     drop_fraction: float = 0.0  # fraction of rows dropped at random (gaps)
     duplicate_fraction: float = 0.0  # fraction of the kept rows written twice
     clock_start: float = 0.0  # s: controller uptime at the first row (RTDE's timestamp)
+    # actual_TCP_pose's own noise: m std per position axis, rad std of a turn about each
+    # TCP axis. The controller computes the pose from the same encoders as actual_q, so
+    # on a robot this is the recorder's rounding (6 decimals: ~0.3e-6), not measurement.
+    pose_noise: float = 0.0
 
     def __post_init__(self) -> None:
         if not (self.duration > 0 and self.rate > 0):
             raise ValueError("duration and rate must be > 0")
-        for name in ("q_noise", "qd_noise", "torque_noise", "clock_jitter"):
+        for name in ("q_noise", "qd_noise", "torque_noise", "clock_jitter", "pose_noise"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0")
         for name in ("drop_fraction", "duplicate_fraction"):
@@ -335,6 +345,18 @@ def _tcp(model: pin.Model, data: pin.Data, q: np.ndarray, qd: np.ndarray, offset
     return pose, speed
 
 
+def _noisy_pose(pose: np.ndarray, std: float, rng: np.random.Generator) -> np.ndarray:
+    """The pose with independent noise: ``std`` m on each position axis, a turn of
+    ``std`` rad std about each TCP axis (as a rotation, not added to the rotation vector,
+    which near pi turns would make anisotropic)."""
+    out = pose.copy()
+    out[:, :3] += rng.normal(0.0, std, (len(pose), 3))
+    turns = rng.normal(0.0, std, (len(pose), 3))
+    for i, (r, w) in enumerate(zip(pose[:, 3:], turns)):
+        out[i, 3:] = pin.log3(pin.exp3(r) @ pin.exp3(w))  # log3 as _tcp writes the pose
+    return out
+
+
 def _rows(spec: LogSpec, n: int, rng: np.random.Generator) -> np.ndarray:
     """Indices of the logged rows: drops removed at random, duplicates written twice."""
     keep = np.sort(rng.choice(n, size=n - round(spec.drop_fraction * n), replace=False))
@@ -361,6 +383,11 @@ def generate(spec: LogSpec) -> pd.DataFrame:
     period = 1.0 / spec.rate
     # Jitter clipped to +-0.4 period so that the RTDE clock stays strictly increasing.
     jitter = np.clip(rng.normal(0.0, spec.clock_jitter, n), -0.4 * period, 0.4 * period)
+    # Drawn in this order (rows, then the pose's noise) so that a log with pose noise is
+    # the same log as without it in everything else.
+    rows = _rows(spec, n, rng)
+    if spec.pose_noise:
+        pose = _noisy_pose(pose, spec.pose_noise, rng)
     fields = {
         "target_q": qr,
         "target_qd": qdr,
@@ -377,7 +404,6 @@ def generate(spec: LogSpec) -> pd.DataFrame:
     table = np.column_stack(
         [spec.clock_start + sim.t + jitter, *(fields[f] for f in VECTOR_FIELDS), np.ones(n)]
     )
-    rows = _rows(spec, n, rng)
     return pd.DataFrame(table[rows], columns=list(COLUMNS)).reset_index(drop=True)
 
 

@@ -126,8 +126,10 @@ def _calibration_lines(c: dict) -> list[str]:
         "",
         "## calibration",
         "",
-        f"Least squares on the first {c['train_fraction']:.0%} of the log; residuals on the "
-        "rest. Standard errors assume independent residuals (lower bounds).",
+        f"Least squares on the first "
+        f"{c.get('train_fraction', c.get('kinematics', {}).get('train_fraction', 0.7)):.0%} "
+        "of the log; residuals on the rest. Standard errors assume independent residuals "
+        "(lower bounds).",
         "",
     ]
     if "payload" in c:
@@ -164,19 +166,57 @@ def _calibration_lines(c: dict) -> list[str]:
             lines.append(
                 f"| {j + 1} | " + " | ".join(_cell(c[key][j]) for _, key in present) + " |"
             )
-    h = c["held_back"]
+    if "held_back" in c:
+        lines += _held_back_lines(c["held_back"])
+    if "kinematics" in c:
+        lines += _kinematics_lines(c["kinematics"])
     lines += [
+        "",
+        "`twin.toml` holds the calibrated twin (payload, armature, kinematics, friction, "
+        "delay; what the log could not identify kept as given, said in its comments) for "
+        "`run --twin`, `tune --twin` and `fmu build --twin`.",
+    ]
+    return lines
+
+
+def _held_back_lines(h: dict) -> list[str]:
+    return [
         "",
         f"Held-back torque residual ({h['samples']} samples), RMS N m per joint: before "
         + ", ".join(f"{x:.3f}" for x in h["rms_nm_before"])
         + "; after "
         + ", ".join(f"{x:.3f}" for x in h["rms_nm_after"])
         + f" (all joints {h['rms_nm_all_before']:.3f} -> {h['rms_nm_all_after']:.3f}).",
-        "",
-        "`twin.toml` holds the calibrated twin (payload, armature, friction, delay; what "
-        "the log could not identify kept as given, said in its comments) for `run --twin`, "
-        "`tune --twin` and `fmu build --twin`.",
     ]
+
+
+def _kinematics_lines(k: dict) -> list[str]:
+    b, a = k["held_back"]["before"], k["held_back"]["after"]
+    lines = [
+        "",
+        "### kinematics (DH deltas)",
+        "",
+        f"Gauss-Newton on FK(actual_q) against actual_TCP_pose ({k['rows_used']} rows; 1 mrad "
+        f"weighs as {k['rotation_weight_m'] * 1e3:g} mm), with a constant TCP offset. Held-back "
+        f"({k['held_back']['rows']} rows): {b['position_mm']['rms']:.4f} -> "
+        f"{a['position_mm']['rms']:.4f} mm RMS, {b['orientation_mrad']['rms']:.4f} -> "
+        f"{a['orientation_mrad']['rms']:.4f} mrad RMS.",
+        "",
+        "| joint | "
+        + " | ".join(f"{kind} [{d['unit']}]" for kind, d in k["dh_deltas"].items())
+        + " |",
+        "|---|" + "---|" * len(k["dh_deltas"]),
+    ]
+    for j in range(6):
+        cells = []
+        for d in k["dh_deltas"].values():
+            se = d["se"][j]
+            cells.append(
+                f"{d['value'][j]:.3g} ± {se:.2g}" if d["identified"][j] else "not identified"
+            )
+        lines.append(f"| {j + 1} | " + " | ".join(cells) + " |")
+    for name, why in k["unidentifiable_reasons"].items():
+        lines.append(f"- {name}: {why}")
     return lines
 
 

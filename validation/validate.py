@@ -18,12 +18,12 @@ a key per figure it bounds.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from twin.config_files import is_number, number, read_mapping
 from twin.friction import FrictionParams
-from twin.model import RobotModel, Ur10eDescription
+from twin.model import DhDeltas, RobotModel, Ur10eDescription
 from twin.outcome import InputError
 from twin.outputs import ResultFolder
 from twin.twin_config import PayloadParams, TwinConfig, load_twin_config
@@ -283,17 +283,7 @@ def validate(
             "after fitting a TCP offset: it does not look like a UR10e log (or the joint "
             "angles are not in radians)"
         )
-    calibration = None
-    if calibrate:
-        from validation.calibration import calibrate as fit
-
-        torque_log, column = log, "target_moment"
-        if kt is not None:
-            torque_log, column = checks.with_current_torque(log, kt), CURRENT_TORQUE
-        calibration = fit(
-            torque_log, desc, twin_config.friction, calibrate, train_fraction,
-            twin_config.delay, column,
-        )  # fmt: skip
+    calibration = _calibration(log, desc, twin_config, calibrate, train_fraction, kt)
     record = {
         "log": {
             "path": str(Path(log_path).resolve()),
@@ -312,16 +302,47 @@ def validate(
         **({"calibration": calibration} if calibration is not None else {}),
         "versions": versions(),
     }
+    # The twin file's text first: a calibration it cannot hold is refused before any write.
+    twin_text = twin_file(calibration, twin_config, base) if calibration is not None else None
     staging = folder.open()
     try:
         write_report(staging, record, results)
-        if calibration is not None:
-            (staging / "twin.toml").write_text(twin_file(calibration, twin_config, base))
+        if twin_text is not None:
+            (staging / "twin.toml").write_text(twin_text)
         folder.commit()
     except BaseException:
         folder.discard()
         raise
     return record
+
+
+def _calibration(
+    log: RobotLog,
+    desc: Ur10eDescription,
+    twin: TwinConfig,
+    targets: tuple[str, ...],
+    train_fraction: float,
+    kt: tuple[float, ...] | None,
+) -> dict | None:
+    """The dynamic targets' estimates (``validation.calibration``) and, asked for, the
+    kinematics' (``validation.kinematics_fit``, under "kinematics"); None for none."""
+    if not targets:
+        return None
+    from validation.calibration import DYNAMIC_TARGETS
+    from validation.calibration import calibrate as fit
+
+    result: dict = {}
+    dynamic = tuple(t for t in targets if t in DYNAMIC_TARGETS)
+    if dynamic:
+        torque_log, column = log, "target_moment"
+        if kt is not None:
+            torque_log, column = checks.with_current_torque(log, kt), CURRENT_TORQUE
+        result = fit(torque_log, desc, twin.friction, dynamic, train_fraction, twin.delay, column)
+    if "kinematics" in targets:
+        from validation.kinematics_fit import fit_kinematics
+
+        result["kinematics"] = fit_kinematics(log, desc, train_fraction)
+    return result
 
 
 def calibrated_twin(
@@ -355,6 +376,34 @@ def calibrated_twin(
             compensation=False,  # the net friction the log shows
         )
         notes.append("friction: the net friction the log shows (compensation = false)")
+    kinematics = given.kinematics
+    if "kinematics" in calibration:
+        from validation.kinematics_fit import description_with
+
+        fit = calibration["kinematics"]
+        try:
+            fitted = description_with(given.robot_description(base), fit).dh_deltas
+            # To the nanometre and nanoradian: far below any standard error a log gives.
+            kinematics = DhDeltas(
+                **{k: tuple(round(x, 9) + 0.0 for x in v) for k, v in asdict(fitted).items()}
+            )
+        except ValueError as e:
+            raise InputError(
+                f"--calibrate kinematics: the fitted DH deltas are not small corrections of "
+                f"a UR10e ({e}); check that the log's actual_q and actual_TCP_pose are this "
+                "robot's"
+            ) from None
+        if fit["unidentifiable"]:
+            notes.append(
+                "kinematics: " + ", ".join(fit["unidentifiable"]) + " not identified by "
+                "this log (redundant with others or the TCP): held as given"
+            )
+        o = fit["tcp_offset"]["position_m"]["value"]
+        notes.append(
+            "kinematics: the TCP offset fitted with them, ("
+            + ", ".join(f"{x * 1e3:.2f}" for x in o)
+            + ") mm in tool0, is the teach pendant's TCP, not the arm's: not written"
+        )
     delay = given.delay
     if "delay_s" in calibration:
         from controller.run_config import FEEDBACK_RATE
@@ -367,7 +416,11 @@ def calibrated_twin(
                 f"delay: {fitted * 1e3:.1f} ms fitted, written {delay * 1e3:.0f} ms (the twin's "
                 f"delay holds whole {period * 1e3:.0f} ms control periods)"
             )
-    return replace(given, payload=payload, armature=armature, friction=friction, delay=delay), notes
+    twin = replace(
+        given, payload=payload, armature=armature, kinematics=kinematics, friction=friction,
+        delay=delay,
+    )  # fmt: skip
+    return twin, notes
 
 
 def _sig(x: float) -> float:

@@ -47,8 +47,9 @@ def build_fmu(
         if description.payload_mass:
             raise ValueError("give the payload once: in the description or in the twin")
         full = twin.robot_description(description)
-        # The payload stays a parameter (payload_mass, payload_com), not part of the tree.
-        description = replace(description, armature=full.armature)
+        # The payload stays a parameter (payload_mass, payload_com), not part of the tree;
+        # the kinematics are the tree's (its placements are compiled in).
+        description = replace(description, armature=full.armature, dh_deltas=full.dh_deltas)
         starts = twin_start_values(twin, full.build())
 
     output = check_output_file(output, "FMU file")

@@ -95,4 +95,11 @@ def make_plant(
             f"by --start-value {given[0]}; give it once"
         )
     start_values.update(required)
-    return FmuPlant(spec, q0, v0, start_values=start_values, optional_start_values=defaults)
+    return FmuPlant(
+        spec,
+        q0,
+        v0,
+        start_values=start_values,
+        optional_start_values=defaults,
+        expected_tcp=robot.tool_pose(np.asarray(q0, dtype=float)).translation.copy(),
+    )

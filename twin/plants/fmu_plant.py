@@ -57,6 +57,9 @@ INPUT_PORTS = ("tau",)
 # What fmus/ur10e's fmi2DoStep logs when its state is not finite (with fmi2Error).
 NON_FINITE_MESSAGE = "the state is not finite"
 OUTPUT_PORTS = ("q", "v", "tau_applied")
+# The FMU's C forward kinematics and Pinocchio's agree to ~1e-15 m on the same model; a
+# nanometre apart is another model.
+GEOMETRY_TOLERANCE_M = 1e-9
 
 
 class FmuError(InputError):
@@ -307,10 +310,15 @@ class FmuPlant(Component):
         start_values: dict[str, float | bool | int] | None = None,
         port_map: dict | None = None,
         optional_start_values: dict[str, float | bool | int] | None = None,
+        expected_tcp: np.ndarray | None = None,
     ) -> None:
         """``optional_start_values`` are set only where the FMU has such a variable and
-        ``start_values`` does not name it (the master's defaults for its own FMU)."""
+        ``start_values`` does not name it (the master's defaults for its own FMU).
+        ``expected_tcp``: tool0's position at q0 in the run's robot model [m]; an FMU with
+        ``tcp[i]`` outputs that puts it elsewhere is another geometry (its kinematics are
+        built in: a calibrated twin needs an FMU built from it) and is refused."""
         super().__init__()
+        self.expected_tcp = None if expected_tcp is None else np.asarray(expected_tcp, float)
         self.path = Path(path)
         self.q0 = np.array(q0, dtype=float).ravel()
         n = self.q0.size
@@ -495,6 +503,21 @@ class FmuPlant(Component):
         self._check(
             self._get_real(self._c, self._vr_out, self._n_out_c, self._out), "fmi2GetReal", t0_ns
         )
+        self._check_geometry(fmu)
+
+    def _check_geometry(self, fmu) -> None:
+        names = [f"tcp[{i + 1}]" for i in range(3)]
+        variables = {v.name: v for v in self.model_description.modelVariables}
+        if self.expected_tcp is None or not all(x in variables for x in names):
+            return
+        tcp = np.array(fmu.getReal([variables[x].valueReference for x in names]))
+        apart = float(np.linalg.norm(tcp - self.expected_tcp))
+        if not apart <= GEOMETRY_TOLERANCE_M:
+            raise FmuError(
+                f"FMU {str(self.path)!r} is another geometry than the run's robot: its tool0 "
+                f"is {apart * 1e3:.3g} mm away at the start; build it from the same twin "
+                "(twin-cosim fmu build --twin FILE)"
+            )
 
     def _bind_input(self, tau: Any) -> None:
         """Pass the input buffer itself to fmi2SetReal when it is a float64 C array."""

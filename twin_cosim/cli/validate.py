@@ -86,8 +86,9 @@ def add_validate_command(sub: argparse._SubParsersAction) -> None:
         const=DEFAULT_CALIBRATION,
         default=None,
         metavar="TARGETS",
-        help="estimate payload, armature, friction, delay (comma-separated; default all; "
-        "no delay with --torque actual_current) "
+        help="estimate payload, armature, friction, delay (comma-separated; default these "
+        "four, no delay with --torque actual_current), and kinematics (DH deltas, from "
+        "actual_TCP_pose; by name only) "
         "by least squares on the inverse dynamics, report them with standard errors, and "
         "write OUT/twin.toml for run/tune --twin",
     )
@@ -126,13 +127,13 @@ def _replay_plants(text: str) -> tuple[str, ...]:
 
 
 def cmd_validate(a: argparse.Namespace) -> int:
-    from validation.calibration import ALL_TARGETS, TARGETS, parse_targets
+    from validation.calibration import ALL_TARGETS, DYNAMIC_TARGETS, parse_targets
     from validation.validate import validate
 
     if a.train_fraction is not None and a.calibrate is None:
         raise InputError("--train-fraction acts only with --calibrate; drop it")
     if a.calibrate is DEFAULT_CALIBRATION:  # not typed: every target the torque shows
-        no_delay = ",".join(t for t in TARGETS if t != "delay")
+        no_delay = ",".join(t for t in DYNAMIC_TARGETS if t != "delay")
         a.calibrate = ALL_TARGETS if a.torque == "target_moment" else no_delay
     targets = parse_targets(a.calibrate) if a.calibrate is not None else ()
     kt = None
@@ -153,12 +154,22 @@ def cmd_validate(a: argparse.Namespace) -> int:
         torque_constants=kt,
         replay_plants=plants,
     )
-    if "calibration" in record:
-        held = record["calibration"]["held_back"]
+    calibration = record.get("calibration", {})
+    if "held_back" in calibration:
+        held = calibration["held_back"]
         print(
             f"calibration: held-back torque residual {held['rms_nm_all_before']:.3f} -> "
-            f"{held['rms_nm_all_after']:.3f} N m RMS; twin file {out / 'twin.toml'}"
+            f"{held['rms_nm_all_after']:.3f} N m RMS"
         )
+    if "kinematics" in calibration:
+        b, f = (calibration["kinematics"]["held_back"][k] for k in ("before", "after"))
+        print(
+            f"calibration: held-back TCP residual {b['position_mm']['rms']:.4f} -> "
+            f"{f['position_mm']['rms']:.4f} mm RMS, {b['orientation_mrad']['rms']:.4f} -> "
+            f"{f['orientation_mrad']['rms']:.4f} mrad RMS (DH deltas fitted)"
+        )
+    if calibration:
+        print(f"calibration: twin file {out / 'twin.toml'}")
     for name, check in record["checks"].items():
         if check["status"] != "ok":
             print(f"{name}: skipped ({check['reason']})")
