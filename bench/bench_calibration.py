@@ -16,6 +16,7 @@ import argparse
 import statistics
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +25,7 @@ from twin.fmu.locations import DEFAULT_OUTPUT
 from twin.model import DhDeltas, Ur10eDescription
 from validation.calibration import calibrate
 from validation.generator import LogSpec, RobotTruth, generate, write_ur_rtde
-from validation.kinematics_fit import fit_kinematics
+from validation.kinematics_fit import description_with, fit_kinematics
 from validation.logs import read_log
 from validation.replay import replay
 
@@ -60,21 +61,23 @@ def one_seed(seed: int, duration: float, tmp: Path) -> dict:
     t0 = time.perf_counter()
     log = read_log(path)
     t1 = time.perf_counter()
-    c = calibrate(log, Ur10eDescription(), None)
-    t2 = time.perf_counter()
+    # As validate does: the kinematics first, the dynamics on the calibrated geometry.
     k = fit_kinematics(log, Ur10eDescription())
+    t2 = time.perf_counter()
+    c = calibrate(log, description_with(Ur10eDescription(), k), None)
     t3 = time.perf_counter()
     plants = ("pinocchio", str(DEFAULT_OUTPUT), "exudyn") if DEFAULT_OUTPUT.is_file() else (
         "pinocchio", "exudyn")  # fmt: skip
-    replay(log, TRUTH.description().build(), plants)
+    # The built FMU has the published geometry: the replay's robot too (for its timing).
+    replay(log, replace(TRUTH.description(), dh_deltas=DhDeltas()).build(), plants)
     t4 = time.perf_counter()
     com = np.array(c["payload"]["com_m"]["value"])
     h = c["held_back"]
     return {
         "rows": len(log),
         "read_s": t1 - t0,
-        "dynamics_s": t2 - t1,
-        "kinematics_s": t3 - t2,
+        "kinematics_s": t2 - t1,
+        "dynamics_s": t3 - t2,
         "replay_s": t4 - t3,
         "mass_%": abs(c["payload"]["mass_kg"]["value"] / TRUTH.payload_mass - 1) * 100,
         "com_mm": float(np.linalg.norm(com - TRUTH.payload_com) * 1e3),
@@ -98,8 +101,8 @@ def main() -> None:
         for seed in range(1, a.seeds + 1):
             rows.append(one_seed(seed, a.duration, Path(tmp)))
             r = rows[-1]
-            print(f"seed {seed}: read {r['read_s']:.2f} s, dynamics {r['dynamics_s']:.2f} s, "
-                  f"kinematics {r['kinematics_s']:.2f} s, replay {r['replay_s']:.2f} s",
+            print(f"seed {seed}: read {r['read_s']:.2f} s, kinematics {r['kinematics_s']:.2f} s, "
+                  f"dynamics {r['dynamics_s']:.2f} s, replay {r['replay_s']:.2f} s",
                   flush=True)  # fmt: skip
     print(f"\n{a.duration:g} s log ({rows[0]['rows']} rows), {a.seeds} seeds: median / worst")
     for key in rows[0]:

@@ -431,13 +431,17 @@ def test_fitted_kinematics_go_into_the_twin_file_and_the_twin_then_meets_the_pos
         alpha=(5e-4, -3e-4, 2e-4, 4e-4, -2e-4, 0.0),
         theta=(3e-4, -4e-4, 5e-4, -2e-4, 3e-4, 0.0),
     )
-    truth = RobotTruth(tcp_offset=OFFSET, dh_deltas=deltas)
+    truth = RobotTruth(tcp_offset=OFFSET, dh_deltas=deltas, armature=ARMATURE)
     log = tmp_path / "robot.csv"
     write_ur_rtde(generate(LogSpec(duration=8.0, seed=6, truth=truth)), log)
     out = tmp_path / "kin"
-    args = ["validate", str(log), "--replay", "none", "--calibrate", "kinematics"]
+    args = ["validate", str(log), "--replay", "none", "--calibrate", "kinematics,armature"]
     assert main([*args, "--out", str(out)]) in (0, 5)
     record = json.loads((out / "validation.json").read_text())
+    # The armature is fitted on the calibrated geometry (found: on the published one the
+    # wrists' came out 21% off).
+    armature = [e["value"] for e in record["calibration"]["armature_kg_m2"]]
+    np.testing.assert_allclose(armature, truth.armature, rtol=0.05)
     before = record["checks"]["kinematics"]["figures"]["after_tcp_offset"]["position_mm"]["rms"]
     fit = record["calibration"]["kinematics"]
     assert fit["held_back"]["after"]["position_mm"]["rms"] < 0.01 < 0.1 < before  # 0.21 mm

@@ -24,7 +24,7 @@ of the log gives the residual before (the twin as given) and after.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pinocchio as pin
@@ -179,7 +179,7 @@ def calibrate(
     train, test = idx[:split], idx[split:]
     train = train[:: max(1, -(-len(train) // MAX_ROWS))]
     # The published arm alone: the targets are what is added to it.
-    bare = Ur10eDescription(armature=(0.0,) * 6, gravity=twin_description.gravity).build()
+    bare = _bare(twin_description).build()
     fixed = _fixed_model(twin_description, twin_friction, targets, bare)
     A, names = _columns(bare, q[train], v[train], a[train], eps, targets)
     links = inverse_dynamics(bare, q[train], v[train], a[train]) + fixed(
@@ -214,6 +214,15 @@ def calibrate(
     return result
 
 
+def _bare(desc: Ur10eDescription) -> Ur10eDescription:
+    """The twin's arm (its geometry, gravity) without what calibration adds to it: no
+    payload, no armature."""
+    return replace(
+        desc, payload_mass=0.0, payload_com=(0.0, 0.0, 0.0), payload_inertia=(0.0,) * 6,
+        armature=(0.0,) * 6,
+    )  # fmt: skip
+
+
 def _fixed_model(
     desc: Ur10eDescription, friction: FrictionParams | None, targets, bare: RobotModel
 ):
@@ -221,9 +230,9 @@ def _fixed_model(
     arm's (``bare``: no payload, no armature)."""
     loaded = None
     if "payload" not in targets and desc.payload_mass > 0:
-        loaded = Ur10eDescription(
-            payload_mass=desc.payload_mass, payload_com=desc.payload_com,
-            armature=(0.0,) * 6, gravity=desc.gravity,
+        loaded = replace(
+            _bare(desc), payload_mass=desc.payload_mass, payload_com=desc.payload_com,
+            payload_inertia=desc.payload_inertia,
         ).build()  # fmt: skip
 
     def torque(q, v, a) -> np.ndarray:

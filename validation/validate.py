@@ -136,11 +136,14 @@ def closed_loop_check(
     return rerun(log, task_of(log), twin, plant, payload_mass)
 
 
-def default_replay_plants() -> tuple[str, ...]:
-    """pinocchio, the default FMU where it is built, exudyn."""
+def default_replay_plants(twin: TwinConfig | None = None) -> tuple[str, ...]:
+    """pinocchio, the default FMU where it is built, exudyn. Not the FMU for a twin with
+    calibrated kinematics: its geometry is compiled in (the published one), so it would
+    be refused; an FMU built from the twin file is given by path (--replay)."""
     from twin.fmu.locations import DEFAULT_OUTPUT
 
-    fmu = (str(DEFAULT_OUTPUT),) if DEFAULT_OUTPUT.is_file() else ()
+    published = twin is None or twin.kinematics is None
+    fmu = (str(DEFAULT_OUTPUT),) if DEFAULT_OUTPUT.is_file() and published else ()
     return ("pinocchio", *fmu, "exudyn")
 
 
@@ -249,7 +252,7 @@ def validate(
     twin_config = twin_for_validation(twin)
     kt = check_torque(torque, torque_constants)
     plants = check_replay_plants(
-        default_replay_plants() if replay_plants is None else tuple(replay_plants)
+        default_replay_plants(twin_config) if replay_plants is None else tuple(replay_plants)
     )
     if kt is not None:
         from validation.calibration import check_targets
@@ -331,6 +334,12 @@ def _calibration(
     from validation.calibration import DYNAMIC_TARGETS
     from validation.calibration import calibrate as fit
 
+    kinematics = None
+    if "kinematics" in targets:  # first: the dynamics are fitted on the calibrated geometry
+        from validation.kinematics_fit import fit_kinematics
+
+        kinematics = fit_kinematics(log, desc, train_fraction)
+        desc = _with_fitted_kinematics(desc, kinematics)
     result: dict = {}
     dynamic = tuple(t for t in targets if t in DYNAMIC_TARGETS)
     if dynamic:
@@ -338,11 +347,21 @@ def _calibration(
         if kt is not None:
             torque_log, column = checks.with_current_torque(log, kt), CURRENT_TORQUE
         result = fit(torque_log, desc, twin.friction, dynamic, train_fraction, twin.delay, column)
-    if "kinematics" in targets:
-        from validation.kinematics_fit import fit_kinematics
-
-        result["kinematics"] = fit_kinematics(log, desc, train_fraction)
+    if kinematics is not None:
+        result["kinematics"] = kinematics
     return result
+
+
+def _with_fitted_kinematics(desc: Ur10eDescription, fit: dict) -> Ur10eDescription:
+    from validation.kinematics_fit import description_with
+
+    try:
+        return description_with(desc, fit)
+    except ValueError as e:
+        raise InputError(
+            f"--calibrate kinematics: the fitted DH deltas are not small corrections of a "
+            f"UR10e ({e}); check that the log's actual_q and actual_TCP_pose are this robot's"
+        ) from None
 
 
 def calibrated_twin(
@@ -378,21 +397,12 @@ def calibrated_twin(
         notes.append("friction: the net friction the log shows (compensation = false)")
     kinematics = given.kinematics
     if "kinematics" in calibration:
-        from validation.kinematics_fit import description_with
-
         fit = calibration["kinematics"]
-        try:
-            fitted = description_with(given.robot_description(base), fit).dh_deltas
-            # To the nanometre and nanoradian: far below any standard error a log gives.
-            kinematics = DhDeltas(
-                **{k: tuple(round(x, 9) + 0.0 for x in v) for k, v in asdict(fitted).items()}
-            )
-        except ValueError as e:
-            raise InputError(
-                f"--calibrate kinematics: the fitted DH deltas are not small corrections of "
-                f"a UR10e ({e}); check that the log's actual_q and actual_TCP_pose are this "
-                "robot's"
-            ) from None
+        fitted = _with_fitted_kinematics(given.robot_description(base), fit).dh_deltas
+        # To the nanometre and nanoradian: far below any standard error a log gives.
+        kinematics = DhDeltas(
+            **{k: tuple(round(x, 9) + 0.0 for x in v) for k, v in asdict(fitted).items()}
+        )
         if fit["unidentifiable"]:
             notes.append(
                 "kinematics: " + ", ".join(fit["unidentifiable"]) + " not identified by "
