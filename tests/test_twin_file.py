@@ -148,3 +148,10 @@ def test_calibrated_kinematics_need_an_fmu_built_from_them(tmp_path, fmu_path):
         FmuError, match=r"another geometry than the run's robot: its tool0 is 0\.\d+ mm"
     ):
         _open_loop(make_plant(str(fmu_path), robot, Q_START))
+    # A study is refused before its first trial, not failed trial by trial.
+    from tuning.objective import TwinProblem, twin_fidelities
+
+    problem = TwinProblem(RunConfig(), fidelities=twin_fidelities(str(fmu_path), kinematics))
+    with pytest.raises(InputError, match=r"fidelity 'low': FMU .* is another geometry"):
+        problem.check()
+    TwinProblem(RunConfig(), fidelities=twin_fidelities(str(built), kinematics)).check()

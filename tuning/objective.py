@@ -109,12 +109,15 @@ class TwinProblem:
         """Every input a study at these fidelities (default: all) needs, before anything
         is written: InputError, one line."""
         from controller.closed_loop import validate
+        from twin.plants.factory import check_plant_model
 
         for f in self.fidelities:
             if names is not None and f.name not in names:
                 continue
+            config = self.config(self.task.params, f.name)
             try:
-                validate(self.config(self.task.params, f.name))
+                validate(config)
+                check_plant_model(f.plant, config.robot_description().build())
             except ValueError as e:
                 raise InputError(f"fidelity {f.name!r}: {e}") from None
         if self.cost not in COSTS:

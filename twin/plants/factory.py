@@ -14,6 +14,8 @@ from twin.model import RobotModel
 from twin.outcome import InputError
 
 PLANT_NAMES = ("pinocchio", "exudyn")
+# A configuration away from every singularity and zero, where a geometry shows.
+PROBE_Q = np.array([0.3, -1.2, 1.4, -1.5, -1.5, 0.2])
 
 
 def describe_plant(spec: str) -> str:
@@ -33,6 +35,20 @@ def check_plant_spec(spec: str) -> None:
     raise ValueError(
         f"unknown plant {spec!r}; use pinocchio, exudyn or the path of an FMI 2.0 CS .fmu"
     )
+
+
+def check_plant_model(spec: str, robot: RobotModel) -> None:
+    """An FMU's geometry is compiled in: started once here (~10 ms), one whose tool0 is
+    not the robot's is refused now (``FmuPlant``'s check), not at every trial of a study.
+    Pinocchio and Exudyn are built from ``robot`` itself."""
+    check_plant_spec(spec)
+    if spec in PLANT_NAMES:
+        return
+    plant = make_plant(spec, robot, np.clip(PROBE_Q, robot.q_min, robot.q_max))
+    try:
+        plant.setup(0)
+    finally:
+        plant.teardown()
 
 
 def make_plant(
