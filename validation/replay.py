@@ -47,6 +47,9 @@ from validation.logs import RobotLog
 
 NEEDS = ("actual_q", "actual_qd", "target_moment")
 INTERNAL_STEP = 0.001  # s: the plants' default internal step, as in a run
+# A plant that replays the log exactly (a log of its own run) drifts 0: drawn here, on a
+# log scale, instead of not at all.
+PLOT_FLOOR_MM = 1e-9
 
 
 def replay(
@@ -304,11 +307,12 @@ def replay_plot(out: Path, result: CheckResult) -> str:
         # Plants that agree draw on top of each other: hollow markers of their own keep
         # each one visible.
         style = {"color": f"C{i}", "marker": "osD^v"[i % 5], "mfc": "none", "ms": 9 - 1.5 * (i % 5)}
-        ax.plot(w, result.series[f"tcp_median_mm/{label}"], "-", label=label, **style)
-        ax.plot(w, result.series[f"tcp_max_mm/{label}"], "--", label=f"{label} max", **style)
+        for kind, line, name in (("median", "-", label), ("max", "--", f"{label} max")):
+            drift = np.maximum(result.series[f"tcp_{kind}_mm/{label}"], PLOT_FLOOR_MM)
+            ax.plot(w, drift, line, label=name, **style)
     ax.set_yscale("log")
     ax.set_xlabel("open-loop window [s]")
-    ax.set_ylabel("TCP drift from the log [mm]")
+    ax.set_ylabel(f"TCP drift from the log [mm] (>= {PLOT_FLOOR_MM:g})")
     ax.set_title(f"replay of the logged torque ({result.figures['starts']} windows)")
     ax.legend(fontsize=7)
     fig.tight_layout()
