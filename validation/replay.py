@@ -36,6 +36,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pinocchio as pin
 
+from controller.metrics import tool_positions
 from twin.component import Component
 from twin.friction import FrictionParams
 from twin.model import RobotModel
@@ -96,14 +97,14 @@ def replay(
         )  # fmt: skip
     q, v, u = (log.get(c) for c in needs)
     ends = starts[:, None] + np.asarray(steps)[None, :]  # (starts, windows): log rows
-    p_log = _tcp(robot, q[ends.ravel()]).reshape(*ends.shape, 3)
+    p_log = tool_positions(robot, q[ends.ravel()]).reshape(*ends.shape, 3)
     run = _Run(t, q, v, u, starts, steps, shift, period)
     per_plant = {}
     for spec in specs:
         t0 = time.perf_counter()
         q_end = _replay_plant(spec, robot, twin.friction, run)
         wall = time.perf_counter() - t0
-        p_end = _tcp(robot, q_end.reshape(-1, q.shape[1])).reshape(p_log.shape)
+        p_end = tool_positions(robot, q_end.reshape(-1, q.shape[1])).reshape(p_log.shape)
         per_plant[describe_plant(spec)] = (q_end - q[ends], p_end - p_log, wall)
     return _result(robot, twin, lengths, steps, starts, t, period, shift, per_plant, needs)
 
@@ -214,16 +215,6 @@ def _drive(plant: Component, model: pin.Model, data: pin.Data, run: _Run, s: int
             out[j] = qp
             j += 1
     return out
-
-
-def _tcp(robot: RobotModel, q: np.ndarray) -> np.ndarray:
-    """tool0 positions (n, 3) in the base frame."""
-    data = robot.create_data()
-    p = np.empty((len(q), 3))
-    for i, qi in enumerate(q):
-        pin.framesForwardKinematics(robot.model, data, qi)
-        p[i] = data.oMf[robot.tool_id].translation
-    return p
 
 
 # --- figures -----------------------------------------------------------------------------

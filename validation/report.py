@@ -15,6 +15,13 @@ from validation.checks import CheckResult
 from validation.replay import replay_plot
 
 
+def _save(fig, out: Path, name: str) -> str:
+    fig.tight_layout()
+    fig.savefig(out / name, dpi=110)
+    plt.close(fig)
+    return name
+
+
 def _timing_plot(out: Path, r: CheckResult) -> str:
     dt_ms = r.series["dt"] * 1e3
     fig, ax = plt.subplots(figsize=(6, 3.5))
@@ -27,10 +34,7 @@ def _timing_plot(out: Path, r: CheckResult) -> str:
     ax.set_ylabel("rows")
     ax.set_title("sample intervals (gaps on the right)")
     ax.legend()
-    fig.tight_layout()
-    fig.savefig(out / "timing.png", dpi=110)
-    plt.close(fig)
-    return "timing.png"
+    return _save(fig, out, "timing.png")
 
 
 def _tcp_plot(out: Path, r: CheckResult) -> str:
@@ -43,10 +47,7 @@ def _tcp_plot(out: Path, r: CheckResult) -> str:
     ax.set_ylabel("|p_log - FK(q)| [mm]")
     ax.set_title("TCP position: the robot's own against the twin's kinematics")
     ax.legend()
-    fig.tight_layout()
-    fig.savefig(out / "tcp_error.png", dpi=110)
-    plt.close(fig)
-    return "tcp_error.png"
+    return _save(fig, out, "tcp_error.png")
 
 
 def _torque_plot(out: Path, r: CheckResult, names: list[str]) -> str:
@@ -58,10 +59,7 @@ def _torque_plot(out: Path, r: CheckResult, names: list[str]) -> str:
     ax.set_ylabel("logged - inverse dynamics [N m]")
     ax.set_title("joint torque residual")
     ax.legend(ncol=3, fontsize=7)
-    fig.tight_layout()
-    fig.savefig(out / "torque_residual.png", dpi=110)
-    plt.close(fig)
-    return "torque_residual.png"
+    return _save(fig, out, "torque_residual.png")
 
 
 def _closed_loop_plot(out: Path, r: CheckResult) -> str:
@@ -74,10 +72,7 @@ def _closed_loop_plot(out: Path, r: CheckResult) -> str:
     ax.set_ylabel("tracking error [mm]")
     ax.set_title("the log's task rerun on the twin")
     ax.legend()
-    fig.tight_layout()
-    fig.savefig(out / "closed_loop.png", dpi=110)
-    plt.close(fig)
-    return "closed_loop.png"
+    return _save(fig, out, "closed_loop.png")
 
 
 def _markdown(record: dict, results: dict[str, CheckResult], plots: dict[str, str]) -> str:
