@@ -15,12 +15,22 @@ boolean::
     Kd_c = [1.0, 1.0, 1.0]   # task-space velocity gains [N s / m]
     w_lim_tau = 10.0   # fixed: torque-limit barrier
     w_lim_x = 10.0     # fixed: state-limit barrier
+
+A file the tuner wrote (``STUDY/best_params.toml``) has one table more, ``[provenance]``:
+where the values come from (the study, the trial, the twin it ran on, the task, its
+metrics; ``controller.provenance`` lists the keys and checks them before a deploy). The
+readers accept it beside the parameter keys and refuse any other unknown key;
+``load_params_with_provenance`` returns it. TOML has no null: a provenance value that is
+None is left out of the file (in every format, so that they read back alike), and an
+absent key reads as "not recorded".
 """
 
 from __future__ import annotations
 
 import json
 import math
+import numbers
+import re
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
@@ -33,6 +43,7 @@ from twin.outputs import write_atomic
 TUNED_KEYS = ("w_pos", "w_rot", "w_tau", "w_v", "Kp", "Kd", "Kp_c", "Kd_c")
 FIXED_KEYS = ("w_lim_tau", "w_lim_x")
 VECTOR_KEYS = ("Kp_c", "Kd_c")
+PROVENANCE = "provenance"  # the one table a params file may hold beside the values
 
 
 class ParamsError(InputError):
@@ -111,22 +122,101 @@ class MpcParams:
         except ParamsError as e:
             raise ParamsError(f"{source}: {e}") from None
 
-    def save(self, path: str | Path) -> None:
-        """Write as TOML (or YAML for .yaml/.yml, JSON for .json)."""
+    def save(self, path: str | Path, provenance: dict | None = None) -> None:
+        """Write as TOML (or YAML for .yaml/.yml, JSON for .json); ``provenance``, if
+        given, as the ``[provenance]`` table after the values. The values read back
+        equal; the provenance reads back as ``portable(provenance)`` (equal to it when
+        it holds no None and only plain types)."""
         path = Path(path)
         d = self.to_dict()
+        prov = None if provenance is None else portable(provenance)
         if path.suffix in (".yaml", ".yml"):
             import yaml
 
-            text = yaml.safe_dump(d, sort_keys=False)
+            text = yaml.safe_dump(
+                d if prov is None else {**d, PROVENANCE: prov}, sort_keys=False, allow_unicode=True
+            )
         elif path.suffix == ".json":
-            text = json.dumps(d, indent=2) + "\n"
+            text = json.dumps(d if prov is None else {**d, PROVENANCE: prov}, indent=2) + "\n"
         else:
             lines = ["# twin-cosim controller parameters (SI units)"]
             for k, v in d.items():
                 lines.append(f"{k} = {json.dumps(v) if isinstance(v, list) else repr(float(v))}")
+            if prov is not None:
+                lines += ["", "# where these values come from (twin-cosim tune)"]
+                lines += _toml_table(PROVENANCE, prov)
             text = "\n".join(lines) + "\n"
         write_atomic(path, text, "params file")
+
+
+def portable(provenance: dict, where: str = PROVENANCE) -> dict:
+    """The provenance as every file format holds it: None values left out (TOML has no
+    null), tuples as lists, NumPy scalars as Python numbers, keys as strings. Raises
+    ParamsError for what no format holds (None in a list, an object)."""
+    if not isinstance(provenance, dict):
+        raise ParamsError(f"{where} must be a table (a dict), got {describe(provenance)}")
+    return {str(k): _portable(v, f"{where}.{k}") for k, v in provenance.items() if v is not None}
+
+
+def _portable(value: object, where: str) -> object:
+    if isinstance(value, dict):
+        return portable(value, where)
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return [_portable(v, f"{where}[{i}]") for i, v in enumerate(value)]
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, numbers.Integral):
+        return int(value)
+    if isinstance(value, numbers.Real):
+        return float(value)
+    if isinstance(value, str):
+        return value
+    raise ParamsError(f"{where}: {describe(value)} cannot be written to a params file")
+
+
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
+
+
+def _toml_key(key: str) -> str:
+    return key if _BARE_KEY.fullmatch(key) else _toml_string(key)
+
+
+def _toml_string(s: str) -> str:
+    # JSON's escapes (\" \\ \n \t \uXXXX for control characters) are TOML's; TOML
+    # also wants DEL escaped, which JSON leaves as is.
+    return json.dumps(s, ensure_ascii=False).replace("\x7f", "\\u007f")
+
+
+def _toml_value(v: object) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)
+    if isinstance(v, str):
+        return _toml_string(v)
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    # A table inside an array (TOML's inline table).
+    return "{" + ", ".join(f"{_toml_key(k)} = {_toml_value(x)}" for k, x in v.items()) + "}"
+
+
+def _toml_table(name: str, table: dict) -> list[str]:
+    """``[name]`` with its values, then its sub-tables as ``[name.key]`` (lists on one
+    line, as a twin file writes them). A table of sub-tables only needs no header."""
+    values = [
+        f"{_toml_key(k)} = {_toml_value(v)}" for k, v in table.items() if not isinstance(v, dict)
+    ]
+    subtables = [(k, v) for k, v in table.items() if isinstance(v, dict)]
+    lines = [f"[{name}]", *values] if values or not subtables else []
+    for k, v in subtables:
+        lines += ["", *_toml_table(f"{name}.{_toml_key(k)}", v)]
+    return lines[1:] if lines[:1] == [""] else lines
 
 
 def _number(name: str, value: object, example: str) -> float:
@@ -144,9 +234,23 @@ def _number(name: str, value: object, example: str) -> float:
 
 
 def load_params(path: str | Path) -> MpcParams:
-    """Read a parameter file (TOML, YAML or JSON by extension)."""
+    """Read a parameter file (TOML, YAML or JSON by extension); a ``[provenance]`` table
+    in it is accepted and not read (``load_params_with_provenance`` returns it)."""
+    return load_params_with_provenance(path)[0]
+
+
+def load_params_with_provenance(path: str | Path) -> tuple[MpcParams, dict | None]:
+    """(the parameters, the ``[provenance]`` table or None) of a parameter file."""
+    source = f"params file {str(path)!r}"
     try:
         data = read_mapping(path, "params file")
     except InputError as e:
         raise ParamsError(str(e)) from None
-    return MpcParams.from_dict(data, source=f"params file {str(path)!r}")
+    has_provenance = PROVENANCE in data
+    provenance = data.pop(PROVENANCE, None)
+    if has_provenance and not isinstance(provenance, dict):
+        raise ParamsError(
+            f"{source}: provenance must be a table ([provenance] with keys, as the tuner "
+            f"writes it), got {describe(provenance)}"
+        )
+    return MpcParams.from_dict(data, source=source), provenance

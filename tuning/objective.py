@@ -159,6 +159,7 @@ class TwinProblem:
             "solve_median_ms": s["mpc"]["solve_time_ms"]["median"],
             "iterations": s["mpc"]["iterations_mean"],
             "simulated_time": s["simulated_time"],
+            "saturated_fraction": s["saturated_fraction"],
         }
 
     def describe(self) -> dict:

@@ -40,7 +40,7 @@ from tuning.space import latin_hypercube
 from tuning.store import StudyStore
 from tuning.surrogates import METHODS, make_surrogate, torch_threads
 from twin.component import StopSimulation
-from twin.outcome import InputError
+from twin.outcome import ExitCode, InputError, Terminated
 
 FIDELITY_POLICIES = {"low": ("low",), "high": ("high",), "low-high": ("low", "high")}
 IMPROVEMENT = 1e-3  # relative decrease of the best J that counts as an improvement
@@ -456,5 +456,58 @@ class Study:
         self.store.write_json("result.json", summary)
         space = getattr(self.problem, "space", None)
         if best is not None and space is not None:
-            space.params(np.array(best["x"])).save(self.store.folder / "best_params.toml")
+            params = space.params(np.array(best["x"]))
+            params.save(self.store.folder / "best_params.toml", self.provenance(best, params))
         return summary
+
+    def provenance(self, trial: dict, params) -> dict:
+        """best_params.toml's ``[provenance]`` (``controller/provenance.py`` lists the
+        keys and the deploy gate that reads them): the study, the trial, the twin it ran
+        on, the task, its metrics. A trial recorded without ``saturated_fraction`` (the
+        objective's metrics leave it out) gets it from one re-run of the parameters at
+        the trial's fidelity (``saturated_from = "rerun"``); a re-run that does not end
+        ok marks the metrics failed, so the gate refuses the file."""
+        from datetime import UTC, datetime
+
+        from controller.params import portable
+        from twin.versions import versions
+
+        fidelity = self.problem.fidelity(trial["fidelity"]).to_dict()
+        m = trial["metrics"]
+        keys = ("status", "outcome", "reason", "error_mean_mm", "error_max_mm", "iterations")
+        metrics = {k: m.get(k) for k in keys}
+        if "saturated_fraction" in m:
+            metrics.update(saturated_fraction=m["saturated_fraction"], saturated_from="trial")
+        else:
+            metrics.update(self._saturation_rerun(params, trial["fidelity"]))
+        return portable(
+            {
+                "study": str(self.store.folder.resolve()),
+                "trial": trial["index"],
+                "fidelity": fidelity["name"],
+                "plant": fidelity["plant"],
+                "J": trial["J"],
+                "written": datetime.now(UTC).isoformat(timespec="seconds"),
+                "theta": params.theta().tolist(),
+                "twin": fidelity["twin"],
+                "task": self.problem.describe()["task"],
+                "metrics": metrics,
+                "versions": versions(),
+            }
+        )
+
+    def _saturation_rerun(self, params, fidelity: str) -> dict:
+        try:
+            s = self.problem.simulate(params, fidelity).summary
+        except Exception as e:  # a run that raises is a failed run, as in run_trial
+            s = {"status": "error", "reason": f"{type(e).__name__}: {e}".splitlines()[0]}
+        if s["status"] == "interrupted":  # Ctrl-C / SIGTERM: no file rather than a wrong one
+            raise Terminated() if s.get("exit_code") == ExitCode.TERMINATED else KeyboardInterrupt()
+        out = {"saturated_fraction": s.get("saturated_fraction"), "saturated_from": "rerun"}
+        if s["status"] != "ok":
+            out.update(
+                status="failed",
+                outcome=s["status"],
+                reason=f"the re-run for saturated_fraction: {s.get('reason')}",
+            )
+        return out

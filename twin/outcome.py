@@ -13,6 +13,8 @@ Exit codes (the README lists the same table):
                              raised); the message names the component; log kept
  5    ``OUTSIDE_THRESHOLDS`` ``validate``: the twin is outside the thresholds against the
                              log (the report is written and says which)
+ 6    ``STOPPED``            ``deploy``: a watchdog stopped the robot or the twin
+                             (summary.json says which and why); everything kept
 130   ``INTERRUPTED``        Ctrl-C (SIGINT); partial results kept
 143   ``TERMINATED``         SIGTERM, handled like Ctrl-C; partial results kept
 ====  =====================  ==========================================================
@@ -39,6 +41,7 @@ class ExitCode(enum.IntEnum):
     DIVERGED = 3
     COMPONENT_FAILED = 4
     OUTSIDE_THRESHOLDS = 5
+    STOPPED = 6
     INTERRUPTED = 130
     TERMINATED = 143
 

@@ -16,29 +16,42 @@ from dataclasses import replace
 
 import numpy as np
 
-from controller.closed_loop import simulate
+from controller.closed_loop import simulate, validate
 from controller.run_config import RunConfig
 from twin.outcome import InputError
 from twin.twin_config import TwinConfig
 from validation.checks import CheckResult, _skip, _stats
 from validation.logs import RobotLog
 
-NEEDS = ("actual_TCP_position", "target_TCP_position")
+NEEDS = ("actual_TCP_position or actual_TCP_pose",)
+
+
+def log_time_at_start(log: RobotLog) -> float:
+    """The log's time of the task's start: what deploy recorded (the robot's clock),
+    else the log's first row (run folders, logs of the twin)."""
+    folder = log.path if log.path.is_dir() else log.path.parent
+    try:
+        t0 = json.loads((folder / "config.json").read_text())["deploy"]["log_time_at_start"]
+        return float(t0) if np.isfinite(t0) else float(log.t[0])
+    except (OSError, ValueError, KeyError, TypeError):
+        return float(log.t[0])
 
 
 def task_of(log: RobotLog) -> RunConfig | None:
-    """The task a log was recorded on: a run folder's config.json; None for a log from
-    elsewhere (its controller is not known). InputError for a config that does not
-    read (a run folder from an incompatible version, or edited by hand)."""
-    if log.format != "run":
-        return None
+    """The task a log was recorded on: the config.json of a run folder, or of the deploy
+    folder an RTDE log sits in (``deploy`` writes one beside its rtde_log.csv); None for
+    a log from elsewhere (its controller is not known). InputError for a config that
+    does not read (an incompatible version, or edited by hand)."""
     folder = log.path if log.path.is_dir() else log.path.parent
     path = folder / "config.json"
     if not path.is_file():
         return None
     try:
-        return RunConfig.from_dict(json.loads(path.read_text())["config"])
-    except (ValueError, KeyError, TypeError) as e:
+        record = json.loads(path.read_text())
+        if log.format != "run" and not record.get("deploy"):
+            return None
+        return RunConfig.from_dict(record["config"])
+    except (ValueError, KeyError, TypeError, AttributeError) as e:
         raise InputError(
             f"{str(path)!r} does not hold a run configuration this version reads ({e}); "
             "rerun the task, or validate the log without it"
@@ -60,9 +73,12 @@ def rerun(
             "the log's task and controller are not known (only a twin-cosim run folder "
             "carries them)",
         )  # fmt: skip
-    skipped = _skip("closed_loop", NEEDS, log)
-    if skipped is not None:
-        return skipped
+    position = next((c for c in ("actual_TCP_position", "actual_TCP_pose") if log.has(c)), None)
+    if position is None:
+        return _skip("closed_loop", NEEDS[:1], log)
+    t = log.t - log_time_at_start(log)
+    keep = t >= -1e-9  # the recording may begin before the task (the robot's)
+    log = replace(log, t=t[keep], columns={k: v[keep] for k, v in log.columns.items()})
     t = log.t
     span = float(t[-1])
     if span < 0.1:
@@ -76,7 +92,12 @@ def rerun(
     ts = result.timeseries
     i = cols.index("p_x")
     p_twin = np.column_stack([np.interp(t, ts[:, 0], ts[:, i + k]) for k in range(3)])
-    p_log, p_des = log.get("actual_TCP_position"), log.get("target_TCP_position")
+    p_log = log.get(position)[:, :3]
+    p_des = (
+        log.get("target_TCP_position")
+        if log.has("target_TCP_position")
+        else validate(config).positions(t)
+    )
     inside = t <= ts[-1, 0] + 1e-9  # a twin run that stopped early covers less
     e_log = np.linalg.norm(p_log - p_des, axis=1)[inside] * 1e3
     e_twin = np.linalg.norm(p_twin - p_des, axis=1)[inside] * 1e3

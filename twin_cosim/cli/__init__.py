@@ -28,6 +28,7 @@ class OneLineParser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     from twin import __version__
+    from twin_cosim.cli.deploy import add_deploy_command
     from twin_cosim.cli.fmu import add_fmu_commands
     from twin_cosim.cli.report import add_report_command
     from twin_cosim.cli.run import add_run_command
@@ -46,6 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_tune_command(sub)
     add_report_command(sub)
     add_validate_command(sub)
+    add_deploy_command(sub)
     return parser
 
 

@@ -1,0 +1,295 @@
+"""``deploy``: tuned parameters to the UR10e, behind safety gates; without a robot, the
+same real-time controller against the twin (the dry run).
+
+    summary = deploy(DeployConfig(params="studies/x/best_params.toml", robot_ip=None))
+
+In order, before anything moves:
+1. the parameter file's provenance (``controller.provenance.check_provenance``): from a
+   study, its high-fidelity twin run of the same task ok and unsaturated; ``force``
+   overrides what it documents as overridable, and the override is recorded;
+2. static checks of the task: every point of the path reachable (inverse kinematics),
+   within the arm's reach;
+3. the dry run: the task in real time on the realistic twin (the calibrated twin file
+   when given, else the FMU with friction and a 4 ms delay) under the same watchdogs;
+   it must complete (``skip_dry_run`` is explicit);
+4. on the robot: connect, check the start pose (a slow ``moveJ`` to it when it is more
+   than ``START_TOLERANCE_RAD`` away, after the user confirms, or with ``yes``), start
+   the RTDE recording, run, stop.
+
+The result folder (``out``) holds ``rtde_log.csv`` (the robot's RTDE recording, or the
+twin's in the same format), ``loop.parquet`` (every period: lateness, work time, plan
+age, state, command, tool0 and reference), ``summary.json`` (tracking error, loop period
+p50/p99/max, deadline misses, plan age, MPC solve times, the stop and its reason, the
+gates and what was forced, versions), ``config.json`` (what ran: ``validate``'s
+closed-loop check reruns it), ``params.toml`` and ``run``'s plots. With a robot, the dry
+run's own folder is ``out/dry_run``. A watchdog stop, Ctrl-C and SIGTERM keep all of it.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from controller.realtime import RealtimeResult, Watchdogs, prepare, run_realtime
+from controller.robot_io import PERIOD
+from controller.run_config import RunConfig
+from twin.outcome import ExitCode, InputError
+from twin.twin_config import TwinConfig
+
+START_TOLERANCE_RAD = 0.01  # farther than this from the start pose: an approach first
+APPROACH_SPEED = 0.2  # rad/s, moveJ to the start pose
+APPROACH_ACCELERATION = 0.5  # rad/s^2
+REACH_M = 1.3  # UR10e's reach from the shoulder axis
+EXIT_STOPPED = int(ExitCode.STOPPED)  # a watchdog stopped the run; everything kept
+
+
+@dataclass(frozen=True)
+class DeployConfig:
+    params: Path
+    task: RunConfig = field(default_factory=RunConfig)  # its params are the file's
+    robot_ip: str | None = None
+    twin: TwinConfig | None = None  # the dry run's twin (default: realistic_twin())
+    dry_run_plant: str | None = None  # default: the built FMU, else pinocchio
+    out: Path = Path("deploys/latest")
+    overwrite: bool = False
+    yes: bool = False
+    force: bool = False
+    skip_dry_run: bool = False
+    watchdogs: Watchdogs = field(default_factory=Watchdogs)
+
+
+def realistic_twin() -> tuple[str, TwinConfig]:
+    """The tuner's high fidelity: the built FMU (else Pinocchio) with friction and delay."""
+    from tuning.objective import FIDELITIES
+
+    high = FIDELITIES["high"]
+    plant = high.plant if Path(high.plant).is_file() else "pinocchio"
+    return plant, high.twin
+
+
+def dry_run_config(c: DeployConfig, params) -> RunConfig:
+    plant, twin = realistic_twin()
+    if c.dry_run_plant is not None:
+        plant = c.dry_run_plant
+    return replace(c.task, params=params, plant=plant, twin=c.twin or twin)
+
+
+def static_checks(config: RunConfig) -> list[str]:
+    """The task's own limits: reachable all along (IK, InputError otherwise), within the
+    arm's reach. Returns what was checked, for the summary."""
+    trajectory, _, _ = prepare(config)
+    p = trajectory.positions(np.linspace(0.0, trajectory.duration, 200))
+    shoulder = np.array([0.0, 0.0, 0.1807])  # the shoulder axis' height (DH d1)
+    reach = float(np.linalg.norm(p - shoulder, axis=1).max())
+    if reach > REACH_M:
+        raise InputError(
+            f"the task reaches {reach:.2f} m from the shoulder, beyond the UR10e's "
+            f"{REACH_M} m; move its --center or shrink its --size"
+        )
+    return [
+        "path reachable (inverse kinematics along it)",
+        f"path within {reach:.2f} m of the shoulder (reach {REACH_M} m)",
+    ]
+
+
+def summarize(result: RealtimeResult, config: RunConfig, where: str) -> dict:
+    rows, c = result.rows, result.columns
+    col = {name: i for i, name in enumerate(c)}
+    p = rows[:, col["p_x"] : col["p_x"] + 3]
+    p_des = rows[:, col["p_des_x"] : col["p_des_x"] + 3]
+    error = np.linalg.norm(p - p_des, axis=1) * 1e3
+    late = rows[:, col["late_s"]] * 1e3
+    # A period's length: from its start to the next one's (the schedule plus lateness).
+    period = PERIOD * 1e3 + np.diff(late)
+    age = rows[:, col["plan_age_s"]] * 1e3
+    work = rows[:, col["work_s"]] * 1e3
+    w = result.watchdogs
+
+    def pct(x: np.ndarray) -> dict | None:
+        if len(x) == 0:
+            return None
+        p50, p99 = np.percentile(x, [50, 99])
+        return {"p50": float(p50), "p99": float(p99), "max": float(x.max())}
+
+    calls = result.calls
+    return {
+        "where": where,
+        "plant": config.plant if where == "twin" else "ur10e",
+        "stop": {"code": result.stop.code, "reason": result.stop.reason, "t": result.stop.t},
+        "completed": result.completed,
+        "periods": len(rows),
+        "seconds": len(rows) * PERIOD,
+        "tracking_error_mm": None
+        if len(error) == 0
+        else {"mean": float(error.mean()), "max": float(error.max())},
+        # Late: how far after its scheduled start each period began (the jitter of the
+        # 500 Hz loop); misses: periods over the watchdog's tolerance.
+        "period_ms": pct(period),
+        "period_start_late_ms": pct(late),
+        "deadline_misses": int((late > w.miss_tolerance_s * 1e3).sum()),
+        "loop_work_ms": pct(work),
+        "plan_age_ms": pct(age),
+        "saturated_fraction": float(rows[:, col["saturated"]].mean()) if len(rows) else None,
+        "mpc": {
+            "calls": len(calls),
+            "solve_ms": pct(calls[:, 1] * 1e3) if len(calls) else None,
+            "iterations_mean": float(calls[:, 2].mean()) if len(calls) else None,
+        },
+        "watchdogs": w.to_dict(),
+    }
+
+
+def _write(folder: Path, result: RealtimeResult, config: RunConfig, summary: dict) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from controller.plots import plot_run
+    from twin.versions import versions
+
+    rows = result.rows
+    pq.write_table(pa.table({c: rows[:, i] for i, c in enumerate(result.columns)}),
+                   folder / "loop.parquet")  # fmt: skip
+    deploy = {"where": summary["where"], "log_time_at_start": result.log_time_at_start}
+    record = {"config": config.to_dict(), "deploy": deploy, "versions": versions()}
+    (folder / "config.json").write_text(json.dumps(record, indent=2) + "\n")
+    config.params.save(folder / "params.toml")
+    (folder / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    if len(rows) > 1:
+        col = result.columns.index
+        p = rows[:, col("p_x") : col("p_x") + 3]
+        err = np.linalg.norm(p - rows[:, col("p_des_x") : col("p_des_x") + 3], axis=1)
+        trajectory, _, _ = prepare(config)
+        plot_run(folder, trajectory, rows[:, 0], p, err, result.calls)
+
+
+def run_on(io, config: RunConfig, folder: Path, watchdogs: Watchdogs, where: str) -> dict:
+    """One real-time run on ``io`` (connected, at the start pose) into ``folder``."""
+    io.start_log(folder / "rtde_log.csv")
+    try:
+        result = run_realtime(config, io, watchdogs, progress=_progress(config))
+    finally:
+        io.stop_log()
+    summary = summarize(result, config, where)
+    _write(folder, result, config, summary)
+    return summary
+
+
+def _progress(config: RunConfig):
+    total = config.stop_time or config.duration
+
+    def show(t: float) -> None:
+        if round(t / PERIOD) % 500 == 0:  # every second
+            print(f"\r  {t:5.1f} / {total:.1f} s", end="", file=sys.stderr, flush=True)
+
+    return show
+
+
+def dry_run(config: RunConfig, folder: Path, watchdogs: Watchdogs) -> dict:
+    from controller.twin_io import TwinIO
+
+    _, robot, q0 = prepare(config)
+    io = TwinIO(config, robot, q0)
+    io.connect()
+    try:
+        return run_on(io, config, folder, watchdogs, "twin")
+    finally:
+        io.close()
+
+
+def deploy(c: DeployConfig, confirm=input) -> dict:
+    """Every gate, the dry run, and (with ``robot_ip``) the robot; returns the summary of
+    the last run (the robot's, else the dry run's), with ``exit_code``. ``confirm``: asks
+    the user before the approach move (``yes`` skips it)."""
+    from controller.params import load_params_with_provenance
+    from controller.provenance import check_provenance
+    from twin.outputs import ResultFolder
+
+    params, provenance = load_params_with_provenance(c.params)
+    task = replace(c.task, params=params)
+    forced = check_provenance(c.params, provenance, task, c.force, params=params)
+    config = dry_run_config(c, params)
+    checks = static_checks(config)
+    folder = ResultFolder(c.out, c.overwrite, marker="summary.json", what="deploy folder")
+    if c.robot_ip is not None:
+        from controller.ur_rtde_io import UrRtdeIO
+
+        robot_io = UrRtdeIO(c.robot_ip)  # its arguments checked before anything is written
+    gates = {"provenance": provenance, "forced": forced, "static_checks": checks}
+    staging = folder.open()
+    try:
+        summary = _deploy(
+            c, config, task, staging, gates, confirm, robot_io if c.robot_ip else None
+        )
+    finally:
+        # Whatever happened, what was recorded is kept: the robot's log above all.
+        if (staging / "summary.json").exists():
+            folder.commit()
+        else:
+            folder.discard()
+    return summary
+
+
+def _deploy(c, config, task, staging, gates, confirm, robot_io) -> dict:
+    dry = None
+    if not c.skip_dry_run:
+        where = staging / "dry_run" if robot_io is not None else staging
+        where.mkdir(exist_ok=True)
+        print(f"dry run on the twin ({config.plant}), in real time:", file=sys.stderr)
+        dry = dry_run(config, where, c.watchdogs)
+        print(file=sys.stderr)
+        if robot_io is None or not dry["completed"]:
+            dry.update(gates=gates, exit_code=exit_code(dry))
+            if robot_io is not None:
+                dry["robot"] = "not moved: the dry run did not complete"
+                (staging / "summary.json").write_text(json.dumps(dry, indent=2) + "\n")
+            _rewrite(where / "summary.json", dry)
+            return dry
+    elif robot_io is None:
+        raise InputError("--skip-dry-run without --robot-ip leaves nothing to run; drop it")
+    # On the arm the plant is the arm: what the controller's model carries of the twin
+    # file (payload, armature, kinematics) stays, its friction, delay and noise do not.
+    t = c.twin or TwinConfig()
+    robot_twin = TwinConfig(payload=t.payload, armature=t.armature, kinematics=t.kinematics)
+    robot_task = replace(task, plant="pinocchio", twin=robot_twin)
+    summary = _on_robot(robot_io, robot_task, staging, c, confirm)
+    summary.update(gates=gates, dry_run=dry, exit_code=exit_code(summary))
+    _rewrite(staging / "summary.json", summary)
+    return summary
+
+
+def _on_robot(io, config: RunConfig, folder: Path, c: DeployConfig, confirm) -> dict:
+    _, _, q0 = prepare(config)
+    io.connect()
+    try:
+        q, v = np.zeros(6), np.zeros(6)
+        io.read(q, v)
+        far = float(np.abs(q - q0).max())
+        if far > START_TOLERANCE_RAD:
+            ask = (
+                f"the robot is {far:.3f} rad from the task's start pose; move there with "
+                f"moveJ at {APPROACH_SPEED} rad/s? [y/N] "
+            )
+            if not c.yes and confirm(ask).strip().lower() not in ("y", "yes"):
+                raise InputError("the approach to the start pose was declined; nothing moved")
+            io.move_to(q0, APPROACH_SPEED, APPROACH_ACCELERATION)
+        return run_on(io, config, folder, c.watchdogs, "robot")
+    finally:
+        io.close()
+
+
+def exit_code(summary: dict) -> int:
+    """0 completed; 130 / 143 Ctrl-C / SIGTERM; 6 a watchdog stopped it."""
+    code = summary["stop"]["code"]
+    if code == "completed":
+        return int(ExitCode.OK)
+    if code in ("interrupted", "terminated"):
+        return int(ExitCode.INTERRUPTED if code == "interrupted" else ExitCode.TERMINATED)
+    return EXIT_STOPPED
+
+
+def _rewrite(path: Path, summary: dict) -> None:
+    path.write_text(json.dumps(summary, indent=2, default=str) + "\n")

@@ -1,0 +1,198 @@
+"""Where a tuned parameter file comes from, and the deploy gate that checks it.
+
+``twin-cosim tune`` writes ``STUDY/best_params.toml`` with the parameter values (the
+top-level keys ``run --params`` reads) and a ``[provenance]`` table::
+
+    [provenance]
+    study = "/abs/path/STUDY"       # the study folder
+    trial = 7                       # the trial's index in STUDY/trials.jsonl
+    fidelity = "high"               # the fidelity it ran at ...
+    plant = "/abs/path/ur10e.fmu"   # ... on this plant
+    J = 0.93                        # its objective (1 = the default parameters)
+    written = "2025-05-01T12:00:00+00:00"
+    theta = [...]                   # the 12 tuned values, as in the file above
+
+    [provenance.twin.friction]      # the fidelity's twin: a twin file's tables
+    [provenance.twin.delay]
+    [provenance.task]               # the task: RunConfig without params, plant, twin
+    [provenance.task.mpc]
+    [provenance.metrics]            # the trial's twin run: status, outcome, reason,
+                                    # error_mean_mm, error_max_mm, iterations,
+                                    # saturated_fraction (saturated_from: trial / rerun)
+    [provenance.versions]           # twin.versions.versions() at writing
+
+A value that is None is absent (TOML has no null): absent reads as "not recorded".
+
+``check_provenance`` is the deploy gate. What it refuses, and whether ``--force``
+overrides it (``--force`` is for what *cannot be checked* or was tuned for other
+conditions, a judgement the user may make; it never deploys a run the twin saw fail):
+
+==========================================================  ================
+refused                                                      --force
+==========================================================  ================
+no ``[provenance]`` (a hand-written file), or one that        overrides
+cannot be read (a table or value missing or mistyped)
+the trial ran on a twin without friction or without delay     overrides
+(an ideal-twin optimum is the stiffest controller, which
+diverges on the robot: bench/README.md)
+the task differs in a field that matters (``TASK_FIELDS``)    overrides
+the parameter values differ from the trial's (edited)         overrides
+the twin run did not end ok (diverged, failed)                never
+saturated_fraction above ``SATURATED_MAX``                    never
+==========================================================  ================
+
+A refusal raises ``InputError`` (one line, exit 2) naming the file and every reason
+found; with ``--force`` the overridable reasons come back as warnings, for the caller
+to log.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from controller.params import MpcParams
+from controller.run_config import RunConfig
+from twin.config_files import is_number
+from twin.outcome import InputError
+from twin.twin_config import TwinConfig
+
+# Largest share of the control periods in which the torque command may have hit a limit:
+# 1% (0.3 s of a 30 s run). A controller that leans on the limits tracks by luck of the
+# twin's friction model; the robot's own limits stop it (a protective stop).
+SATURATED_MAX = 0.01
+
+# The task fields that change what the parameters were tuned for: the path, its timing,
+# the MPC's rate and reference, the load. (stop_time, seed, the MPC's threads, the plant
+# step and integrator do not.)
+TASK_FIELDS = (
+    "trajectory",
+    "size",
+    "center",
+    "duration",
+    "plane",
+    "tilt_deg",
+    "mpc_rate",
+    "plan_mode",
+    "payload_mass",
+)
+
+RETUNE = "tune with the same task, or --force"
+NO_FORCE = (
+    "--force does not deploy parameters the twin saw fail: tune again "
+    "(twin-cosim tune), at the high fidelity"
+)
+
+
+def check_provenance(
+    params_path: str | Path,
+    provenance: dict | None,
+    task: RunConfig,
+    force: bool,
+    params: MpcParams | None = None,
+) -> list[str]:
+    """The deploy gate (the table in the module's docstring). ``provenance`` is what
+    ``load_params_with_provenance`` read from ``params_path``; ``task`` the run to
+    deploy; ``params``, if given, the file's values (checked against the trial's).
+    Returns the reasons ``force`` overrode (empty without force); raises InputError."""
+    where = f"params file {str(params_path)!r}"
+    hard, soft = _problems(provenance, task, params)
+    if hard:
+        raise InputError(f"{where}: {'; '.join(hard)}; {NO_FORCE}")
+    if soft and not force:
+        raise InputError(f"{where}: {'; '.join(soft)}; {RETUNE}")
+    return [f"{where}: {s} (deployed anyway: --force)" for s in soft]
+
+
+def _problems(
+    prov: dict | None, task: RunConfig, params: MpcParams | None
+) -> tuple[list[str], list[str]]:
+    """(reasons never overridden, reasons --force overrides)."""
+    if prov is None:
+        return [], ["it has no [provenance]: it was not written by a study (twin-cosim tune)"]
+    if not isinstance(prov, dict):
+        return [], ["its provenance is not a table"]
+    hard: list[str] = []
+    soft: list[str] = []
+    trial = f"trial {prov.get('trial', '?')} at fidelity {prov.get('fidelity', '?')!r}"
+
+    metrics = prov.get("metrics")
+    if not isinstance(metrics, dict):
+        soft.append("its [provenance] has no metrics: the twin run cannot be checked")
+    else:
+        status = metrics.get("status")
+        if status is None:
+            soft.append("its [provenance.metrics] has no status: the twin run cannot be checked")
+        elif status != "ok":
+            outcome = metrics.get("outcome", status)
+            reason = metrics.get("reason")
+            hard.append(
+                f"its twin run ({trial}) {'diverged' if outcome == 'diverged' else 'failed'}"
+                + (f": {reason}" if reason else f" (status {status!r})")
+            )
+        sat = metrics.get("saturated_fraction")
+        if sat is None:
+            soft.append(
+                "its [provenance.metrics] has no saturated_fraction: the saturation "
+                "cannot be checked"
+            )
+        elif not is_number(sat):
+            soft.append(f"its saturated_fraction {sat!r} is not a number")
+        elif not (float(sat) <= SATURATED_MAX):  # NaN refused too
+            hard.append(
+                f"its twin run ({trial}) saturated the torque in {float(sat):.1%} of the "
+                f"control periods (at most {SATURATED_MAX:.0%})"
+            )
+
+    try:
+        if "twin" not in prov:
+            raise InputError("its [provenance] has no twin: the fidelity cannot be checked")
+        twin = TwinConfig.from_dict(prov["twin"], source="its [provenance.twin]")
+    except InputError as e:
+        soft.append(str(e))
+    else:
+        missing = [
+            name
+            for name, absent in (("friction", twin.friction is None), ("delay", not twin.delay > 0))
+            if absent
+        ]
+        if missing:
+            soft.append(
+                f"{trial} ran on a twin without {' or '.join(missing)}: an ideal-twin "
+                "result does not transfer to the robot"
+            )
+
+    recorded = prov.get("task")
+    if not isinstance(recorded, dict):
+        soft.append("its [provenance] has no task: the task cannot be compared")
+    else:
+        wanted = task.to_dict()
+        diffs = [
+            f"{k} {_show(recorded.get(k))} there, {_show(wanted[k])} here"
+            for k in TASK_FIELDS
+            if not _same(recorded.get(k), wanted[k])
+        ]
+        if diffs:
+            soft.append(f"it was tuned for another task ({', '.join(diffs)})")
+
+    if params is not None:
+        theta = prov.get("theta")
+        if theta is None:
+            soft.append("its [provenance] has no theta: the values cannot be compared")
+        elif not _same(theta, params.theta().tolist()):
+            soft.append(f"its values are not those of {trial} (edited after the study?)")
+    return hard, soft
+
+
+def _same(a: object, b: object) -> bool:
+    """Equal, numbers to 1e-9 relative (a value read back from a file is exact; this
+    only forgives a 0.1 written as 0.1000000000000001 by another tool)."""
+    if is_number(a) and is_number(b):
+        return math.isclose(float(a), float(b), rel_tol=1e-9, abs_tol=1e-12)
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
+    return a == b
+
+
+def _show(v: object) -> str:
+    return "not recorded" if v is None else repr(v)

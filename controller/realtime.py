@@ -1,0 +1,248 @@
+"""The real-time controller: ``run``'s MPC and feedback law, paced by the clock.
+
+    result = run_realtime(config, io)      # io: TwinIO (the dry run) or UrRtdeIO (the arm)
+
+One loop for the twin and the robot; what differs is only ``io`` (``controller.robot_io``).
+Each 2 ms period: read the state, publish it to the MPC process, take the latest whole
+plan, compute the feedback law (``FeedbackLaw.command``, the very function ``run`` uses)
+at the period's time, check the watchdogs, send the torque, record, wait for the period's
+end. The MPC runs in its own process at its rate (``controller.mpc_process``) and never
+blocks the loop: the loop interpolates whatever plan is newest at the time it applies
+it, and records the plan's age.
+
+Task time is the tick count times 2 ms (as in ``run``); the loop measures how late each
+period started (its jitter) and how long its own work took.
+
+Watchdogs (``Watchdogs``), checked every period; the first that trips stops the robot
+(``io.stop()``), ends the loop, and is the result's ``stop`` (its code and reason):
+deadline misses (more than ``max_misses`` periods started over ``miss_tolerance_s``
+late within ``miss_window_s``), a plan older than ``max_plan_age_s`` (the MPC stalled:
+past its 50 ms horizon the plan has nothing left to say), a tracking error above
+``max_tracking_error_m``, the torque saturated longer than ``max_saturated_s``, a joint
+within ``joint_margin_rad`` of its limit or over ``velocity_fraction`` of its speed
+limit, a non-finite state or torque, the robot's own ``problem()`` (lost connection,
+program stopped, protective stop), the MPC process failing. Ctrl-C and SIGTERM stop the
+robot the same way. In every case the log up to the stop is kept.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from controller.closed_loop import start_configuration, validate
+from controller.feedback import FeedbackLaw
+from controller.mpc_process import MpcProcess
+from controller.robot_io import PERIOD, RobotIO
+from twin.outcome import Terminated
+
+FIRST_PLAN_TIMEOUT_S = 60.0  # the MPC process starts (imports, model) and solves once
+PROBLEM_EVERY = 25  # periods between two calls of io.problem() (50 ms): it costs RTDE reads
+
+# Columns of the loop's own record (loop.parquet), one row per period.
+COLUMNS = (
+    ["t", "late_s", "work_s", "plan_age_s", "saturated"]
+    + [f"q_{j}" for j in range(6)]
+    + [f"v_{j}" for j in range(6)]
+    + [f"u_{j}" for j in range(6)]
+    + [f"tau_{j}" for j in range(6)]
+    + ["p_x", "p_y", "p_z", "p_des_x", "p_des_y", "p_des_z"]
+)
+
+
+@dataclass(frozen=True)
+class Watchdogs:
+    max_misses: int = 5
+    miss_window_s: float = 1.0
+    miss_tolerance_s: float = 0.001
+    max_plan_age_s: float = 0.05
+    max_tracking_error_m: float = 0.02
+    max_saturated_s: float = 0.1
+    joint_margin_rad: float = 0.05
+    velocity_fraction: float = 0.9
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class Stop:
+    code: str  # "completed", "deadline", "plan_age", "tracking", "saturation", "limits",
+    # "non_finite", "robot", "mpc", "interrupted", "terminated"
+    reason: str
+    t: float
+
+
+@dataclass
+class RealtimeResult:
+    stop: Stop
+    columns: list[str]
+    rows: np.ndarray  # (periods run, len(columns))
+    calls: np.ndarray  # (MPC calls, 4): t, solve time, iterations, cost
+    watchdogs: Watchdogs = field(default_factory=Watchdogs)
+    # The robot's timestamp of the task's first state (the RTDE log's clock; 0 on the twin).
+    log_time_at_start: float = float("nan")
+
+    @property
+    def completed(self) -> bool:
+        return self.stop.code == "completed"
+
+
+class _Guard:
+    """The watchdogs' running state (counters over the periods)."""
+
+    def __init__(self, w: Watchdogs, robot) -> None:
+        self.w = w
+        self.misses: list[float] = []
+        self.saturated_since: float | None = None
+        self.q_lo = robot.q_min + w.joint_margin_rad
+        self.q_hi = robot.q_max - w.joint_margin_rad
+        self.v_max = w.velocity_fraction * robot.v_max
+
+    def check(self, t, late, age, error, sat, q, v, tau) -> Stop | None:
+        w = self.w
+        if not (np.isfinite(q).all() and np.isfinite(v).all() and np.isfinite(tau).all()):
+            return Stop("non_finite", "a non-finite state or torque", t)
+        if late > w.miss_tolerance_s:
+            self.misses.append(t)
+            self.misses = [m for m in self.misses if m > t - w.miss_window_s]
+            if len(self.misses) > w.max_misses:
+                return Stop(
+                    "deadline",
+                    f"{len(self.misses)} periods started over {w.miss_tolerance_s * 1e3:g} ms "
+                    f"late within {w.miss_window_s:g} s (this one {late * 1e3:.2f} ms)",
+                    t,
+                )
+        if age > w.max_plan_age_s:
+            return Stop("plan_age", f"the MPC's plan is {age * 1e3:.1f} ms old (stalled)", t)
+        if error > w.max_tracking_error_m:
+            return Stop("tracking", f"tracking error {error * 1e3:.1f} mm", t)
+        if sat:
+            if self.saturated_since is None:
+                self.saturated_since = t
+            held = t - self.saturated_since
+            if held > w.max_saturated_s:
+                return Stop("saturation", f"torque saturated for {held:.3f} s", t)
+        else:
+            self.saturated_since = None
+        bad = np.flatnonzero((q < self.q_lo) | (q > self.q_hi))
+        if len(bad):
+            return Stop("limits", f"joint {bad[0] + 1} at {q[bad[0]]:.3f} rad, near its limit", t)
+        fast = np.flatnonzero(np.abs(v) > self.v_max)
+        if len(fast):
+            j = fast[0]
+            return Stop("limits", f"joint {j + 1} at {v[j]:.2f} rad/s, near its speed limit", t)
+        return None
+
+
+def prepare(config):
+    """The trajectory and robot of ``config`` (checked like a run), and its start pose."""
+    trajectory = validate(config)
+    robot = config.robot_description().build()
+    return trajectory, robot, start_configuration(robot, trajectory)
+
+
+def run_realtime(
+    config,
+    io: RobotIO,
+    watchdogs: Watchdogs | None = None,
+    progress=None,
+    duration: float | None = None,
+) -> RealtimeResult:
+    """Run ``config``'s task on ``io`` in real time; ``io`` is connected, at the start
+    pose, and recording. ``progress(t)``: called about every 0.1 s of task time. The robot
+    is stopped on every path out (``io.stop()``)."""
+    w = watchdogs or Watchdogs()
+    trajectory, robot, _ = prepare(config)
+    law = FeedbackLaw(robot, config.params, config.plan_mode)
+    duration = duration if duration is not None else (config.stop_time or config.duration)
+    n_periods = round(duration / PERIOD)
+    rows = np.full((n_periods, len(COLUMNS)), np.nan)
+    nq = robot.nq
+    q, v = np.zeros(nq), np.zeros(nq)
+    tau, u, p = np.zeros(nq), np.zeros(nq), np.zeros(3)
+    guard = _Guard(w, robot)
+    k = 0
+    log_start = float("nan")
+    stop: Stop | None = None
+    with MpcProcess(config, config.mpc.horizon, duration) as mpc:
+        block = mpc.block
+        try:
+            problem = mpc.wait_ready(FIRST_PLAN_TIMEOUT_S)
+            io.read(q, v)
+            block.write_state(0.0, q, v)
+            plan = _first_plan(mpc, problem)
+            if isinstance(plan, Stop):
+                stop, plan = plan, None
+            seq, sol = plan if plan is not None else (0.0, None)
+            while stop is None and k < n_periods:
+                token = io.start_period()
+                started = time.monotonic()
+                if k == 0:
+                    first = started
+                t = k * PERIOD
+                # How late this period began against the schedule of the first one (what
+                # the robot's waitPeriod and the twin's pacer both keep).
+                late = started - (first + t)
+                stamp = io.read(q, v)
+                if k == 0:
+                    log_start = stamp
+                block.write_state(t, q, v)
+                if block.plan_seq() != seq:
+                    newer = block.read_plan()
+                    if newer is not None:
+                        seq, sol = newer
+                sat = law.command(sol, t, q, v, tau, u, p)
+                p_des = trajectory.positions(np.array([t]))[0]
+                error = float(np.linalg.norm(p - p_des))
+                age = t - sol.t0
+                stop = guard.check(t, late, age, error, sat, q, v, tau)
+                if stop is None and k % PROBLEM_EVERY == 0:
+                    stop = _problem(io, mpc, t)
+                if stop is None and not io.command(tau):
+                    stop = Stop("robot", "the robot did not take the torque command", t)
+                row = rows[k]
+                row[0:5] = (t, late, time.monotonic() - started, age, float(sat))
+                row[5:11], row[11:17], row[17:23], row[23:29] = q, v, u, tau
+                row[29:32], row[32:35] = p, p_des
+                k += 1
+                if progress is not None and k % 50 == 0:
+                    progress(t)
+                if stop is None:
+                    io.wait_period(token)
+            if stop is None:
+                stop = Stop("completed", "the task ran to its end", k * PERIOD)
+        except Terminated:
+            stop = Stop("terminated", "SIGTERM", k * PERIOD)
+        except KeyboardInterrupt:
+            stop = Stop("interrupted", "Ctrl-C", k * PERIOD)
+        finally:
+            io.stop()
+        calls = block.calls()
+    return RealtimeResult(stop, list(COLUMNS), rows[:k], calls, w, log_start)
+
+
+def _problem(io: RobotIO, mpc: MpcProcess, t: float) -> Stop | None:
+    why = io.problem()
+    if why is not None:
+        return Stop("robot", why, t)
+    why = mpc.problem()
+    return Stop("mpc", why, t) if why is not None else None
+
+
+def _first_plan(mpc: MpcProcess, problem: str | None):
+    """(seq, plan) of the first solve, from the state at t = 0; a Stop if none comes."""
+    if problem is not None:
+        return Stop("mpc", problem, 0.0)
+    end = time.monotonic() + FIRST_PLAN_TIMEOUT_S
+    while time.monotonic() < end:
+        plan = mpc.block.read_plan()
+        if plan is not None:
+            return plan
+        why = mpc.problem()
+        if why is not None:
+            return Stop("mpc", why, 0.0)
+        time.sleep(0.001)
+    return Stop("mpc", f"no MPC plan within {FIRST_PLAN_TIMEOUT_S:g} s", 0.0)

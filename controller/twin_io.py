@@ -1,0 +1,167 @@
+"""The twin behind ``RobotIO``: a plant of the twin stepped in real time.
+
+The dry run of ``deploy`` and every test of the real-time loop use it. Each period the
+loop reads the plant's state (through the twin's sensor noise, when it has any), sends a
+torque, and the plant integrates one 2 ms period with it (through the twin's actuation
+delay), then the pacer sleeps to the period's end on the monotonic clock: the twin moves
+in real time, as the arm would, and the controller's own computing time is real.
+
+The log (``start_log``) is the ur_rtde CSV that ``RTDEReceiveInterface.
+startFileRecording`` writes on the robot, with the columns the twin has (timestamp,
+actual_q, actual_qd, target_moment, actual_TCP_pose), so ``twin-cosim validate`` reads
+a dry run like a robot's log.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+from scipy.spatial.transform import Rotation
+
+from controller.robot_io import PERIOD
+from twin.blocks import DelayBlock, NoiseBlock
+from twin.model import RobotModel
+from twin.outcome import InputError
+from twin.plants.factory import make_plant
+from twin.timebase import to_ns
+
+# The pacer sleeps to this much before a deadline, then spins: Linux's sleep overshoots
+# by 50-100 us, a spin of 0.3 ms keeps the period exact at the cost of that much CPU.
+SPIN_S = 0.0003
+
+
+class Pacer:
+    """Periods of ``period`` s on the monotonic clock from the first ``start``."""
+
+    def __init__(self, period: float = PERIOD) -> None:
+        self.period = period
+        self.t0: float | None = None
+        self.k = 0
+
+    def start(self) -> int:
+        if self.t0 is None:
+            self.t0 = time.monotonic()
+        return self.k
+
+    def wait(self, k: int) -> None:
+        deadline = self.t0 + (k + 1) * self.period
+        rest = deadline - time.monotonic() - SPIN_S
+        if rest > 0:
+            time.sleep(rest)
+        while time.monotonic() < deadline:
+            pass
+        self.k = k + 1
+
+
+class TwinIO:
+    """``RobotIO`` over a plant (``make_plant``: pinocchio, exudyn, an FMU) with the
+    twin's friction (in the plant), delay and noise (the blocks ``run`` uses)."""
+
+    def __init__(self, config, robot: RobotModel, q0: np.ndarray) -> None:
+        """``config``: the RunConfig whose plant, twin, plant step, integrator and start
+        values describe the twin; ``q0``: where the twin's arm stands at the start."""
+        self.config, self.robot = config, robot
+        self.q0 = np.array(q0, dtype=float)
+        self.pacer = Pacer()
+        self.plant = None
+        self._log: list[np.ndarray] | None = None
+        self._log_path: Path | None = None
+        self._stopped = False
+        self._data = robot.create_data()
+
+    def connect(self) -> None:
+        c, n = self.config, self.robot.nq
+        self.plant = make_plant(
+            c.plant, self.robot, self.q0, c.plant_step, c.integrator, dict(c.start_values),
+            c.twin.friction,
+        )  # fmt: skip
+        self.plant.setup(0)
+        self.delay = DelayBlock(n, c.twin.delay, PERIOD)
+        self.delay.setup(0)
+        self.noise = None
+        if c.twin.noise is not None:
+            self.noise = NoiseBlock(n, c.twin.noise.q_std, c.twin.noise.v_std, c.seed)
+            self.noise.inputs = {"q": self.plant.outputs["q"], "v": self.plant.outputs["v"]}
+            self.noise.setup(0)
+        self._dt_ns = to_ns(PERIOD)
+        self._k = 0
+
+    def start_period(self) -> object:
+        return self.pacer.start()
+
+    def wait_period(self, token: object) -> None:
+        self.pacer.wait(int(token))
+
+    def read(self, q: np.ndarray, v: np.ndarray) -> float:
+        src = self.plant.outputs
+        if self.noise is not None:
+            self.noise.step(self._k * self._dt_ns, self._dt_ns)
+            src = self.noise.outputs
+        q[:] = src["q"]
+        v[:] = src["v"]
+        return self._k * PERIOD
+
+    def command(self, tau: np.ndarray) -> bool:
+        if self._stopped:
+            return False
+        if not np.isfinite(tau).all():
+            raise ValueError("a non-finite torque is never sent")
+        if self._log is not None:
+            self._record(tau)
+        self.delay.inputs["u"][:] = tau
+        self.delay.step(self._k * self._dt_ns, self._dt_ns)
+        self.plant.inputs["tau"][:] = self.delay.outputs["y"]
+        self.plant.step(self._k * self._dt_ns, self._dt_ns)
+        self._k += 1
+        return True
+
+    def _record(self, tau: np.ndarray) -> None:
+        # The state the command was computed for, and the command; the torque's gravity
+        # and the TCP pose are added when the file is written (not in the 2 ms loop).
+        q, v = self.plant.outputs["q"], self.plant.outputs["v"]
+        self._log.append(np.concatenate(([self._k * PERIOD], q, v, tau)))
+
+    def problem(self) -> str | None:
+        return "the twin was stopped" if self._stopped else None
+
+    def move_to(self, q: np.ndarray, speed: float, acceleration: float) -> None:
+        raise InputError(
+            "the twin starts where the task starts; a joint-space approach is the robot's"
+        )
+
+    def stop(self) -> None:
+        self._stopped = True
+
+    def start_log(self, path: Path) -> None:
+        self._log_path, self._log = Path(path), []
+
+    def stop_log(self) -> None:
+        if self._log is None:
+            return
+        header = ["timestamp"]
+        for name in ("actual_q", "actual_qd", "target_moment", "actual_TCP_pose"):
+            header += [f"{name}_{j}" for j in range(6)]
+        rows = np.array(self._log).reshape(-1, 19)
+        m, d, n = self.robot.model, self._data, self.robot.nq
+        table = np.empty((len(rows), 25))
+        table[:, :13] = rows[:, :13]
+        for i, row in enumerate(rows):
+            q = row[1 : 1 + n]
+            # target_moment: the command with the gravity the UR controller adds to it.
+            table[i, 13:19] = row[13:19] + pin.computeGeneralizedGravity(m, d, q)
+            pin.framesForwardKinematics(m, d, q)
+            tool = d.oMf[self.robot.tool_id]
+            table[i, 19:22] = tool.translation
+            table[i, 22:25] = Rotation.from_matrix(tool.rotation).as_rotvec()
+        # ur_rtde's own file: comma-separated, a header row, 6 decimals.
+        np.savetxt(self._log_path, table, fmt="%.6f", delimiter=",", header=",".join(header),
+                   comments="")  # fmt: skip
+        self._log = None
+
+    def close(self) -> None:
+        if self.plant is not None:
+            self.plant.teardown()
+            self.plant = None

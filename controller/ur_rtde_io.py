@@ -1,0 +1,344 @@
+"""The UR10e behind ``RobotIO``: ur_rtde 1.6.5's ``RTDEControlInterface`` and
+``RTDEReceiveInterface``, the only module that imports ``rtde_control`` / ``rtde_receive``.
+
+Both are imported in ``connect`` (so this module, and everything that imports it, loads on
+a machine without ur_rtde or a robot). Units are ur_rtde's: rad, rad/s, rad/s^2, N m, s.
+Every vector sent to the robot is checked first to be exactly 6 finite numbers: a
+non-finite torque or joint target is never sent (``ValueError``).
+
+The torque command is ``directTorque(torque, viscous_scale, coulomb_scale)`` (PolyScope
+5.23 or newer): ``torque`` excludes gravity (the UR controller adds g(q)), and the
+controller cancels ``viscous_scale`` / ``coulomb_scale`` of each joint's friction, the
+share that ``twin.friction`` subtracts in the twin (``UR_VISCOUS_SCALE`` /
+``UR_COULOMB_SCALE`` by default, the same as ur_rtde's defaults).
+
+Observed in the installed ur_rtde 1.6.5 (its URScript control program, embedded in
+``librtde.so``; only a real robot can confirm what it does): the direct-torque lines carry
+the version tag ``$5.26`` (ur_rtde strips tagged lines on older controllers), and they
+read the scales from the input registers into ``viscous_scale`` / ``couloumb_scale`` but
+call ``direct_torque(torque, viscous_scale=viscous_scaling, coulomb_scale=coulomb_scaling)``
+with ``viscous_scaling`` / ``coulomb_scaling`` still at their initial zeros. If that holds
+on the robot, the scales sent here do not reach the controller and friction is not
+compensated at all: calibrate with ``twin-cosim validate`` against a log before trusting
+the twin's friction share.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from twin.friction import UR_COULOMB_SCALE, UR_VISCOUS_SCALE
+from twin.outcome import InputError, one_line
+
+# rad/s^2: the deceleration of the leading joint in ``stop`` (``stopJ``'s own default in
+# ur_rtde 1.6.5, ``stopJ(a: float = 2.0, asynchronous: bool = False)``): a 1 rad/s joint
+# stops within 0.5 s and 0.25 rad.
+STOP_DECELERATION = 2.0
+# The most the e-Series' RTDE interface runs at (its control rate); CB3 robots: 125 Hz.
+MAX_FREQUENCY = 500.0
+ZERO6 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+def _six(values, what: str, unit: str) -> list[float]:
+    """``values`` as a list of exactly 6 finite floats, or ValueError (nothing sent)."""
+    a = np.asarray(values, dtype=float)
+    if a.shape != (6,) or not np.isfinite(a).all():
+        shown = np.array2string(np.asarray(values, dtype=object).ravel(), threshold=12)
+        raise ValueError(f"{what} must be 6 finite numbers [{unit}], got {shown}; not sent")
+    return a.tolist()
+
+
+def _scales(values, name: str) -> list[float]:
+    try:
+        a = np.asarray(values, dtype=float)
+    except (TypeError, ValueError):
+        a = np.full(1, np.nan)
+    if a.shape != (6,) or not np.isfinite(a).all() or (a < 0).any() or (a > 1).any():
+        raise InputError(
+            f"{name} must be 6 numbers in [0, 1] (the share of each joint's friction the "
+            f"UR controller cancels), got {values!r}"
+        )
+    return a.tolist()
+
+
+class UrRtdeIO:
+    """``RobotIO`` over ur_rtde 1.6.5: a UR10e (e-Series) at ``host``.
+
+    ``frequency`` [Hz]: the RTDE rate of both interfaces (500 on an e-Series); the
+    control period that ``initPeriod`` / ``waitPeriod`` pace is ur_rtde's own, 1 /
+    ``frequency``. ``viscous_scale`` / ``coulomb_scale``: the friction compensation shares
+    sent with every ``directTorque``. ``log_variables``: the RTDE fields ``start_log``
+    records (None: ur_rtde's default list, every field it knows); ``timestamp`` is always
+    among them (``twin-cosim validate`` needs it).
+    """
+
+    def __init__(
+        self,
+        host: str,
+        frequency: float = 500.0,
+        viscous_scale: Sequence[float] = UR_VISCOUS_SCALE,
+        coulomb_scale: Sequence[float] = UR_COULOMB_SCALE,
+        log_variables: list[str] | None = None,
+    ) -> None:
+        if not isinstance(host, str) or not host.strip() or any(c.isspace() for c in host):
+            raise InputError(f"robot host must be an IP address or host name, got {host!r}")
+        try:
+            f = float(frequency)
+        except (TypeError, ValueError):
+            f = math.nan
+        if not 0 < f <= MAX_FREQUENCY:
+            raise InputError(
+                f"RTDE frequency must be in (0, {MAX_FREQUENCY:g}] Hz (500 on a UR10e), "
+                f"got {frequency!r}"
+            )
+        self.host = host
+        self.frequency = f
+        self.viscous_scale = _scales(viscous_scale, "viscous_scale")
+        self.coulomb_scale = _scales(coulomb_scale, "coulomb_scale")
+        if log_variables is not None:
+            if isinstance(log_variables, str) or not all(
+                isinstance(v, str) and v.strip() for v in log_variables
+            ):
+                raise InputError(
+                    f"log_variables must be a list of RTDE field names, got {log_variables!r}"
+                )
+            log_variables = list(log_variables)
+            if "timestamp" not in log_variables:
+                log_variables.insert(0, "timestamp")
+        self.log_variables = log_variables
+        self._c = None  # rtde_control.RTDEControlInterface, while connected
+        self._r = None  # rtde_receive.RTDEReceiveInterface, while connected
+        self._stopped = False
+        self._logging = False
+
+    # --- connection ------------------------------------------------------------------
+
+    def connect(self) -> None:
+        """Connect the receive interface, then the control interface (which uploads
+        ur_rtde's control script and starts it on the robot). A no-op while connected.
+        Raises ``InputError`` (one line naming the host) when either cannot."""
+        if self._c is not None:
+            return
+        try:
+            import rtde_control
+            import rtde_receive
+        except ImportError as e:
+            raise InputError(
+                f"ur_rtde is not installed ({one_line(e)}): pip install ur_rtde==1.6.5"
+            ) from None
+        where = f"the UR robot at {self.host}"
+        try:
+            r = rtde_receive.RTDEReceiveInterface(self.host, self.frequency)
+        except Exception as e:
+            raise InputError(
+                f"cannot connect to {where} (RTDE receive, port 30004): {_flat(e)}; check "
+                "the network (ping it) and that the address is the robot's"
+            ) from None
+        try:
+            c = rtde_control.RTDEControlInterface(self.host, self.frequency)
+        except Exception as e:
+            _quietly(r.disconnect)
+            raise InputError(
+                f"cannot start ur_rtde's control script on {where}: {_flat(e)}; check that "
+                "the pendant is in remote control mode, no program or other RTDE client is "
+                "running, and PolyScope is 5.23 or newer (needed for direct torque)"
+            ) from None
+        lost = [n for n, i in (("receive", r), ("control", c)) if not _quietly(i.isConnected)]
+        if lost:
+            _quietly(c.disconnect)
+            _quietly(r.disconnect)
+            raise InputError(
+                f"{where} dropped the RTDE {' and '.join(lost)} connection right after "
+                "connecting; check the network and that no other RTDE client is connected"
+            )
+        self._r, self._c = r, c
+        self._stopped = False
+        self._logging = False
+
+    def close(self) -> None:
+        """Release both connections; never raises, safe to call more than once. Runs
+        ``stop`` first when it was not called (a torque-controlled arm is not left
+        without its stop sequence) and ends a recording still running."""
+        if self._c is not None and not self._stopped:
+            self.stop()
+        if self._logging and self._r is not None:
+            _quietly(self._r.stopFileRecording)
+            self._logging = False
+        c, r = self._c, self._r
+        self._c = self._r = None
+        for iface in (c, r):
+            if iface is not None:
+                _quietly(iface.disconnect)
+
+    # --- the 500 Hz loop -------------------------------------------------------------
+
+    def start_period(self) -> object:
+        """``initPeriod()``: ur_rtde's steady-clock time point (a ``datetime.timedelta``)."""
+        return self._control().initPeriod()
+
+    def wait_period(self, token: object) -> None:
+        """``waitPeriod(token)``: sleeps (then spins) to the end of that period."""
+        self._control().waitPeriod(token)
+
+    def read(self, q: np.ndarray, v: np.ndarray) -> float:
+        """``getActualQ()`` [rad] into ``q``, ``getActualQd()`` [rad/s] into ``v`` (in
+        place); returns ``getTimestamp()`` [s since the controller started]. These are
+        ur_rtde's latest received state, three separate reads: a new RTDE packet may land
+        between them (then q, v and the time are from adjacent 2 ms samples)."""
+        r = self._receive()
+        qa, va = r.getActualQ(), r.getActualQd()
+        if len(qa) != 6 or len(va) != 6:
+            raise RuntimeError(
+                f"the robot at {self.host} sent no joint state yet (got {len(qa)} positions, "
+                f"{len(va)} velocities)"
+            )
+        q[:] = qa
+        v[:] = va
+        return float(r.getTimestamp())
+
+    def command(self, tau: np.ndarray) -> bool:
+        """``directTorque(tau, viscous_scale=..., coulomb_scale=...)`` [N m, gravity
+        excluded]; its bool. ValueError (nothing sent) unless ``tau`` is 6 finite
+        numbers. After ``stop`` nothing is sent and it returns False."""
+        c = self._control()
+        torque = _six(tau, "torque", "N m")
+        if self._stopped:
+            return False
+        return bool(
+            c.directTorque(
+                torque, viscous_scale=self.viscous_scale, coulomb_scale=self.coulomb_scale
+            )
+        )
+
+    def problem(self) -> str | None:
+        """None while the robot can be commanded; else the first of: not connected or
+        stopped, a lost receive or control connection, an emergency stop, a protective
+        stop, ur_rtde's control script not running (stopped on the pendant, or the robot
+        left remote control). The stops are asked before the script because a stop also
+        ends the script, and the stop is the reason to report.
+
+        Five queries (``isConnected`` of both, ``isEmergencyStopped``,
+        ``isProtectiveStopped``, ``isProgramRunning``), each of which, by ur_rtde's
+        design, reads the state its background thread last received (no request to the
+        robot); not measured here (no robot). Meant to be called every N periods (e.g.
+        every 25, 50 ms) by the loop, not necessarily every period: ``command`` returning
+        False is the per-period signal."""
+        c, r = self._c, self._r
+        if self._stopped:
+            return "stopped (stop() ended ur_rtde's control script)"
+        if c is None or r is None:
+            return "not connected"
+        try:
+            if not r.isConnected():
+                return "lost the RTDE receive connection"
+            if not c.isConnected():
+                return "lost the RTDE control connection"
+            if r.isEmergencyStopped():
+                return "emergency stop"
+            if r.isProtectiveStopped():
+                return "protective stop"
+            if not c.isProgramRunning():
+                return "ur_rtde's control script is not running (stopped on the pendant?)"
+        except Exception as e:
+            return f"robot status unavailable: {_flat(e)}"
+        return None
+
+    # --- before and after the loop ---------------------------------------------------
+
+    def move_to(self, q: np.ndarray, speed: float, acceleration: float) -> None:
+        """``moveJ(q, speed, acceleration)``: linear in joint space to ``q`` [rad], the
+        leading joint at ``speed`` [rad/s] and ``acceleration`` [rad/s^2]; blocks until
+        the arm is there. RuntimeError with the reason when the robot refuses it."""
+        c = self._control()
+        target = _six(q, "target joint positions", "rad")
+        for name, x, unit in (("speed", speed, "rad/s"), ("acceleration", acceleration, "rad/s^2")):
+            if not (isinstance(x, (int, float, np.floating, np.integer)) and 0 < x < math.inf):
+                raise ValueError(f"moveJ {name} must be a finite number > 0 [{unit}], got {x!r}")
+        if self._stopped:
+            raise RuntimeError("cannot move: stop() ended the control script; close and connect")
+        if not c.moveJ(target, float(speed), float(acceleration)):
+            why = self.problem() or "the robot refused it (a joint limit or a safety limit?)"
+            shown = ", ".join(f"{x:.4f}" for x in target)
+            raise RuntimeError(f"moveJ to [{shown}] rad failed: {why}")
+
+    def stop(self) -> None:
+        """Stop the torque-controlled arm and leave it holding still, in this order:
+
+        1. ``directTorque`` of zeros with zero friction-compensation scales, once: the
+           controller then adds only gravity, nothing more (no commanded torque, and
+           the joints' friction, no longer cancelled, brakes a moving arm);
+        2. ``stopJ(STOP_DECELERATION)``, synchronous: the controller decelerates the joint
+           speeds to zero at 2 rad/s^2 (leading joint) and holds the position;
+        3. only when ``stopJ`` raised: ``triggerProtectiveStop()``, the last resort (the
+           safety system stops the arm). It is sent before step 4 because ur_rtde runs
+           it through its control script (command 31: URScript ``protective_stop()``),
+           which step 4 ends;
+        4. ``stopScript()``: ends ur_rtde's control script, so that nothing more (a late
+           ``command``) moves the arm; the controller holds it with its brakes/position
+           control as after any program stop.
+
+        Each step is in its own try/except, so a lost connection still reaches the next;
+        safe to call more than once (the second call does nothing) and when never
+        connected. After it, ``command`` sends nothing and ``problem`` says "stopped".
+        Only a real robot can confirm this behaviour (the zero torque's hand-over to
+        ``stopJ``, how fast the arm stops); the twin's ``stop`` only ends its commands."""
+        c = self._c
+        if c is None or self._stopped:
+            return
+        self._stopped = True
+        _quietly(c.directTorque, list(ZERO6), viscous_scale=list(ZERO6), coulomb_scale=list(ZERO6))
+        try:
+            c.stopJ(STOP_DECELERATION, False)
+        except Exception:
+            _quietly(c.triggerProtectiveStop)
+        _quietly(c.stopScript)
+
+    def start_log(self, path: Path) -> None:
+        """``startFileRecording(str(path), variables)``: ur_rtde writes the robot's RTDE
+        state to ``path`` (comma-separated, vectors as ``name_0..name_5``, the format
+        ``twin-cosim validate`` reads) at the receive frequency. RuntimeError when it
+        cannot start."""
+        r = self._receive()
+        if not r.startFileRecording(str(path), list(self.log_variables or [])):
+            raise RuntimeError(
+                f"ur_rtde could not start recording to {path} (does its folder exist and is "
+                "it writable?)"
+            )
+        self._logging = True
+
+    def stop_log(self) -> None:
+        """``stopFileRecording()``: the file is complete after it. A no-op when no
+        recording runs."""
+        if not self._logging or self._r is None:
+            return
+        self._logging = False
+        if not self._r.stopFileRecording():
+            raise RuntimeError("ur_rtde could not stop the recording: the log may be incomplete")
+
+    # --- helpers ---------------------------------------------------------------------
+
+    def _control(self):
+        if self._c is None:
+            raise RuntimeError(f"not connected to the UR robot at {self.host}: call connect()")
+        return self._c
+
+    def _receive(self):
+        if self._r is None:
+            raise RuntimeError(f"not connected to the UR robot at {self.host}: call connect()")
+        return self._r
+
+
+def _flat(e: BaseException) -> str:
+    return " ".join(str(e).split()) or type(e).__name__
+
+
+def _quietly(fn, *args, **kwargs):
+    """``fn(*args, **kwargs)``, or None when it raises (the stop and release paths go on)."""
+    try:
+        return fn(*args, **kwargs)
+    except Exception:
+        return None

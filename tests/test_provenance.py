@@ -1,0 +1,306 @@
+"""best_params.toml's [provenance] (written by a study) and the deploy gate that reads it."""
+
+import json
+import re
+from dataclasses import replace
+from datetime import datetime
+
+import numpy as np
+import pytest
+
+from controller.params import (
+    MpcParams,
+    ParamsError,
+    load_params,
+    load_params_with_provenance,
+    portable,
+)
+from controller.provenance import RETUNE, SATURATED_MAX, check_provenance
+from controller.run_config import RunConfig
+from tuning import StudySettings, TwinProblem, run_study
+from tuning.objective import FIDELITIES
+from tuning.study import Study
+from twin.outcome import InputError
+from twin.twin_config import TwinConfig
+from twin.versions import versions
+from twin_cosim.cli import main
+
+STOP = 0.5  # simulated seconds per trial: a 3-trial study takes ~3 s here
+TASK = RunConfig(stop_time=STOP)
+
+
+def tiny_study(folder, fidelity: str) -> tuple[dict, TwinProblem]:
+    """The reference and 2 Latin-hypercube trials, no BO: the study's end as in a full one."""
+    settings = StudySettings(
+        method="vanilla", n_init=2, iterations=0, workers=2, seed=0, fidelity=fidelity
+    )
+    problem = TwinProblem(task=TASK)
+    return run_study(settings, problem, folder), problem
+
+
+@pytest.fixture(scope="module")
+def high(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("prov") / "high"
+    result, problem = tiny_study(folder, "high")
+    return folder, result, problem
+
+
+@pytest.fixture
+def prov(high):
+    """A fresh copy of the high-fidelity study's provenance, to spoil."""
+    return load_params_with_provenance(high[0] / "best_params.toml")[1]
+
+
+def test_best_params_carries_its_provenance(high):
+    folder, result, problem = high
+    path = folder / "best_params.toml"
+    params, prov = load_params_with_provenance(path)
+    best = result["best"]
+    assert best["fidelity"] == "high" and best["status"] == "ok"
+    # The values are those of the best trial, at the top level as before.
+    assert load_params(path) == params == problem.space.params(np.array(best["x"]))
+    np.testing.assert_allclose(params.theta(), best["theta"], rtol=1e-12)
+    assert prov["study"] == str(folder.resolve())
+    assert (prov["trial"], prov["fidelity"], prov["J"]) == (best["index"], "high", best["J"])
+    assert prov["theta"] == params.theta().tolist()
+    high_twin = FIDELITIES["high"]
+    assert prov["plant"] == high_twin.plant
+    assert TwinConfig.from_dict(prov["twin"]) == high_twin.twin
+    assert prov["task"] == portable(problem.describe()["task"])
+    assert RunConfig.from_dict(prov["task"]) == TASK
+    m = prov["metrics"]
+    for k in ("status", "outcome", "error_mean_mm", "error_max_mm", "iterations"):
+        assert m[k] == best["metrics"][k]
+    assert 0.0 <= m["saturated_fraction"] <= 1.0
+    # The objective's metrics have no saturation: it comes from one re-run.
+    assert m["saturated_from"] == ("trial" if "saturated_fraction" in best["metrics"] else "rerun")
+    assert prov["versions"] == versions()
+    assert datetime.fromisoformat(prov["written"]).tzinfo is not None
+    # The file is TOML a person can read: the twin as a twin file's tables.
+    text = path.read_text()
+    assert "\n[provenance]\n" in text and "\n[provenance.twin.delay]\nseconds = 0.004\n" in text
+
+
+def test_run_params_reads_the_tuned_file(high, tmp_path):
+    path = high[0] / "best_params.toml"
+    out = tmp_path / "run"
+    assert (
+        main(["run", "--params", str(path), "--stop-time", "0.2", "--out", str(out), "--quiet"])
+        == 0
+    )
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["params"] == load_params(path).to_dict()
+
+
+def test_the_study_file_passes_the_gate(high):
+    path = high[0] / "best_params.toml"
+    params, prov = load_params_with_provenance(path)
+    # The task to deploy is the whole trajectory; the study ran its first 0.5 s only.
+    assert check_provenance(path, prov, RunConfig(), force=False, params=params) == []
+    assert check_provenance(path, prov, RunConfig(seed=3), force=True) == []
+
+
+def spoil_none(p):
+    return None
+
+
+def spoil_ideal_twin(p):
+    p["twin"] = {}  # the low fidelity's twin: Pinocchio, no friction, no delay
+    p["fidelity"] = "low"
+    return p
+
+
+def spoil_no_delay(p):
+    del p["twin"]["delay"]
+    return p
+
+
+def spoil_task(p):
+    p["task"]["size"] = 0.2
+    p["task"]["mpc_rate"] = 500.0
+    return p
+
+
+def spoil_payload_not_recorded(p):
+    del p["task"]["payload_mass"]
+    return p
+
+
+def spoil_no_saturation(p):
+    del p["metrics"]["saturated_fraction"]
+    return p
+
+
+def spoil_no_metrics(p):
+    del p["metrics"]
+    return p
+
+
+def spoil_diverged(p):
+    p["metrics"].update(status="failed", outcome="diverged", reason="joint 2 beyond its limit")
+    return p
+
+
+def spoil_failed(p):
+    p["metrics"].update(status="failed", outcome="error")
+    p["metrics"].pop("reason", None)
+    return p
+
+
+def spoil_saturated(p):
+    p["metrics"]["saturated_fraction"] = 0.05
+    return p
+
+
+def spoil_saturated_nan(p):
+    p["metrics"]["saturated_fraction"] = float("nan")
+    return p
+
+
+def spoil_diverged_on_an_ideal_twin(p):
+    return spoil_diverged(spoil_ideal_twin(p))
+
+
+# (spoil, what the message says, whether --force deploys it anyway)
+GATE = [
+    (spoil_none, "it has no [provenance]: it was not written by a study", True),
+    (spoil_ideal_twin, "fidelity 'low' ran on a twin without friction or delay", True),
+    (spoil_no_delay, "ran on a twin without delay: an ideal-twin result does not transfer", True),
+    (
+        spoil_task,
+        "tuned for another task (size 0.2 there, 0.1 here, mpc_rate 500.0 there, 250.0 here)",
+        True,
+    ),
+    (spoil_payload_not_recorded, "payload_mass not recorded there, 0.0 here", True),
+    (spoil_no_saturation, "no saturated_fraction: the saturation cannot be checked", True),
+    (spoil_no_metrics, "has no metrics: the twin run cannot be checked", True),
+    (spoil_diverged, "diverged: joint 2 beyond its limit", False),
+    (spoil_failed, "failed (status 'failed')", False),
+    (spoil_saturated, "saturated the torque in 5.0% of the control periods (at most 1%)", False),
+    (spoil_saturated_nan, "saturated the torque in nan%", False),
+    (spoil_diverged_on_an_ideal_twin, "diverged", False),
+]
+
+
+@pytest.mark.parametrize(
+    ("spoil", "message", "forceable"), GATE, ids=lambda v: getattr(v, "__name__", "")
+)
+def test_gate(prov, tmp_path, spoil, message, forceable):
+    path = tmp_path / "p.toml"
+    spoilt = spoil(prov)
+    task = RunConfig()  # the whole trajectory; the study ran its first 0.5 s only
+    with pytest.raises(InputError, match=re.escape(message)) as e:
+        check_provenance(path, spoilt, task, force=False)
+    text = str(e.value)
+    assert "\n" not in text and text.startswith(f"params file {str(path)!r}: ")
+    if forceable:
+        assert text.endswith(RETUNE)
+        warnings = check_provenance(path, spoilt, task, force=True)
+        assert len(warnings) == 1 and message in warnings[0]
+        assert warnings[0].endswith("(deployed anyway: --force)")
+    else:
+        assert "--force does not deploy" in text
+        with pytest.raises(InputError, match=re.escape(message)):
+            check_provenance(path, spoilt, task, force=True)
+
+
+def test_gate_reports_every_forceable_reason(prov, tmp_path):
+    spoilt = spoil_no_saturation(spoil_ideal_twin(prov))
+    task = replace(RunConfig(), plane="yz", tilt_deg=10.0)
+    with pytest.raises(InputError) as e:
+        check_provenance(tmp_path / "p.toml", spoilt, task, force=False)
+    for what in ("saturated_fraction", "without friction or delay", "plane 'xy' there, 'yz' here"):
+        assert what in str(e.value)
+    assert len(check_provenance(tmp_path / "p.toml", spoilt, task, force=True)) == 3
+
+
+def test_gate_saturation_bound_is_inclusive(prov, tmp_path):
+    prov["metrics"]["saturated_fraction"] = SATURATED_MAX
+    assert check_provenance(tmp_path / "p.toml", prov, RunConfig(), force=False) == []
+
+
+def test_gate_refuses_values_edited_after_the_study(high, tmp_path):
+    params, prov = load_params_with_provenance(high[0] / "best_params.toml")
+    edited = tmp_path / "edited.toml"
+    replace(params, Kp=params.Kp * 2).save(edited, prov)
+    p2, prov2 = load_params_with_provenance(edited)
+    with pytest.raises(InputError, match=r"its values are not those of trial \d+"):
+        check_provenance(edited, prov2, RunConfig(), force=False, params=p2)
+    assert len(check_provenance(edited, prov2, RunConfig(), force=True, params=p2)) == 1
+
+
+def test_a_low_fidelity_study_is_refused_unless_forced(tmp_path):
+    tiny_study(tmp_path / "low", "low")
+    path = tmp_path / "low" / "best_params.toml"
+    params, prov = load_params_with_provenance(path)
+    assert prov["fidelity"] == "low" and prov["twin"] == {} and prov["plant"] == "pinocchio"
+    with pytest.raises(InputError, match="an ideal-twin result does not transfer"):
+        check_provenance(path, prov, RunConfig(), force=False, params=params)
+    assert len(check_provenance(path, prov, RunConfig(), force=True, params=params)) == 1
+
+
+@pytest.mark.parametrize("suffix", [".toml", ".yaml", ".json"])
+def test_provenance_round_trip_is_exact(prov, tmp_path, suffix):
+    p = MpcParams(w_pos=4.1e4, Kp=28.7, Kp_c=(7.8, 6.5, 89.2))
+    prov["odd"] = {"key with space": 'quote " and \\ and \x7f and é', "inf": float("inf")}
+    path = tmp_path / f"params{suffix}"
+    p.save(path, prov)
+    assert load_params_with_provenance(path) == (p, prov)
+    assert load_params(path) == p
+
+
+def test_save_leaves_none_out(tmp_path):
+    path = tmp_path / "p.toml"
+    MpcParams().save(path, {"trial": 1, "task": {"integrator": None, "stop_time": None}})
+    assert load_params_with_provenance(path)[1] == {"trial": 1, "task": {}}
+    with pytest.raises(ParamsError, match=r"provenance.l\[1\]: None cannot be written"):
+        MpcParams().save(path, {"l": [1, None]})
+
+
+def test_a_file_without_provenance_reads_none(tmp_path):
+    path = tmp_path / "p.toml"
+    MpcParams(Kp=3.0).save(path)
+    assert "provenance" not in path.read_text()
+    assert load_params_with_provenance(path) == (MpcParams(Kp=3.0), None)
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("Kp = 2.0\nw_poss = 1.0\n[provenance]\ntrial = 1\n", "unknown key 'w_poss'"),
+        ("Kp = 2.0\n[provenance]\ntrial = 1\n[extra]\na = 1\n", "unknown key 'extra'"),
+        ("Kp = 2.0\nprovenance = 1\n", "provenance must be a table"),
+    ],
+)
+def test_other_unknown_keys_are_still_refused(tmp_path, text, message):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    for read in (load_params, load_params_with_provenance):
+        with pytest.raises(ParamsError, match=re.escape(message)):
+            read(path)
+
+
+def test_yaml_null_provenance_is_refused(tmp_path):
+    path = tmp_path / "p.yaml"
+    path.write_text("Kp: 2.0\nprovenance:\n")
+    with pytest.raises(ParamsError, match="provenance must be a table"):
+        load_params(path)
+
+
+class _Diverges:
+    """A problem whose re-run diverges (the saturation cannot be trusted)."""
+
+    def simulate(self, params, fidelity):
+        from types import SimpleNamespace
+
+        reason = "joint 3 beyond its limit"
+        return SimpleNamespace(summary={"status": "diverged", "reason": reason, "exit_code": 3})
+
+
+def test_a_rerun_that_diverges_marks_the_metrics_failed():
+    study = Study.__new__(Study)
+    study.problem = _Diverges()
+    out = study._saturation_rerun(MpcParams(), "high")
+    assert out["status"] == "failed" and out["outcome"] == "diverged"
+    assert "joint 3 beyond its limit" in out["reason"]
+    assert out["saturated_from"] == "rerun" and out["saturated_fraction"] is None
