@@ -27,6 +27,8 @@ robot the same way. In every case the log up to the stop is kept.
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import time
 from dataclasses import asdict, dataclass, field
 
@@ -167,7 +169,7 @@ def run_realtime(
     k = 0
     log_start = float("nan")
     stop: Stop | None = None
-    with MpcProcess(config, config.mpc.horizon, duration) as mpc:
+    with MpcProcess(config, config.mpc.horizon, duration) as mpc, _no_gc():
         block = mpc.block
         try:
             problem = mpc.wait_ready(FIRST_PLAN_TIMEOUT_S)
@@ -222,6 +224,21 @@ def run_realtime(
             io.stop()
         calls = block.calls()
     return RealtimeResult(stop, list(COLUMNS), rows[:k], calls, w, log_start)
+
+
+@contextlib.contextmanager
+def _no_gc():
+    """No garbage collection inside the loop: a full collection with Pinocchio, Crocoddyl
+    and pyarrow loaded takes milliseconds, a missed period. The loop allocates little (a
+    few small arrays a period); what it leaves is collected after."""
+    was = gc.isenabled()
+    gc.collect()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
 
 
 def _problem(io: RobotIO, mpc: MpcProcess, t: float) -> Stop | None:

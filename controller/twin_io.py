@@ -28,9 +28,10 @@ from twin.outcome import InputError
 from twin.plants.factory import make_plant
 from twin.timebase import to_ns
 
-# The pacer sleeps to this much before a deadline, then spins: Linux's sleep overshoots
-# by 50-100 us, a spin of 0.3 ms keeps the period exact at the cost of that much CPU.
-SPIN_S = 0.0003
+# The pacer sleeps to this much before a deadline, then spins: a sleep's wake-up comes
+# late by 0.05-2 ms on this (virtual) machine, a spin keeps the period at the cost of
+# that much of a core (bench/README.md: 1 ms halved the periods started late).
+SPIN_S = 0.001
 
 
 class Pacer:

@@ -1,0 +1,74 @@
+"""The dry run of ``deploy`` in real time: the 500 Hz loop's period and lateness, deadline
+misses, the plan's age, against ``run`` on the same plant and twin.
+
+    .venv/bin/python bench/bench_deploy.py [--duration 30] [--plant fmus/ur10e.fmu]
+        [--velocity-fraction 2.0]
+
+The paper's hexagon (10 cm, 30 s) with the default parameters on the realistic twin
+(the FMU with friction and a 4 ms delay). Its wrists pass 0.9 of their speed limit about
+1 s in (deploy's default watchdog stops it there, as it should): the timing is measured
+with that one watchdog relaxed (``--velocity-fraction``) and the deadline watchdog only
+counting (its misses are reported), every other at its default.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from controller.closed_loop import simulate
+from controller.deploy import realistic_twin, summarize
+from controller.realtime import Watchdogs, prepare, run_realtime
+from controller.run_config import RunConfig
+from controller.twin_io import TwinIO
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--duration", type=float, default=30.0)
+    ap.add_argument("--plant", default=None)
+    ap.add_argument("--velocity-fraction", type=float, default=2.0)
+    a = ap.parse_args()
+    plant, twin = realistic_twin()
+    config = RunConfig(plant=a.plant or plant, twin=twin, stop_time=a.duration)
+    _, robot, q0 = prepare(config)
+    io = TwinIO(config, robot, q0)
+    io.connect()
+    t0 = time.perf_counter()
+    try:
+        # Every period measured: no deadline stop either (the misses are counted).
+        w = Watchdogs(velocity_fraction=a.velocity_fraction, max_misses=10**9)
+        result = run_realtime(config, io, w)
+    finally:
+        io.close()
+    wall = time.perf_counter() - t0
+    s = summarize(result, config, "twin")
+    ref = simulate(config, progress=False).summary["tracking_error_mm"]
+    stop = s["stop"]["reason"]
+    print(f"dry run: {config.plant}, friction + {twin.delay * 1e3:g} ms delay, "
+          f"{s['seconds']:.1f} s task in {wall:.1f} s wall; stop: {stop}")  # fmt: skip
+    for key in ("period_ms", "period_start_late_ms", "loop_work_ms", "plan_age_ms"):
+        v = s[key]
+        print(f"  {key:22s} p50 {v['p50']:.4f}  p99 {v['p99']:.4f}  max {v['max']:.4f}")
+    late = int((result.rows[:, 1] > 2e-4).sum())
+    tolerance = Watchdogs().miss_tolerance_s * 1e3
+    print(f"  deadline misses (> {tolerance:g} ms late): {s['deadline_misses']} of "
+          f"{s['periods']}; late > 0.2 ms: {late}")  # fmt: skip
+    m = s["mpc"]
+    solve = m["solve_ms"]
+    print(f"  MPC: {m['calls']} calls, solve p50 {solve['p50']:.3f} ms p99 {solve['p99']:.3f} "
+          f"ms, {m['iterations_mean']:.3f} iterations/call")  # fmt: skip
+    e = s["tracking_error_mm"]
+    print(f"  tracking: real time {e['mean']:.4f} mm mean / {e['max']:.4f} max; run (same "
+          f"plant, no latency) {ref['mean']:.4f} / {ref['max']:.4f}; difference "
+          f"{e['mean'] - ref['mean']:+.4f} mm mean")  # fmt: skip
+    print(
+        f"  max |v| / limit per joint: "
+        f"{np.round(np.abs(result.rows[:, 11:17]).max(axis=0) / robot.v_max, 2).tolist()}"
+    )
+
+
+if __name__ == "__main__":
+    main()

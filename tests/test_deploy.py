@@ -1,0 +1,177 @@
+"""deploy against the twin: the real-time loop (MPC in its own process), every watchdog's
+trigger and the stop path, Ctrl-C, the gates, the files (the RTDE log read back by
+validate). Short tasks in real time: each run costs its task time plus the MPC
+process's start (~2 s)."""
+
+import json
+import multiprocessing as mp
+import os
+import signal
+import threading
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from controller.deploy import DeployConfig, deploy
+from controller.realtime import Watchdogs, _Guard, prepare, run_realtime
+from controller.run_config import RunConfig
+from controller.twin_io import TwinIO
+from tuning import StudySettings, TwinProblem, run_study
+from twin.outcome import InputError
+from twin_cosim.cli import main
+from validation.logs import read_log
+
+TASK = RunConfig(stop_time=0.4)
+# The ideal twin's wrists swing past 0.9 of their speed limit within 0.05 s of the
+# default task's start (the realistic twin's within 1 s), and this machine runs the
+# tests beside the loop: watchdogs that let the other triggers be seen.
+LENIENT = Watchdogs(velocity_fraction=2.0, max_misses=10_000)
+
+
+@pytest.fixture(scope="module")
+def params(tmp_path_factory):
+    """A tuned file with provenance: a tiny high-fidelity study of the task."""
+    folder = tmp_path_factory.mktemp("study") / "s"
+    settings = StudySettings(method="vanilla", n_init=2, iterations=0, workers=2, seed=0,
+                             fidelity="high")  # fmt: skip
+    run_study(settings, TwinProblem(task=TASK), folder)
+    return folder / "best_params.toml"
+
+
+def _twin_run(config: RunConfig, watchdogs: Watchdogs, io_class=TwinIO):
+    _, robot, q0 = prepare(config)
+    io = io_class(config, robot, q0)
+    io.connect()
+    try:
+        return run_realtime(config, io, watchdogs), io
+    finally:
+        io.close()
+
+
+def test_the_dry_run_writes_what_validate_reads(params, tmp_path, capsys):
+    out = tmp_path / "dep"
+    lenient = tmp_path / "watchdogs.toml"  # a busy test machine may miss a deadline
+    lenient.write_text("max_misses = 10000\n")
+    args = ["deploy", "--params", str(params), "--stop-time", "0.4", "--out", str(out),
+            "--watchdogs", str(lenient)]  # fmt: skip
+    assert main(args) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["completed"] and s["where"] == "twin" and s["periods"] == 200
+    assert s["mpc"]["calls"] >= 90  # 250 Hz over 0.4 s: 100 when every call made its tick
+    assert s["gates"]["forced"] == [] and s["gates"]["provenance"]["fidelity"] == "high"
+    assert 0.0 <= s["plan_age_ms"]["p50"] <= 8.0 and s["tracking_error_mm"]["max"] < 5.0
+    assert {"rtde_log.csv", "loop.parquet", "config.json", "params.toml", "path.png"} <= {
+        p.name for p in out.iterdir()
+    }
+    log = read_log(out / "rtde_log.csv")
+    assert log.format == "ur_rtde" and len(log) == 200
+    assert log.has("actual_q", "actual_qd", "target_moment", "actual_TCP_pose")
+    # validate knows the task (config.json beside the log) and reruns it on the twin.
+    val = tmp_path / "val"
+    assert main(["validate", str(out / "rtde_log.csv"), "--replay", "none", "--out", str(val)]) in (
+        0,
+        5,
+    )
+    loop = json.loads((val / "validation.json").read_text())["checks"]["closed_loop"]
+    assert loop["status"] == "ok"
+    assert "twin: the task ran to its end after 0.40 s" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("watchdogs", "code", "reason"),
+    [
+        (Watchdogs(velocity_fraction=0.01), "limits", "near its speed limit"),
+        (Watchdogs(joint_margin_rad=7.0), "limits", "near its limit"),
+        (Watchdogs(max_tracking_error_m=1e-4), "tracking", "tracking error"),
+        (Watchdogs(max_plan_age_s=1e-3), "plan_age", "the MPC's plan is"),
+        (Watchdogs(max_misses=0, miss_tolerance_s=0.0), "deadline", "periods started over"),
+    ],
+)
+def test_each_watchdog_stops_the_twin(watchdogs, code, reason):
+    result, io = _twin_run(TASK, watchdogs)
+    assert result.stop.code == code and reason in result.stop.reason
+    assert io.problem() == "the twin was stopped"  # io.stop() ran
+    assert len(result.rows) >= 1 and np.isfinite(result.rows[:, 5:11]).all()
+
+
+def test_saturation_and_non_finite_trip_the_guard():
+    from twin.model import Ur10eDescription
+
+    g = _Guard(Watchdogs(max_saturated_s=0.01), Ur10eDescription().build())
+    z = np.zeros(6)
+    q = np.array([0.1, -1.2, 1.4, -1.5, -1.5, 0.2])
+    assert g.check(0.0, 0.0, 0.0, 0.0, True, q, z, z) is None
+    assert g.check(0.008, 0.0, 0.0, 0.0, True, q, z, z) is None
+    assert g.check(0.012, 0.0, 0.0, 0.0, True, q, z, z).code == "saturation"
+    bad = z.copy()
+    bad[2] = np.nan
+    assert g.check(0.014, 0.0, 0.0, 0.0, False, q, z, bad).code == "non_finite"
+
+
+def test_saturated_gains_on_the_twin_stop_it():
+    stiff = replace(TASK, params=replace(TASK.params, Kp=1e6))
+    result, _ = _twin_run(stiff, Watchdogs(max_saturated_s=0.01, velocity_fraction=10.0,
+                                           max_tracking_error_m=10.0))  # fmt: skip
+    assert result.stop.code in ("saturation", "limits"), result.stop
+
+
+class _LosesConnection(TwinIO):
+    def problem(self):
+        return "lost connection" if self._k > 60 else super().problem()
+
+
+def test_a_lost_connection_stops_the_loop():
+    result, _ = _twin_run(TASK, LENIENT, _LosesConnection)
+    assert result.stop.code == "robot" and result.stop.reason == "lost connection"
+    assert 60 <= len(result.rows) <= 60 + 26  # seen within PROBLEM_EVERY periods
+
+
+def test_the_mpc_process_dying_stops_the_loop():
+    def kill_mpc():
+        for child in mp.active_children():
+            if child.name == "twin-cosim-mpc":
+                os.kill(child.pid, signal.SIGKILL)
+
+    class _Kills(TwinIO):
+        def command(self, tau):
+            if self._k == 50:
+                threading.Thread(target=kill_mpc).start()
+            return super().command(tau)
+
+    result, _ = _twin_run(replace(TASK, stop_time=1.0), LENIENT, _Kills)
+    assert result.stop.code in ("mpc", "plan_age"), result.stop
+    assert len(result.rows) < 500
+
+
+def test_ctrl_c_stops_the_twin_and_keeps_the_log(params, tmp_path):
+    out = tmp_path / "dep"
+    lenient = tmp_path / "watchdogs.toml"
+    lenient.write_text("velocity_fraction = 2.0\nmax_misses = 10000\n")
+    timer = threading.Timer(4.0, lambda: os.kill(os.getpid(), signal.SIGINT))
+    timer.start()
+    try:
+        args = ["deploy", "--params", str(params), "--stop-time", "5", "--out", str(out),
+                "--watchdogs", str(lenient)]  # fmt: skip
+        assert main(args) == 130
+    finally:
+        timer.cancel()
+    s = json.loads((out / "summary.json").read_text())
+    assert s["stop"]["code"] == "interrupted" and 0 < s["periods"] < 2500
+    assert s["watchdogs"]["velocity_fraction"] == 2.0
+    assert len(read_log(out / "rtde_log.csv")) == s["periods"]
+
+
+def test_gates_refuse_before_anything_runs(params, tmp_path, capsys):
+    bare = tmp_path / "bare.toml"
+    bare.write_text(params.read_text().split("[provenance]")[0])
+    out = tmp_path / "dep"
+    assert main(["deploy", "--params", str(bare), "--stop-time", "0.4", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "or --force" in err and not out.exists()
+    forced = deploy(DeployConfig(params=bare, task=TASK, out=out, force=True))
+    assert forced["exit_code"] == 0 and forced["gates"]["forced"]
+    far = replace(TASK, center=(2.0, 0.0, 0.5))
+    with pytest.raises(InputError):
+        deploy(DeployConfig(params=params, task=far, out=tmp_path / "far", force=True))
+    assert not (tmp_path / "far").exists()
