@@ -9,6 +9,7 @@ import os
 import signal
 import threading
 from dataclasses import replace
+from typing import ClassVar
 
 import numpy as np
 import pytest
@@ -175,3 +176,50 @@ def test_gates_refuse_before_anything_runs(params, tmp_path, capsys):
     with pytest.raises(InputError):
         deploy(DeployConfig(params=params, task=far, out=tmp_path / "far", force=True))
     assert not (tmp_path / "far").exists()
+
+
+class _ArmOnTheTwin(TwinIO):
+    """UrRtdeIO's place for the robot path of deploy: the twin, standing elsewhere than
+    the task's start, with a moveJ that puts it there."""
+
+    instances: ClassVar[list] = []
+
+    def __init__(self, host, *args, **kwargs):
+        self.host, self.moves = host, []
+        _ArmOnTheTwin.instances.append(self)
+
+    def connect(self):
+        from controller.deploy import realistic_twin
+
+        config = replace(TASK, twin=realistic_twin()[1])
+        _, robot, q0 = prepare(config)
+        TwinIO.__init__(self, config, robot, q0 + 0.05)
+        TwinIO.connect(self)
+
+    def move_to(self, q, speed, acceleration):
+        self.moves.append((np.array(q), speed, acceleration))
+        self.q0 = np.array(q)
+        self.close()
+        TwinIO.connect(self)
+
+
+def test_the_robot_path_after_the_dry_run(params, tmp_path, monkeypatch):
+    """deploy --robot-ip: the dry run first (its files in out/dry_run), the approach only
+    when confirmed, then the run on the 'robot' (a twin behind the same interface)."""
+    import controller.ur_rtde_io
+
+    monkeypatch.setattr(controller.ur_rtde_io, "UrRtdeIO", _ArmOnTheTwin)
+    c = DeployConfig(params=params, task=TASK, robot_ip="10.0.0.9", out=tmp_path / "no",
+                     watchdogs=LENIENT)  # fmt: skip
+    with pytest.raises(InputError, match="approach to the start pose was declined"):
+        deploy(c, confirm=lambda prompt: "n")
+    arm = _ArmOnTheTwin.instances[-1]
+    assert arm.host == "10.0.0.9" and arm.moves == []
+    out = tmp_path / "dep"
+    s = deploy(replace(c, out=out), confirm=lambda prompt: "y")
+    assert s["where"] == "robot" and s["completed"] and s["exit_code"] == 0
+    ((q, speed, acceleration),) = _ArmOnTheTwin.instances[-1].moves
+    assert (speed, acceleration) == (0.2, 0.5)
+    np.testing.assert_allclose(q, prepare(TASK)[2])  # to the task's start pose
+    assert s["dry_run"]["completed"] and (out / "dry_run" / "rtde_log.csv").is_file()
+    assert len(read_log(out / "rtde_log.csv")) == 200
