@@ -36,7 +36,7 @@ import numpy as np
 
 from controller.realtime import RealtimeResult, Watchdogs, prepare, run_realtime
 from controller.robot_io import PERIOD
-from controller.run_config import RunConfig
+from controller.run_config import REALISTIC_TWIN, RunConfig
 from twin.outcome import ExitCode, InputError
 from twin.twin_config import TwinConfig
 
@@ -64,11 +64,10 @@ class DeployConfig:
 
 def realistic_twin() -> tuple[str, TwinConfig]:
     """The tuner's high fidelity: the built FMU (else Pinocchio) with friction and delay."""
-    from tuning.objective import FIDELITIES
+    from twin.fmu.locations import DEFAULT_OUTPUT
 
-    high = FIDELITIES["high"]
-    plant = high.plant if Path(high.plant).is_file() else "pinocchio"
-    return plant, high.twin
+    plant = str(DEFAULT_OUTPUT) if DEFAULT_OUTPUT.is_file() else "pinocchio"
+    return plant, REALISTIC_TWIN
 
 
 def dry_run_config(c: DeployConfig, params) -> RunConfig:

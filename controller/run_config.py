@@ -11,6 +11,7 @@ from dataclasses import asdict, dataclass, field
 from controller.mpc import MpcConfig
 from controller.params import MpcParams
 from controller.trajectories import DEFAULT_CENTER, Trajectory, make_trajectory
+from twin.friction import FrictionParams
 from twin.model import Ur10eDescription
 from twin.outcome import InputError
 from twin.plants.factory import check_plant_spec
@@ -18,6 +19,9 @@ from twin.timebase import period_steps, to_ns
 from twin.twin_config import TwinConfig
 
 MPC_RATES = (125.0, 250.0, 500.0)
+# The realistic twin the tuner's high fidelity and deploy's dry run use by default:
+# joint friction (UR-compensated) and a 4 ms actuation delay, on the built FMU.
+REALISTIC_TWIN = TwinConfig(friction=FrictionParams(), delay=0.004)
 FEEDBACK_RATE = 500.0
 BASE_STEP = 0.002
 

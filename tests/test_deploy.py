@@ -145,20 +145,25 @@ def test_the_mpc_process_dying_stops_the_loop():
     assert len(result.rows) < 500
 
 
-def test_ctrl_c_stops_the_twin_and_keeps_the_log(params, tmp_path):
+@pytest.mark.parametrize(("signum", "code", "exit_code"), [
+    (signal.SIGINT, "interrupted", 130), (signal.SIGTERM, "terminated", 143),
+])  # fmt: skip
+def test_ctrl_c_and_sigterm_stop_the_twin_and_keep_the_log(
+    params, tmp_path, signum, code, exit_code
+):
     out = tmp_path / "dep"
     lenient = tmp_path / "watchdogs.toml"
     lenient.write_text("velocity_fraction = 2.0\nmax_misses = 10000\n")
-    timer = threading.Timer(4.0, lambda: os.kill(os.getpid(), signal.SIGINT))
+    timer = threading.Timer(4.0, lambda: os.kill(os.getpid(), signum))
     timer.start()
     try:
         args = ["deploy", "--params", str(params), "--stop-time", "5", "--out", str(out),
                 "--watchdogs", str(lenient)]  # fmt: skip
-        assert main(args) == 130
+        assert main(args) == exit_code
     finally:
         timer.cancel()
     s = json.loads((out / "summary.json").read_text())
-    assert s["stop"]["code"] == "interrupted" and 0 < s["periods"] < 2500
+    assert s["stop"]["code"] == code and 0 < s["periods"] < 2500
     assert s["watchdogs"]["velocity_fraction"] == 2.0
     assert len(read_log(out / "rtde_log.csv")) == s["periods"]
 

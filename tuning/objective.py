@@ -35,9 +35,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from controller.run_config import REALISTIC_TWIN
 from tuning.space import ParameterSpace
 from twin.fmu_build import DEFAULT_OUTPUT as DEFAULT_FMU
-from twin.friction import FrictionParams
 from twin.outcome import InputError
 from twin.twin_config import TwinConfig
 
@@ -72,7 +72,7 @@ class Fidelity:
 # and a 4 ms actuation delay — what the MPC's model does not know.
 FIDELITIES: dict[str, Fidelity] = {
     "low": Fidelity("low", "pinocchio"),
-    "high": Fidelity("high", str(DEFAULT_FMU), TwinConfig(friction=FrictionParams(), delay=0.004)),
+    "high": Fidelity("high", str(DEFAULT_FMU), REALISTIC_TWIN),
 }
 DEFAULT_FIDELITIES = (FIDELITIES["low"], FIDELITIES["high"])
 
