@@ -124,6 +124,7 @@ class SharedBlock:
         k = min(int(self.flags[CALLS]), self.max_calls)
         return self.views["calls"][: 4 * k].reshape(k, 4).copy()
 
+
 def _serve(raw, config_dict: dict, nq: int, horizon: int, calls: int) -> None:
     """The MPC process: the same TorqueMpc as ``run`` on the same RunConfig, called at
     each MPC tick from the loop's state at that tick (or the first one after it)."""
