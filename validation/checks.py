@@ -327,7 +327,8 @@ def dynamics(
         f"joints; worst {worst} {rms.max():.3f} N m RMS "
         f"({figures['worst_rms_percent_of_limit']:.2f}% of its limit)"
     ]
-    if best / 2 != s_twin:
+    # Said only when it matters (5% less residual): noise moves the minimum by a sample.
+    if best / 2 != s_twin and shift_rms[best] < 0.95 * figures["rms_nm_all"]:
         notes.append(
             f"the residual is smallest ({shift_rms[best]:.3f} N m RMS, against "
             f"{figures['rms_nm_all']:.3f}) with the torque acting "

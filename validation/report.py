@@ -50,15 +50,24 @@ def _tcp_plot(out: Path, r: CheckResult) -> str:
     return _save(fig, out, "tcp_error.png")
 
 
-def _torque_plot(out: Path, r: CheckResult, names: list[str]) -> str:
-    s = r.series
-    fig, ax = plt.subplots(figsize=(7, 3.8))
-    for j, name in enumerate(names):
-        ax.plot(s["t"] - s["t"][0], s["residual_nm"][:, j], lw=0.6, label=name)
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel("logged - inverse dynamics [N m]")
-    ax.set_title("joint torque residual")
-    ax.legend(ncol=3, fontsize=7)
+def _torque_plot(
+    out: Path, r: CheckResult, names: list[str], after: CheckResult | None = None
+) -> str:
+    """Per joint residual over time; with ``after`` (the calibrated twin), a second
+    panel on the same scale."""
+    panels = [("the twin as given", r)] + ([("calibrated", after)] if after else [])
+    fig, axes = plt.subplots(
+        len(panels), 1, figsize=(7, 3.2 * len(panels)), sharex=True, sharey=True, squeeze=False
+    )
+    t0 = r.series["t"][0]
+    for ax, (title, check) in zip(axes[:, 0], panels):
+        s = check.series
+        for j, name in enumerate(names):
+            ax.plot(s["t"] - t0, s["residual_nm"][:, j], lw=0.6, label=name)
+        ax.set_ylabel("logged - inverse dynamics [N m]", fontsize=8)
+        ax.set_title(f"joint torque residual: {title}")
+    axes[0, 0].legend(ncol=3, fontsize=7)
+    axes[-1, 0].set_xlabel("time [s]")
     return _save(fig, out, "torque_residual.png")
 
 
@@ -223,7 +232,9 @@ def write_report(folder: Path, record: dict, results: dict[str, CheckResult]) ->
         plots["kinematics"] = _tcp_plot(folder, results["kinematics"])
     if results["dynamics"].status == "ok":
         names = list(results["dynamics"].figures["rms_nm"])
-        plots["dynamics"] = _torque_plot(folder, results["dynamics"], names)
+        after = results.get("dynamics_calibrated")
+        after = after if after is not None and after.status == "ok" else None
+        plots["dynamics"] = _torque_plot(folder, results["dynamics"], names, after)
     if "closed_loop" in results and results["closed_loop"].status == "ok":
         plots["closed_loop"] = _closed_loop_plot(folder, results["closed_loop"])
     if "replay" in results and results["replay"].status == "ok":

@@ -287,6 +287,11 @@ def validate(
             "angles are not in radians)"
         )
     calibration = _calibration(log, desc, twin_config, calibrate, train_fraction, kt)
+    if calibration is not None:
+        # The calibrated twin against the whole log: the residual after, beside before.
+        calibrated, _ = calibrated_twin(calibration, twin_config, base)
+        after = run_checks(log, calibrated.robot_description(base).build(), calibrated, kt)
+        results["dynamics_calibrated"] = after["dynamics"]
     record = {
         "log": {
             "path": str(Path(log_path).resolve()),
