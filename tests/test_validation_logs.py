@@ -244,10 +244,18 @@ def test_time_backwards(tmp_path):
     bad(path, r"time goes backwards at line 4: 1234.004 s after 1234.006 s at line 3")
 
 
-def test_repeated_time_different_values(tmp_path):
+def test_repeated_time_different_values_keeps_the_first(tmp_path):
+    """ur_rtde's recorder writes such rows (an old timestamp with newer values): the
+    first row of a time is kept, the others dropped and counted, apart from exact
+    duplicates."""
     r = rows()
-    path = write(tmp_path / "t.csv", [header(), r[0], r[1], r[1].replace(",0.75,", ",0.5,"), r[2]])
-    bad(path, r"time 1234.004 s repeats at line 3 and line 4 with different values")
+    torn = r[1].replace(",0.75,", ",0.5,")
+    assert torn != r[1]
+    path = write(tmp_path / "t.csv", [header(), r[0], r[1], torn, r[1], r[2]])
+    log = read_log(path)
+    assert len(log) == 3 and log.repeated_times_dropped == 2 and log.duplicates_dropped == 0
+    np.testing.assert_array_equal(log.t, [1234.002, 1234.004, 1234.006])
+    assert ",0.75," in r[1] and 0.5 not in log.get("actual_qd")[1]
 
 
 def test_degrees(tmp_path):

@@ -100,6 +100,7 @@ def timing(log: RobotLog) -> CheckResult:
         "missing_samples": missing,
         "longest_gap_ms": float(dt[gaps].max()) * 1e3 if gaps.any() else 0.0,
         "duplicates_dropped": log.duplicates_dropped,
+        "repeated_times_dropped": log.repeated_times_dropped,
     }
     notes = [
         f"{len(t)} samples over {figures['duration_s']:.3f} s: period {period * 1e3:.4f} ms "
@@ -113,6 +114,12 @@ def timing(log: RobotLog) -> CheckResult:
         )
     if log.duplicates_dropped:
         notes.append(f"{log.duplicates_dropped} exact duplicate rows dropped")
+    if log.repeated_times_dropped:
+        notes.append(
+            f"{log.repeated_times_dropped} rows repeating the time before them with other "
+            "values dropped (ur_rtde's recorder samples on a timer of its own; the first "
+            "row of each time kept)"
+        )
     return CheckResult("timing", needs, figures=figures, notes=notes, series={"dt": dt})
 
 

@@ -88,6 +88,8 @@ class RobotLog:
     t: np.ndarray  # (n,) seconds, strictly increasing
     columns: dict[str, np.ndarray]  # vector name -> (n, k) float array
     duplicates_dropped: int  # exact duplicate rows (same time, same values) dropped
+    # rows repeating the time before them with other values, dropped (the first kept)
+    repeated_times_dropped: int = 0
 
     def has(self, *names: str) -> bool:
         return all(n in self.columns for n in names)
@@ -432,27 +434,31 @@ def _checked(path, where, fmt, t, data, names, table_cols) -> RobotLog:
             f"{where}: {col} {what} at {line(r)}; a log needs a finite number in every "
             "field: cut the log before that line or fill the gap"
         )
-    # Time order: strictly increasing, except exact duplicates of a row.
+    # Time order: strictly increasing, except repeated times. An exact duplicate of a row
+    # is dropped; so is a row repeating the time before it with other values: ur_rtde's
+    # startFileRecording copies the received state on a timer of its own, and a copy
+    # taken while a package is being stored has the old timestamp with newer values
+    # (measured against `twin-cosim serve`: a few % of the rows). The first row of a
+    # time is kept (the whole one); both kinds are counted for the timing check.
     d = np.diff(t)
     nonpos = np.flatnonzero(d <= 0)
     drop = np.zeros(len(t), dtype=bool)
+    repeats = 0
     if len(nonpos):
+        back = np.flatnonzero(d[nonpos] < 0)
+        if len(back):
+            i = int(nonpos[back[0]])
+            raise InputError(
+                f"{where}: time goes backwards at {line(i + 1)}: {float(t[i + 1])!r} s after "
+                f"{float(t[i])!r} s at {line(i)}; a log must be in time order "
+                "(two recordings in one file? split them)"
+            )
         same = np.ones(len(nonpos), dtype=bool)
         for arr in data.values():
             same &= (arr[nonpos] == arr[nonpos + 1]).all(axis=1)
-        problem = (d[nonpos] < 0) | ~same
-        if problem.any():
-            i = int(nonpos[np.argmax(problem)])
-            if d[i] < 0:
-                raise InputError(
-                    f"{where}: time goes backwards at {line(i + 1)}: {float(t[i + 1])!r} s after "
-                    f"{float(t[i])!r} s at {line(i)}; a log must be in time order "
-                    "(two recordings in one file? split them)"
-                )
-            raise InputError(
-                f"{where}: time {float(t[i])!r} s repeats at {line(i)} and {line(i + 1)} with "
-                "different values; each sample needs its own time: remove one of them"
-            )
+        repeats = int((~same).sum())
+        # Within a run of one time, each row is compared with the row before it; every
+        # row after the first of its time goes.
         drop[nonpos + 1] = True
     # Angles in degrees: ur_rtde and this project log radians.
     for v in ANGLE_VECTORS:
@@ -470,7 +476,7 @@ def _checked(path, where, fmt, t, data, names, table_cols) -> RobotLog:
         keep = ~drop
         t = t[keep]
         data = {v: a[keep] for v, a in data.items()}
-    return RobotLog(path, fmt, t, data, dropped)
+    return RobotLog(path, fmt, t, data, dropped - repeats, repeats)
 
 
 def _listing(names: Iterable[str]) -> str:

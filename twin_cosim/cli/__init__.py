@@ -32,6 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     from twin_cosim.cli.fmu import add_fmu_commands
     from twin_cosim.cli.report import add_report_command
     from twin_cosim.cli.run import add_run_command
+    from twin_cosim.cli.serve import add_serve_command
     from twin_cosim.cli.tune import add_tune_command
     from twin_cosim.cli.validate import add_validate_command
 
@@ -48,6 +49,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_report_command(sub)
     add_validate_command(sub)
     add_deploy_command(sub)
+    add_serve_command(sub)
     return parser
 
 

@@ -1,0 +1,210 @@
+"""``twin.serve`` behind the robot's RTDE port, read by the real ur_rtde 1.6.5.
+
+ur_rtde's RTDEReceiveInterface always connects to port 30004 (its constructor has no
+port), and its constructor holds the GIL while it negotiates, so the server runs in a
+subprocess on 127.0.0.1:30004; these tests skip when that port is taken.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import select
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+rtde_receive = pytest.importorskip("rtde_receive")
+
+from twin.model import Ur10eDescription  # noqa: E402
+from twin.rtde import protocol as p  # noqa: E402
+
+PORT = 30004
+Q0 = [0.3, -1.2, 1.4, -1.5, -1.5, 0.2]
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _port_free() -> bool:
+    s = socket.socket()
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        s.bind(("127.0.0.1", PORT))
+        return True
+    except OSError:
+        return False
+    finally:
+        s.close()
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    if not _port_free():
+        pytest.skip(f"port {PORT} on 127.0.0.1 is taken")
+    stats = tmp_path_factory.mktemp("serve") / "stats.json"
+    code = (
+        f"from twin.serve import serve; serve(q0={Q0!r}, duration=120, stats_file={str(stats)!r})"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    ready, _, _ = select.select([proc.stdout], [], [], 20.0)
+    line = proc.stdout.readline() if ready else ""
+    if "RTDE on 127.0.0.1:30004" not in line:
+        proc.kill()
+        pytest.fail(f"serve did not start: {line!r} {proc.stderr.read()!r}")
+    yield proc, stats
+    proc.send_signal(signal.SIGTERM)
+    try:
+        proc.wait(10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        raise
+    assert proc.returncode == 0, proc.stderr.read()
+    s = json.loads(stats.read_text())
+    assert s["steps"] > 0 and s["clients_accepted"] >= 4
+
+
+def _fk(q):
+    robot = Ur10eDescription().build()
+    m = robot.tool_pose(np.array(q))
+    return np.concatenate([m.translation, pin.log3(m.rotation)])
+
+
+def test_ur_rtde_reads_the_twin(server):
+    r = rtde_receive.RTDEReceiveInterface("127.0.0.1", 500.0)
+    try:
+        assert r.isConnected()
+        np.testing.assert_allclose(r.getActualQ(), Q0, atol=1e-9, rtol=0)
+        np.testing.assert_allclose(r.getTargetQ(), Q0, atol=1e-9, rtol=0)
+        np.testing.assert_allclose(r.getActualQd(), np.zeros(6), atol=1e-9)
+        np.testing.assert_allclose(r.getActualTCPPose(), _fk(Q0), atol=1e-9, rtol=0)
+        assert r.getRobotMode() == 7 and r.getSafetyMode() == 1
+        assert r.getSpeedScaling() == 1.0
+        w0, t0 = time.monotonic(), r.getTimestamp()
+        time.sleep(0.5)
+        w1, t1 = time.monotonic(), r.getTimestamp()
+        assert t1 - t0 == pytest.approx(w1 - w0, abs=0.03)
+    finally:
+        r.disconnect()
+
+
+def test_file_recording_reads_back_at_500_hz(server, tmp_path):
+    from validation.logs import read_log
+
+    path = tmp_path / "rec.csv"
+    r = rtde_receive.RTDEReceiveInterface("127.0.0.1", 500.0)
+    try:
+        r.startFileRecording(str(path))
+        time.sleep(1.0)
+        r.stopFileRecording()
+    finally:
+        r.disconnect()
+    log = read_log(path)
+    # ur_rtde's recorder samples the state on its own 500 Hz timer, not per package: it
+    # writes ~500 rows a second, some of them one package twice (read_log drops those).
+    assert 400 <= len(log) + log.duplicates_dropped <= 600
+    assert len(log) >= 300
+    assert np.median(np.diff(log.t)) == pytest.approx(0.002, abs=1e-6)
+    np.testing.assert_allclose(log.get("actual_q")[-1], Q0, atol=1e-6)
+
+
+class Raw:
+    """A hand-written RTDE client: what ur_rtde does not let a test send."""
+
+    def __init__(self) -> None:
+        self.s = socket.create_connection(("127.0.0.1", PORT), timeout=5)
+        self.buf = bytearray()
+
+    def send(self, command: int, payload: bytes = b"") -> None:
+        self.s.sendall(p.package(command, payload))
+
+    def recv(self, command: int | None = None) -> tuple[int, bytes]:
+        while True:
+            got = p.split_packages(self.buf)
+            if got:
+                # keep the rest for the next call
+                rest = b"".join(p.package(c, x) for c, x in got[1:])
+                self.buf[:0] = rest
+                if command is None or got[0][0] == command:
+                    return got[0]
+                continue
+            data = self.s.recv(65536)
+            if not data:
+                raise ConnectionError("server closed")
+            self.buf += data
+
+    def close(self) -> None:
+        self.s.close()
+
+
+def _v2(c: Raw) -> None:
+    c.send(p.REQUEST_PROTOCOL_VERSION, struct.pack(">H", 2))
+    assert c.recv(p.REQUEST_PROTOCOL_VERSION)[1] == b"\x01"
+
+
+def test_recipes_are_answered_as_the_robot_does(server):
+    a, b = Raw(), Raw()
+    try:
+        _v2(a)
+        a.send(p.GET_URCONTROL_VERSION)
+        major, minor, _, _ = struct.unpack(">IIII", a.recv(p.GET_URCONTROL_VERSION)[1])
+        assert (major, minor) >= (5, 23)
+        a.send(p.CONTROL_PACKAGE_SETUP_OUTPUTS, struct.pack(">d", 125.0) + b"actual_q,no_such")
+        answer = a.recv(p.CONTROL_PACKAGE_SETUP_OUTPUTS)[1]
+        assert answer[0] == 0 and answer[1:] == b"VECTOR6D,NOT_FOUND"
+        # an unknown package type: an error message, and the client is still served
+        a.send(ord("Z"), b"xyz")
+        _, msg = a.recv(p.TEXT_MESSAGE)
+        assert p.parse_text_message(msg)[2] == p.ERROR_MESSAGE
+        # input fields: one client holds a register, another gets IN_USE
+        a.send(p.CONTROL_PACKAGE_SETUP_INPUTS, b"input_int_register_40")
+        ida = a.recv(p.CONTROL_PACKAGE_SETUP_INPUTS)[1]
+        assert ida[0] != 0 and ida[1:] == b"INT32"
+        _v2(b)
+        b.send(p.CONTROL_PACKAGE_SETUP_INPUTS, b"input_int_register_40,bogus")
+        assert b.recv(p.CONTROL_PACKAGE_SETUP_INPUTS)[1] == b"\x00IN_USE,NOT_FOUND"
+        # a good output recipe at 125 Hz, with the register the other client writes
+        names = b"timestamp,actual_q,input_int_register_40"
+        a.send(p.CONTROL_PACKAGE_SETUP_OUTPUTS, struct.pack(">d", 125.0) + names)
+        answer = a.recv(p.CONTROL_PACKAGE_SETUP_OUTPUTS)[1]
+        assert answer[0] != 0 and answer[1:] == b"DOUBLE,VECTOR6D,INT32"
+        recipe = p.Recipe(answer[0], names.decode().split(","), answer[1:].decode().split(","))
+        a.send(p.CONTROL_PACKAGE_START)
+        assert a.recv(p.CONTROL_PACKAGE_START)[1] == b"\x01"
+        a.send(p.DATA_PACKAGE, struct.pack(">Bi", ida[0], -7))
+        rows = [recipe.unpack(a.recv(p.DATA_PACKAGE)[1]) for _ in range(30)]
+        ts = np.array([r["timestamp"] for r in rows])
+        assert np.diff(ts) == pytest.approx(0.008, abs=1e-9)
+        np.testing.assert_allclose(rows[-1]["actual_q"], Q0, atol=1e-9, rtol=0)
+        assert rows[-1]["input_int_register_40"] == -7
+        a.send(p.CONTROL_PACKAGE_PAUSE)
+        assert a.recv(p.CONTROL_PACKAGE_PAUSE)[1] == b"\x01"
+    finally:
+        a.close()
+        b.close()
+
+
+def test_bad_clients_do_not_stop_the_server(server):
+    # a size below the header's (dropped), random bytes, a client gone mid-package
+    for junk in (b"\x00\x01\x00garbage", os.urandom(4000), b"\x01\x00O\x00\x00"):
+        c = socket.create_connection(("127.0.0.1", PORT), timeout=5)
+        c.sendall(junk)
+        c.close()
+    time.sleep(0.1)
+    r = rtde_receive.RTDEReceiveInterface("127.0.0.1", 500.0)
+    try:
+        np.testing.assert_allclose(r.getActualQ(), Q0, atol=1e-9, rtol=0)
+    finally:
+        r.disconnect()

@@ -1,0 +1,320 @@
+"""The robot's RTDE server (port 30004), protocol version 2, on a selector.
+
+``RtdeServer`` never blocks: ``poll(timeout)`` accepts, reads and writes what is ready,
+``publish()`` queues one DATA_PACKAGE to every started client whose frequency makes it
+due at this controller cycle (500 Hz base) and sends what the socket takes. The owner
+(``twin.serve``) calls both from its real-time loop, so no client can stall the plant:
+a client that does not read loses data packages (counted in ``skipped``), as a robot's
+client that lags does; a client that sends what cannot be RTDE is dropped.
+
+What the server answers, and how that follows the robot:
+
+- ``V``: accepts version 2 only (answer 1; anything else 0, and the client stays on 1).
+- ``v``: ``protocol.URCONTROL_VERSION`` (5.23.0.0).
+- ``O``: the types of the names (``fields.OUTPUT_FIELDS``), ``NOT_FOUND`` for others;
+  a recipe with one unknown name, a frequency outside (0, 500] Hz, or one sent while
+  started is refused with recipe id 0. Protocol 1 clients (no ``V``): no frequency in
+  the request, no recipe id in the answer, 125 Hz. A new output recipe replaces the
+  client's earlier one (one output recipe per client).
+- ``I``: the types of ``fields.INPUT_FIELDS``, ``NOT_FOUND`` for others, ``IN_USE`` for a
+  field another client's input recipe holds; refused (id 0) if any is either. Values a
+  client writes (``U`` with its input recipe id) are kept in ``inputs``; input registers
+  are readable as outputs by every client.
+- ``S`` / ``P``: start / pause the client's output stream (``S`` needs a recipe).
+- ``M`` from a client: kept in ``messages`` (the robot logs them).
+- An unknown package type: answered with an error TEXT_MESSAGE, the client is kept;
+  a size below 3 bytes (the stream cannot be framed any more) drops the client.
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import errno
+import selectors
+import socket
+import struct
+
+from twin.rtde import protocol as p
+from twin.rtde.fields import INPUT_FIELDS, OUTPUT_FIELDS
+
+MAX_CLIENTS = 32
+MAX_PENDING_OUT = 64 * 1024  # bytes queued to a client before its data packages skip
+MAX_BAD_PACKAGES = 100  # unknown or malformed packages before a client is dropped
+RECV_CHUNK = 65536
+
+
+class _Client:
+    def __init__(self, sock: socket.socket, addr: tuple) -> None:
+        self.sock = sock
+        self.addr = addr
+        self.inbuf = bytearray()
+        self.outbuf = bytearray()
+        self.version = 1
+        self.output: p.Recipe | None = None
+        self.inputs: dict[int, p.Recipe] = {}
+        self.next_id = 1
+        self.started = False
+        self.acc = 0.0
+        self.bad = 0
+        self.skipped = 0
+        self.sent = 0
+        self.writing = False
+
+
+class RtdeServer:
+    """``state``: the output fields' current values by name (every name in
+    ``OUTPUT_FIELDS``; the owner updates it before each ``publish``)."""
+
+    def __init__(self, host: str, port: int, state: dict, base_frequency: float = 500.0):
+        self.state = state
+        self.base_frequency = base_frequency
+        self.inputs: dict = {}
+        self.messages: collections.deque = collections.deque(maxlen=100)
+        self.clients: dict[int, _Client] = {}
+        self.owners: dict[str, int] = {}  # input field -> fd of the client holding it
+        self.dropped = 0
+        self.accepted = 0
+        self.sel = selectors.DefaultSelector()
+        family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        self.listener = socket.socket(family, socket.SOCK_STREAM)
+        try:
+            self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            self.listener.bind((host, port))
+            self.listener.listen(16)
+            self.listener.setblocking(False)
+        except OSError:
+            self.listener.close()
+            raise
+        self.address = self.listener.getsockname()[:2]
+        self.sel.register(self.listener, selectors.EVENT_READ, None)
+
+    # -- the event loop's two entry points ----------------------------------------
+    def poll(self, timeout: float) -> None:
+        """Handle what is ready, waiting at most ``timeout`` seconds for it."""
+        for key, mask in self.sel.select(max(0.0, timeout)):
+            if key.data is None:
+                self._accept()
+                continue
+            c = key.data
+            if c.sock.fileno() not in self.clients:
+                continue
+            if mask & selectors.EVENT_READ:
+                self._read(c)
+            if mask & selectors.EVENT_WRITE and c.sock.fileno() in self.clients:
+                self._flush(c)
+
+    def publish(self) -> None:
+        """One controller cycle: a DATA_PACKAGE to every client due now."""
+        packed: dict = {}
+        for c in list(self.clients.values()):
+            r = c.output
+            if not c.started or r is None:
+                continue
+            c.acc += r.frequency
+            if c.acc < self.base_frequency - 1e-9:
+                continue
+            c.acc -= self.base_frequency
+            if len(c.outbuf) > MAX_PENDING_OUT:
+                c.skipped += 1
+                continue
+            key = (r.id, tuple(r.names))
+            data = packed.get(key)
+            if data is None:
+                data = packed[key] = r.pack(self.state)
+            c.outbuf += data
+            c.sent += 1
+            self._flush(c)
+
+    def close(self) -> None:
+        for c in list(self.clients.values()):
+            self._drop(c, count=False)
+        with contextlib.suppress(KeyError, ValueError):
+            self.sel.unregister(self.listener)
+        self.listener.close()
+        self.sel.close()
+
+    # -- sockets --------------------------------------------------------------------
+    def _accept(self) -> None:
+        while True:
+            try:
+                sock, addr = self.listener.accept()
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return
+            if len(self.clients) >= MAX_CLIENTS:
+                sock.close()
+                self.dropped += 1
+                continue
+            sock.setblocking(False)
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            c = _Client(sock, addr)
+            self.clients[sock.fileno()] = c
+            self.sel.register(sock, selectors.EVENT_READ, c)
+            self.accepted += 1
+
+    def _drop(self, c: _Client, count: bool = True) -> None:
+        fd = c.sock.fileno()
+        if fd in self.clients:
+            del self.clients[fd]
+            with contextlib.suppress(KeyError, ValueError):
+                self.sel.unregister(c.sock)
+        for name in [n for n, owner in self.owners.items() if owner == fd]:
+            del self.owners[name]
+        c.sock.close()
+        if count:
+            self.dropped += 1
+
+    def _read(self, c: _Client) -> None:
+        try:
+            data = c.sock.recv(RECV_CHUNK)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            self._drop(c)
+            return
+        if not data:
+            self._drop(c, count=False)
+            return
+        c.inbuf += data
+        try:
+            packages = p.split_packages(c.inbuf)
+        except p.ProtocolError:
+            self._drop(c)
+            return
+        for command, payload in packages:
+            if c.sock.fileno() not in self.clients:
+                return
+            self._handle(c, command, payload)
+        if c.bad > MAX_BAD_PACKAGES:
+            self._drop(c)
+            return
+        if c.outbuf:
+            self._flush(c)
+
+    def _flush(self, c: _Client) -> None:
+        if c.outbuf:
+            try:
+                n = c.sock.send(c.outbuf)
+                del c.outbuf[:n]
+            except (BlockingIOError, InterruptedError):
+                pass
+            except OSError as e:
+                if e.errno not in (errno.EAGAIN, errno.EWOULDBLOCK):
+                    self._drop(c)
+                    return
+        want = bool(c.outbuf)
+        if want != c.writing:
+            events = selectors.EVENT_READ | (selectors.EVENT_WRITE if want else 0)
+            self.sel.modify(c.sock, events, c)
+            c.writing = want
+
+    def _reply(self, c: _Client, command: int, payload: bytes) -> None:
+        c.outbuf += p.package(command, payload)
+
+    # -- the protocol -----------------------------------------------------------------
+    def _handle(self, c: _Client, command: int, payload: bytes) -> None:
+        if command == p.REQUEST_PROTOCOL_VERSION:
+            ok = len(payload) == 2 and struct.unpack(">H", payload)[0] == p.PROTOCOL_VERSION
+            if ok:
+                c.version = p.PROTOCOL_VERSION
+            self._reply(c, command, bytes([int(ok)]))
+        elif command == p.GET_URCONTROL_VERSION:
+            self._reply(c, command, struct.pack(">IIII", *p.URCONTROL_VERSION))
+        elif command == p.CONTROL_PACKAGE_SETUP_OUTPUTS:
+            self._setup_outputs(c, payload)
+        elif command == p.CONTROL_PACKAGE_SETUP_INPUTS:
+            self._setup_inputs(c, payload)
+        elif command == p.CONTROL_PACKAGE_START:
+            ok = c.output is not None or bool(c.inputs)
+            if ok:
+                c.started = True
+                # the first package at the next cycle, then one every base/frequency
+                c.acc = self.base_frequency - (c.output.frequency if c.output else 0.0)
+            self._reply(c, command, bytes([int(ok)]))
+        elif command == p.CONTROL_PACKAGE_PAUSE:
+            c.started = False
+            self._reply(c, command, b"\x01")
+        elif command == p.DATA_PACKAGE:
+            self._data(c, payload)
+        elif command == p.TEXT_MESSAGE:
+            try:
+                self.messages.append((c.addr, *p.parse_text_message(payload)))
+            except ValueError:
+                c.bad += 1
+        else:
+            c.bad += 1
+            c.outbuf += p.text_message(
+                f"unknown package type {command} ({chr(command)!r})",
+                level=p.ERROR_MESSAGE,
+            )
+
+    def _setup_outputs(self, c: _Client, payload: bytes) -> None:
+        v2 = c.version >= 2
+        if v2:
+            if len(payload) < 8:
+                c.bad += 1
+                self._reply(c, p.CONTROL_PACKAGE_SETUP_OUTPUTS, p.setup_answer(0, []))
+                return
+            frequency = struct.unpack(">d", payload[:8])[0]
+            body = payload[8:]
+        else:
+            frequency, body = 125.0, payload
+        try:
+            names = p.parse_names(body)
+        except UnicodeDecodeError:
+            names = []
+        types = [OUTPUT_FIELDS.get(n, "NOT_FOUND") for n in names]
+        ok = (
+            bool(names)
+            and "NOT_FOUND" not in types
+            and 0.0 < frequency <= self.base_frequency
+            and not c.started
+        )
+        rid = 0
+        if ok:
+            rid = c.next_id if v2 else 1
+            c.next_id = c.next_id % 255 + 1
+            c.output = p.Recipe(rid, names, types, frequency)
+        answer = ",".join(types).encode()
+        self._reply(c, p.CONTROL_PACKAGE_SETUP_OUTPUTS, bytes([rid]) + answer if v2 else answer)
+
+    def _setup_inputs(self, c: _Client, payload: bytes) -> None:
+        fd = c.sock.fileno()
+        try:
+            names = p.parse_names(payload)
+        except UnicodeDecodeError:
+            names = []
+        types = []
+        for n in names:
+            t = INPUT_FIELDS.get(n)
+            if t is None:
+                t = "NOT_FOUND"
+            elif self.owners.get(n, fd) != fd:
+                t = "IN_USE"
+            types.append(t)
+        ok = bool(names) and not ({"NOT_FOUND", "IN_USE"} & set(types)) and not c.started
+        rid = 0
+        if ok:
+            rid = c.next_id
+            c.next_id = c.next_id % 255 + 1
+            c.inputs[rid] = p.Recipe(rid, names, types)
+            for n in names:
+                self.owners[n] = fd
+        self._reply(c, p.CONTROL_PACKAGE_SETUP_INPUTS, p.setup_answer(rid, types))
+
+    def _data(self, c: _Client, payload: bytes) -> None:
+        r = c.inputs.get(payload[0]) if payload else None
+        if r is None or not c.started:
+            c.bad += 1
+            return
+        try:
+            values = r.unpack(payload)
+        except struct.error:
+            c.bad += 1
+            return
+        self.inputs.update(values)
+        for name, value in values.items():
+            if name in self.state:
+                self.state[name] = value
