@@ -19,6 +19,7 @@ call (t, solve time, iterations, cost) in the block for the summary.
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import time
 import traceback
 
@@ -141,9 +142,12 @@ def _serve(raw, config_dict: dict, nq: int, horizon: int, calls: int) -> None:
         x = np.zeros(2 * nq)
         due, last = 0.0, 0.0
         block.flags[READY] = 1.0
+        parent = os.getppid()
         while not block.flags[STOP]:
             state = block.read_state(x)
             if state is None or state[0] == last or state[1] < due - 1e-9:
+                if os.getppid() != parent:  # the loop's process is gone (killed): so are we
+                    return
                 time.sleep(POLL_S)
                 continue
             last, t = state
