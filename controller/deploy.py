@@ -44,6 +44,7 @@ START_TOLERANCE_RAD = 0.01  # farther than this from the start pose: an approach
 APPROACH_SPEED = 0.2  # rad/s, moveJ to the start pose
 APPROACH_ACCELERATION = 0.5  # rad/s^2
 REACH_M = 1.3  # UR10e's reach from the shoulder axis
+STATIC_MARGIN = 0.8  # the path alone may need this share of a joint's speed / torque limit
 EXIT_STOPPED = int(ExitCode.STOPPED)  # a watchdog stopped the run; everything kept
 
 
@@ -78,10 +79,17 @@ def dry_run_config(c: DeployConfig, params) -> RunConfig:
 
 
 def static_checks(config: RunConfig) -> list[str]:
-    """The task's own limits: reachable all along (IK, InputError otherwise), within the
-    arm's reach. Returns what was checked, for the summary."""
-    trajectory, _, _ = prepare(config)
-    p = trajectory.positions(np.linspace(0.0, trajectory.duration, 200))
+    """The task's own limits, before any controller: every pose of the path reachable
+    (inverse kinematics along it at 50 Hz, InputError otherwise), within the arm's reach,
+    and the joint speeds and torques (RNEA, gravity and payload included) the path itself
+    needs within ``STATIC_MARGIN`` of the limits. Returns what was checked."""
+    import pinocchio as pin
+
+    from controller.ik import UnreachableError, solve_ik
+
+    trajectory, robot, q0 = prepare(config)
+    t = np.arange(0.0, trajectory.duration, 0.02)
+    p, r = trajectory.sample(t)
     shoulder = np.array([0.0, 0.0, 0.1807])  # the shoulder axis' height (DH d1)
     reach = float(np.linalg.norm(p - shoulder, axis=1).max())
     if reach > REACH_M:
@@ -89,9 +97,31 @@ def static_checks(config: RunConfig) -> list[str]:
             f"the task reaches {reach:.2f} m from the shoulder, beyond the UR10e's "
             f"{REACH_M} m; move its --center or shrink its --size"
         )
+    q, qs = q0, []
+    try:
+        for i in range(len(t)):
+            q = solve_ik(robot, p[i], r[i], q_seed=q)
+            qs.append(q)
+    except UnreachableError as e:
+        raise InputError(f"the task's path at t = {t[i]:.2f} s: {e}") from None
+    qs = np.array(qs)
+    v = np.gradient(qs, t, axis=0)
+    a = np.gradient(v, t, axis=0)
+    data = robot.create_data()
+    tau = np.array([pin.rnea(robot.model, data, *x) for x in zip(qs, v, a)])
+    speed = float((np.abs(v) / robot.v_max).max())
+    torque = float((np.abs(tau) / robot.tau_max).max())
+    for what, share in (("speed", speed), ("torque", torque)):
+        if share > STATIC_MARGIN:
+            raise InputError(
+                f"the task's path alone needs {100 * share:.0f}% of a joint's {what} limit "
+                f"(over {100 * STATIC_MARGIN:.0f}%); slow it down (--duration) or shrink it"
+            )
     return [
-        "path reachable (inverse kinematics along it)",
+        f"path reachable all along (inverse kinematics at 50 Hz, {len(t)} poses)",
         f"path within {reach:.2f} m of the shoulder (reach {REACH_M} m)",
+        f"the path needs {100 * speed:.1f}% of the joint speed limits and {100 * torque:.1f}% "
+        "of the torque limits (the controller may need more: the dry run's watchdogs)",
     ]
 
 

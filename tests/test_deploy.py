@@ -178,9 +178,13 @@ def test_gates_refuse_before_anything_runs(params, tmp_path, capsys):
     forced = deploy(DeployConfig(params=bare, task=TASK, out=out, force=True))
     assert forced["exit_code"] == 0 and forced["gates"]["forced"]
     far = replace(TASK, center=(2.0, 0.0, 0.5))
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="out of reach of the UR10e"):
         deploy(DeployConfig(params=params, task=far, out=tmp_path / "far", force=True))
-    assert not (tmp_path / "far").exists()
+    fast = replace(TASK, duration=0.3, stop_time=None)  # the hexagon in 0.3 s
+    with pytest.raises(InputError, match=r"the task's path alone needs 156% of a joint's speed"):
+        deploy(DeployConfig(params=params, task=fast, out=tmp_path / "fast", force=True))
+    assert not (tmp_path / "far").exists() and not (tmp_path / "fast").exists()
+    assert "of the joint speed limits" in forced["gates"]["static_checks"][2]
 
 
 class _ArmOnTheTwin(TwinIO):
