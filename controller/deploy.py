@@ -237,6 +237,8 @@ def deploy(c: DeployConfig, confirm=input) -> dict:
     from controller.provenance import check_provenance
     from twin.outputs import ResultFolder
 
+    if c.skip_dry_run and c.robot_ip is None:
+        raise InputError("--skip-dry-run without --robot-ip leaves nothing to run; drop it")
     params, provenance = load_params_with_provenance(c.params)
     task = replace(c.task, params=params)
     forced = check_provenance(c.params, provenance, task, c.force, params=params)
@@ -277,8 +279,6 @@ def _deploy(c, config, task, staging, gates, confirm, robot_io) -> dict:
                 (staging / "summary.json").write_text(json.dumps(dry, indent=2) + "\n")
             _rewrite(where / "summary.json", dry)
             return dry
-    elif robot_io is None:
-        raise InputError("--skip-dry-run without --robot-ip leaves nothing to run; drop it")
     # On the arm the plant is the arm: what the controller's model carries of the twin
     # file (payload, armature, kinematics) stays, its friction, delay and noise do not.
     t = c.twin or TwinConfig()
