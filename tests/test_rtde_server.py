@@ -208,3 +208,20 @@ def test_bad_clients_do_not_stop_the_server(server):
         np.testing.assert_allclose(r.getActualQ(), Q0, atol=1e-9, rtol=0)
     finally:
         r.disconnect()
+
+
+def test_input_recipe_ids_count_from_one(server):
+    # ur_rtde's RTDEControlInterface sets up its output recipe first, then sends its
+    # commands with input recipe ids 1, 2, ... that it never reads from the answers
+    c = Raw()
+    try:
+        _v2(c)
+        c.send(p.CONTROL_PACKAGE_SETUP_OUTPUTS, struct.pack(">d", 125.0) + b"timestamp")
+        assert c.recv(p.CONTROL_PACKAGE_SETUP_OUTPUTS)[1][0] == 1
+        ids = []
+        for names in (b"input_int_register_41", b"input_int_register_41,input_double_register_41"):
+            c.send(p.CONTROL_PACKAGE_SETUP_INPUTS, names)
+            ids.append(c.recv(p.CONTROL_PACKAGE_SETUP_INPUTS)[1][0])
+        assert ids == [1, 2]
+    finally:
+        c.close()

@@ -51,8 +51,18 @@ changed between its reads of one row (a torn row) makes two rows with one time a
 different values, which ``validation.logs.read_log`` refuses. So no per-cycle
 measurement (e.g. the loop's own execution time) is published; ``ServeStats`` has it.
 
-Input registers written by RTDE clients are readable as outputs; output registers are
-zeros (no program runs on the twin yet: ur_rtde's control script is not emulated).
+Input registers written by RTDE clients are readable as outputs.
+
+ur_rtde's ``RTDEControlInterface`` works too (``control=True``, the default): the
+dashboard server (``dashboard_port``, 29999) and the script port (``script_port``, 30003)
+listen on the same host (``twin.rtde.ports``); the control script it uploads is not
+interpreted but emulated (``twin.rtde.control``): its register protocol drives the
+plant's torque input from the next 2 ms step (``directTorque``, ``moveJ``, ``stopJ``,
+``speedStop``, the watchdog, ``stopScript``), runtime_state is 2 (PLAYING) while it runs,
+and a torque beyond the model's limits is a protective stop. While no program runs the
+input is zero, as above; after one stopped the arm decelerates and is held where it
+came to rest. The control client going away (its RTDE connection closed) stops the
+program too (a robot would keep running it with the last command).
 """
 
 from __future__ import annotations
@@ -72,7 +82,10 @@ import numpy as np
 import pinocchio as pin
 
 from twin.outcome import InputError, Terminated
+from twin.rtde import protocol as rtde_protocol
+from twin.rtde.control import CONTROL_OWNER_FIELD, ControlScript
 from twin.rtde.fields import OUTPUT_FIELDS, zero_value
+from twin.rtde.ports import CONTROL_SCRIPT_MARKER, DashboardServer, ScriptPort
 from twin.rtde.server import RtdeServer
 from twin.twin_config import TwinConfig
 
@@ -185,11 +198,16 @@ def serve(
     spin: float = SPIN_S,
     stats_file: str | Path | None = None,
     out: TextIO | None = None,
+    control: bool = True,
+    dashboard_port: int = 29999,
+    script_port: int = 30003,
 ) -> ServeStats:
     """Serve the twin on ``host:port`` until Ctrl-C, SIGTERM, ``stop`` is set or
     ``duration`` seconds have passed; returns what it measured (also written as JSON to
     ``stats_file``). ``payload``: the payload mass [kg] on tool0 (or the twin file's [payload]).
-    Prints one line on ``out`` (stdout) once it listens."""
+    ``control``: also serve the dashboard (``dashboard_port``) and script
+    (``script_port``) ports and emulate ur_rtde's control script. Prints one line on
+    ``out`` (stdout) once it listens."""
     from twin.plants.factory import check_plant_spec, make_plant
 
     out = out if out is not None else sys.stdout
@@ -224,7 +242,47 @@ def serve(
         server = RtdeServer(host, int(port), outputs.values)
     except OSError as e:
         raise InputError(f"cannot listen on {host}:{port}: {e.strerror or e}") from None
+    ports: list = []
+    script = None
+    control_note = ""
+    if control:
+        script = ControlScript(
+            robot, outputs.values, component, cfg.friction, PERIOD_NS * 1e-9, out=out
+        )
+
+        def on_script(text: bytes) -> None:
+            if CONTROL_SCRIPT_MARKER in text:
+                script.start_program(direct_torque=b"direct_torque(" in text)
+                script.owner = server.owners.get(CONTROL_OWNER_FIELD)
+            else:
+                script.say(
+                    f"a URScript program of {len(text)} bytes was received: the twin does "
+                    "not interpret URScript, it is not run"
+                )
+
+        for kind, port_no in (("dashboard", dashboard_port), ("script", script_port)):
+            try:
+                if kind == "dashboard":
+                    ports.append(
+                        DashboardServer(
+                            server.sel, host, int(port_no), script, rtde_protocol.URCONTROL_VERSION
+                        )
+                    )
+                else:
+                    ports.append(ScriptPort(server.sel, host, int(port_no), on_script))
+            except OSError as e:
+                # RTDE alone still serves readers (RTDEReceiveInterface): say so, go on
+                for x in ports:
+                    x.close()
+                ports, script = [], None
+                control_note = (
+                    f"cannot listen on {host}:{port_no} ({kind}): {e.strerror or e}; "
+                    "serving RTDE only (no RTDEControlInterface)"
+                )
+                break
     stats = ServeStats(address=tuple(server.address))
+    if control_note:
+        stats.notes.append(control_note)
     previous = None
     if threading.current_thread() is threading.main_thread():
         previous = signal.signal(signal.SIGTERM, _raise_terminated)
@@ -236,18 +294,26 @@ def serve(
         qo, vo = component.outputs["q"], component.outputs["v"]
         tau_out = component.outputs.get("tau_applied", tau_in)
         outputs.update(0.0, qo, vo, np.asarray(tau_out))
+        extra = "".join(f", {n} :{x.address[1]}" for n, x in zip(("dashboard", "script"), ports))
         print(
-            f"twin-cosim serve: RTDE on {server.address[0]}:{server.address[1]} "
+            f"twin-cosim serve: RTDE on {server.address[0]}:{server.address[1]}{extra} "
             f"({plant} plant, 500 Hz; Ctrl-C stops)",
             file=out,
             flush=True,
         )
-        _loop(component, outputs, server, stats, duration, stop, spin, qo, vo, tau_out)
+        if control_note:
+            print(f"twin-cosim serve: {control_note}", file=out, flush=True)
+        _loop(
+            component, outputs, server, stats, duration, stop, spin, qo, vo, tau_out,
+            script, tau_in,
+        )  # fmt: skip
     except KeyboardInterrupt:
         pass
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+        for x in ports:
+            x.close()
         server.close()
         component.teardown()
         stats.cpu_s = time.process_time() - cpu0
@@ -262,7 +328,10 @@ def _raise_terminated(signum: int, frame: object) -> None:
     raise Terminated()
 
 
-def _loop(component, outputs, server, stats, duration, stop, spin, qo, vo, tau_out) -> None:
+def _loop(
+    component, outputs, server, stats, duration, stop, spin, qo, vo, tau_out,
+    script=None, tau_in=None,
+) -> None:  # fmt: skip
     period = PERIOD_NS * 1e-9
     n_keep = 1 << 16
     late = np.zeros(n_keep)
@@ -286,6 +355,11 @@ def _loop(component, outputs, server, stats, duration, stop, spin, qo, vo, tau_o
             while clock() < deadline:
                 pass
             start = clock()
+            if script is not None:
+                script.write_count = server.write_counts[CONTROL_OWNER_FIELD]
+                if script.running and server.owners.get(CONTROL_OWNER_FIELD) != script.owner:
+                    script.stop_program("the control client's RTDE connection closed", qo, vo)
+                tau_in[:] = script.step(tick * period, qo, vo)
             component.step(tick * PERIOD_NS, PERIOD_NS)
             tick += 1
             outputs.update(tick * period, qo, vo, np.asarray(tau_out))

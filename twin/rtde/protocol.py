@@ -50,10 +50,12 @@ COMMANDS = {
 PROTOCOL_VERSION = 2
 HEADER = struct.Struct(">HB")
 MAX_FREQUENCY = 500.0  # Hz: the e-Series controller's cycle
-# The controller version this twin answers: an e-Series UR10e on PolyScope 5.23.0 (the
-# first with direct torque control, which ur_rtde's directTorque needs; any major > 3
-# makes ur_rtde pick 500 Hz).
-URCONTROL_VERSION = (5, 23, 0, 0)
+# The controller version this twin answers: an e-Series UR10e on PolyScope 5.26.0. ur_rtde
+# 1.6.5 strips the lines of its control script tagged for a newer controller before it
+# uploads it, and its direct_torque call is tagged 5.26: to a 5.23-5.25 controller it
+# uploads a script whose direct-torque command does nothing (seen in the upload to this
+# twin). Any major > 3 makes ur_rtde pick 500 Hz.
+URCONTROL_VERSION = (5, 26, 0, 0)
 
 # Text message levels (RTDE guide).
 EXCEPTION_MESSAGE, ERROR_MESSAGE, WARNING_MESSAGE, INFO_MESSAGE = 0, 1, 2, 3

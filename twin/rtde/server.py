@@ -10,12 +10,15 @@ client that lags does; a client that sends what cannot be RTDE is dropped.
 What the server answers, and how that follows the robot:
 
 - ``V``: accepts version 2 only (answer 1; anything else 0, and the client stays on 1).
-- ``v``: ``protocol.URCONTROL_VERSION`` (5.23.0.0).
+- ``v``: ``protocol.URCONTROL_VERSION`` (5.26.0.0).
 - ``O``: the types of the names (``fields.OUTPUT_FIELDS``), ``NOT_FOUND`` for others;
   a recipe with one unknown name, a frequency outside (0, 500] Hz, or one sent while
   started is refused with recipe id 0. Protocol 1 clients (no ``V``): no frequency in
   the request, no recipe id in the answer, 125 Hz. A new output recipe replaces the
-  client's earlier one (one output recipe per client).
+  client's earlier one (one output recipe per client). Output and input recipe ids
+  are counted apart, each from 1: ur_rtde's RTDEControlInterface sets up one output
+  recipe, then its input recipes, and sends commands with input recipe ids 1, 2, ...
+  that it does not read from the answers.
 - ``I``: the types of ``fields.INPUT_FIELDS``, ``NOT_FOUND`` for others, ``IN_USE`` for a
   field another client's input recipe holds; refused (id 0) if any is either. Values a
   client writes (``U`` with its input recipe id) are kept in ``inputs``; input registers
@@ -53,7 +56,8 @@ class _Client:
         self.version = 1
         self.output: p.Recipe | None = None
         self.inputs: dict[int, p.Recipe] = {}
-        self.next_id = 1
+        self.next_id = 1  # output recipes
+        self.next_input_id = 1  # input recipes count on their own (ur_rtde relies on it)
         self.started = False
         self.acc = 0.0
         self.bad = 0
@@ -70,6 +74,7 @@ class RtdeServer:
         self.state = state
         self.base_frequency = base_frequency
         self.inputs: dict = {}
+        self.write_counts: collections.Counter = collections.Counter()  # DATA_PACKAGEs per input
         self.messages: collections.deque = collections.deque(maxlen=100)
         self.clients: dict[int, _Client] = {}
         self.owners: dict[str, int] = {}  # input field -> fd of the client holding it
@@ -95,6 +100,9 @@ class RtdeServer:
         for key, mask in self.sel.select(max(0.0, timeout)):
             if key.data is None:
                 self._accept()
+                continue
+            if callable(key.data):  # another port sharing this selector (twin.rtde.ports)
+                key.data(mask)
                 continue
             c = key.data
             if c.sock.fileno() not in self.clients:
@@ -297,8 +305,8 @@ class RtdeServer:
         ok = bool(names) and not ({"NOT_FOUND", "IN_USE"} & set(types)) and not c.started
         rid = 0
         if ok:
-            rid = c.next_id
-            c.next_id = c.next_id % 255 + 1
+            rid = c.next_input_id
+            c.next_input_id = c.next_input_id % 255 + 1
             c.inputs[rid] = p.Recipe(rid, names, types)
             for n in names:
                 self.owners[n] = fd
@@ -315,6 +323,7 @@ class RtdeServer:
             c.bad += 1
             return
         self.inputs.update(values)
+        self.write_counts.update(values.keys())
         for name, value in values.items():
             if name in self.state:
                 self.state[name] = value

@@ -1,0 +1,425 @@
+"""ur_rtde's control script, emulated: the register protocol of the URScript program that
+ur_rtde 1.6.5's ``RTDEControlInterface`` uploads (``rtde_control.script``, embedded in
+``librtde.so``; read there and in ur_rtde's public sources, not copied).
+
+The protocol (register offset 0, the client's default):
+
+- ``input_int_register_0``: the command id; the arguments in ``input_double_register_*``
+  and ``input_int_register_1..``; the client writes 0 ("clear") after each command.
+- ``output_int_register_0``: the script's state: 1 ready for a command, 2 done with it.
+  ``output_int_register_2``: async progress (bits 16-23 a write count, 24-30 an operation
+  id, bit 15 running); ``runtime_state`` 2 (PLAYING) while the program runs: that is what
+  ``isProgramRunning()`` reads.
+- The script's main loop, once per 2 ms cycle: a realtime command (direct torque 66,
+  servoJ 11, speedJ 9, ... the ids below) is applied and the state set to 1, so the
+  client does not wait; command 0 sets 1; any other command is processed once and, when
+  it is finished (a synchronous move: at its end), the state set to 2; 255 ends the
+  program.
+
+What the twin does with each (``ControlScript.step`` gives the plant's torque input:
+the plant compensates gravity itself, so that input excludes g(q), as ``directTorque``'s
+torque does):
+
+=====  ==================  ============================================================
+66     direct_torque       torque = input doubles 0-5, from the next 2 ms step. The
+                           script reads the viscous / Coulomb scales (doubles 6-11,
+                           12-17) into variables it never passes: it calls
+                           ``direct_torque(torque, viscous_scale=[0]*6,
+                           coulomb_scale=[0]*6)``, so the robot compensates no friction
+                           whatever the client sends; the twin does the same (the
+                           plant's friction, if the twin file has one, acts in full).
+                           ``honour_scales=True`` applies the client's scales instead.
+                           ur_rtde keeps the call only for PolyScope >= 5.26 (the
+                           version the twin reports); a script without it: a no-op.
+1      movej               a joint move to doubles 0-5 at speed 6, acceleration 7
+                           (a synchronised trapezoid), tracked by the hold controller;
+                           int 1 = 1: asynchronous (done at once)
+34     stopj               decelerate at double 0 rad/s^2, then hold
+15     speed_stop          the same
+35     set_watchdog        double 0 = the minimum frequency of writes to int register 0;
+                           slower: the program stops ("stop" action)
+99     watchdog kick       nothing (the write itself feeds the watchdog)
+255    stop script         the program ends (runtime_state 1); the arm decelerates and
+                           holds
+=====  ==================  ============================================================
+
+Any other command: the twin says so on its output and stops the program, so the client
+sees the script not running (``sendCommand`` returns False, as when a robot's script
+fails) instead of a command that did nothing.
+
+Hold: a joint PD with inverse-dynamics feed-forward (``tau = rnea(q, v, a_ref + Kp e +
+Kd de) - g(q)``), the UR controller's position hold in spirit, not its gains.
+
+Protective stop: a joint torque the command asks for (``tau + g(q)``) beyond the model's
+``tau_max`` stops the program, sets safety mode PROTECTIVE_STOP (3) and the protective-
+stop bit of ``safety_status_bits``, and the arm decelerates and holds. The dashboard's
+``unlock protective stop`` clears it.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import replace
+from typing import TextIO
+
+import numpy as np
+import pinocchio as pin
+
+READY, DONE = 1, 2
+RUNTIME_STOPPED, RUNTIME_PLAYING = 1, 2
+SAFETY_NORMAL, SAFETY_PROTECTIVE_STOP = 1, 3
+STATUS_BIT_NORMAL, STATUS_BIT_PROTECTIVE = 1 << 0, 1 << 2
+ROBOT_POWER_ON, ROBOT_PROGRAM_RUNNING = 1 << 0, 1 << 1
+
+# The script's realtime commands (processed every cycle, no "done"): as its main loop lists them.
+REALTIME = {24, 11, 9, 10, 6, 25, 26, 27, 38, 58, 66, 67, 68, 69, 70, 71}
+CMD_MOVEJ, CMD_SPEED_STOP, CMD_STOPJ, CMD_SET_WATCHDOG = 1, 15, 34, 35
+CMD_DIRECT_TORQUE, CMD_WATCHDOG, CMD_STOP_SCRIPT = 66, 99, 255
+CONTROL_OWNER_FIELD = "input_int_register_0"  # the command register
+NAMES = {
+    1: "moveJ", 2: "moveJ_IK", 3: "moveL", 4: "moveL_FK", 6: "forceMode",
+    7: "forceModeStop", 8: "zeroFtSensor", 9: "speedJ", 10: "speedL", 11: "servoJ",
+    12: "servoC", 15: "speedStop", 16: "servoStop", 17: "setPayload", 18: "teachMode",
+    19: "endTeachMode", 24: "stopL (async)", 25: "toolContact", 26: "getStepTime",
+    27: "getActualJointPositionsHistory", 29: "setTcp", 30: "getInverseKinematics",
+    31: "triggerProtectiveStop", 33: "stopL", 34: "stopJ", 35: "setWatchdog",
+    38: "getJointTorques", 45: "movePath", 66: "directTorque", 67: "getMassMatrix",
+    68: "getCoriolisAndCentrifugalTorques", 70: "getJacobian", 99: "kickWatchdog",
+    255: "stopScript",
+}  # fmt: skip
+STOP_DECELERATION = 4.0  # rad/s^2 when the program stops or a protective stop occurs
+KP, KD = 400.0, 40.0  # hold: 1/s^2, 1/s (20 rad/s, critically damped)
+
+
+class ControlScript:
+    """The control program's state and the plant's torque input, one step at a time.
+
+    ``state``: the RTDE server's state dict (input registers written by clients appear
+    there; this writes the output registers, runtime_state and the safety fields).
+    ``component``: the plant; its ``friction`` (if it has one) is swapped while direct
+    torque runs. ``period``: the controller cycle [s]."""
+
+    def __init__(
+        self,
+        robot,
+        state: dict,
+        component=None,
+        friction=None,
+        period: float = 0.002,
+        out: TextIO | None = None,
+        honour_scales: bool = False,
+    ) -> None:
+        self.model = robot.model
+        self.data = robot.create_data()
+        self.tau_max = np.asarray(robot.tau_max, dtype=float)
+        self.state = state
+        self.component = component
+        self.friction = friction
+        self.period = period
+        self.out = out if out is not None else sys.stdout
+        self.honour_scales = honour_scales
+        self.running = False
+        self.protective_stopped = False
+        self.executing = False
+        self.mode = "idle"  # idle | torque | track | empty66 (a no-op direct torque)
+        self.tau = np.zeros(6)
+        self.ref: _Trajectory | None = None
+        self.pending_done = False
+        self.watchdog_hz = 0.0
+        self.last_cmd_write = 0.0
+        self.write_count = 0  # the server counts int register 0 writes here
+        self._seen_writes = 0
+        self.notes: list[str] = []
+        self.owner = None  # the RTDE client (fd) holding the command register at start
+        self.direct_torque_in_script = True
+        self._friction_now = friction
+        self._q = self._v = np.zeros(6)
+        self._set_outputs()
+        self._write_async_finished()
+
+    # -- what the ports call -------------------------------------------------------
+    @property
+    def safety_name(self) -> str:
+        return "PROTECTIVE_STOP" if self.protective_stopped else "NORMAL"
+
+    def start_program(self, direct_torque: bool = True) -> None:
+        """ur_rtde's control script was received: it runs from the next cycle.
+        ``direct_torque``: whether its command 66 calls ``direct_torque`` (ur_rtde strips
+        that call for a controller older than 5.26); if not, the command does nothing."""
+        self.direct_torque_in_script = direct_torque
+        if self.protective_stopped:
+            self.say("a program was sent during a protective stop: not started")
+            return
+        self.running = True
+        self.executing = False
+        self.watchdog_hz = 0.0
+        self.state["output_int_register_0"] = READY
+        self._write_async_finished()
+        self._set_outputs()
+
+    def stop_program(self, why: str, q=None, v=None) -> None:
+        if self.running:
+            self.say(f"control program stopped: {why}")
+        self.running = False
+        self.executing = False
+        self.pending_done = False
+        if self.mode != "idle" or q is not None:
+            self._decelerate(q, v, STOP_DECELERATION)
+        self._set_outputs()
+
+    def unlock_protective_stop(self) -> None:
+        self.protective_stopped = False
+        self._set_outputs()
+
+    def say(self, message: str) -> None:
+        self.notes.append(message)
+        print(f"twin-cosim serve: {message}", file=self.out, flush=True)
+
+    # -- once per cycle, before the plant steps ---------------------------------------
+    def step(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """The plant's torque input for the step from t (gravity excluded)."""
+        self._q, self._v = q, v
+        if self.running:
+            self._script_cycle(t, q, v)
+        if self.mode == "torque":
+            tau = self.tau
+            if np.any(np.abs(tau + self._gravity(q)) > self.tau_max):
+                j = int(np.argmax(np.abs(tau + self._gravity(q)) / self.tau_max))
+                self.protective_stop(
+                    f"joint {j} torque {tau[j]:+.1f} N m (+ gravity) is beyond its limit "
+                    f"{self.tau_max[j]:.0f} N m",
+                    q,
+                    v,
+                )
+            else:
+                return tau
+        if self.mode == "track":
+            return self._track(t, q, v)
+        return np.zeros(6)
+
+    def protective_stop(self, why: str, q, v) -> None:
+        self.say(f"PROTECTIVE STOP: {why}")
+        self.protective_stopped = True
+        self.stop_program("protective stop", q, v)
+
+    # -- the script's main loop --------------------------------------------------------
+    def _script_cycle(self, t: float, q, v) -> None:
+        s = self.state
+        cmd = int(s.get("input_int_register_0", 0))
+        if self.write_count != self._seen_writes:
+            self._seen_writes = self.write_count
+            self.last_cmd_write = t
+        if self.watchdog_hz > 0 and t - self.last_cmd_write > 1.0 / self.watchdog_hz:
+            self.stop_program(
+                f"RTDE watchdog: no write to input_int_register_0 for "
+                f"{t - self.last_cmd_write:.3f} s (minimum {self.watchdog_hz:g} Hz)",
+                q,
+                v,
+            )
+            return
+        if self.pending_done and self.ref is not None and t >= self.ref.t_end:
+            self.pending_done = False
+            s["output_int_register_0"] = DONE
+        if cmd in REALTIME:
+            self._process(cmd, t, q, v)
+            if self.running:
+                s["output_int_register_0"] = READY
+        elif cmd == 0:
+            self.executing = False
+            if not self.pending_done:
+                s["output_int_register_0"] = READY
+        elif not self.executing:
+            self.executing = True
+            if self._process(cmd, t, q, v) and self.running and not self.pending_done:
+                s["output_int_register_0"] = DONE
+
+    def _reg(self, i: int) -> float:
+        return float(self.state.get(f"input_double_register_{i}", 0.0))
+
+    def _regs(self, i: int) -> np.ndarray:
+        return np.array([self._reg(i + k) for k in range(6)])
+
+    def _process(self, cmd: int, t: float, q, v) -> bool:
+        """One command; False if it ended the program."""
+        s = self.state
+        if cmd == CMD_DIRECT_TORQUE:
+            if not self.direct_torque_in_script:
+                if self.mode != "empty66":
+                    self.say(
+                        "directTorque: the uploaded script's direct-torque branch is empty "
+                        "(ur_rtde strips it below PolyScope 5.26): nothing happens, as on "
+                        "the robot"
+                    )
+                    self.mode = "empty66"
+                return True
+            tau = self._regs(0)
+            if not np.all(np.isfinite(tau)):
+                self.protective_stop("a direct torque that is not finite", q, v)
+                return False
+            self.tau = tau
+            if self.mode != "torque":
+                self.mode = "torque"
+            self._use_scales(self._regs(6), self._regs(12))
+            return True
+        if cmd in (CMD_STOPJ, CMD_SPEED_STOP):
+            a = self._reg(0)
+            self._decelerate(q, v, a if a > 0 else STOP_DECELERATION, t)
+            asynchronous = cmd == CMD_STOPJ and int(s.get("input_int_register_1", 0)) == 1
+            self.pending_done = not asynchronous
+            return True
+        if cmd == CMD_MOVEJ:
+            target = self._regs(0)
+            speed, acc = self._reg(6), self._reg(7)
+            if not (np.all(np.isfinite(target)) and speed > 0 and acc > 0):
+                self.stop_program("moveJ with a non-finite target or a speed/acceleration <= 0")
+                return False
+            self._use_scales(None, None)
+            self.ref = _Trajectory.move(t, q.copy(), target, speed, acc)
+            self.mode = "track"
+            self.pending_done = int(s.get("input_int_register_1", 0)) != 1
+            return True
+        if cmd == CMD_SET_WATCHDOG:
+            self.watchdog_hz = max(0.0, self._reg(0))
+            self.last_cmd_write = t
+            return True
+        if cmd == CMD_WATCHDOG:
+            return True
+        if cmd == CMD_STOP_SCRIPT:
+            self.stop_program("stopScript", q, v)
+            return False
+        name = NAMES.get(cmd, "an unknown command")
+        self.stop_program(
+            f"ur_rtde command {cmd} ({name}) is not emulated by the twin; the control "
+            "program stops (the client sees the script not running)",
+            q,
+            v,
+        )
+        return False
+
+    # -- motion ------------------------------------------------------------------------
+    def _decelerate(self, q, v, a: float, t: float | None = None) -> None:
+        q = self._q if q is None else q
+        v = self._v if v is None else v
+        t = self._t_now(t)
+        self._use_scales(None, None)
+        self.ref = _Trajectory.stop(t, np.array(q, dtype=float), np.array(v, dtype=float), a)
+        self.mode = "track"
+
+    def _t_now(self, t):
+        if t is not None:
+            return t
+        return float(self.state.get("timestamp", 0.0))
+
+    def _track(self, t: float, q, v) -> np.ndarray:
+        q_ref, v_ref, a_ref = self.ref.at(t)
+        a = a_ref + KP * (q_ref - q) + KD * (v_ref - v)
+        tau = pin.rnea(self.model, self.data, q, v, a) - self._gravity(q)
+        return np.clip(tau, -self.tau_max, self.tau_max)
+
+    def _gravity(self, q) -> np.ndarray:
+        return pin.computeGeneralizedGravity(self.model, self.data, q)
+
+    def _use_scales(self, viscous, coulomb) -> None:
+        """The plant's friction under direct torque: the controller cancels the scales'
+        share (zeros, as the 1.6.5 script passes them, unless ``honour_scales``)."""
+        c = self.component
+        if self.friction is None or c is None or not hasattr(c, "friction"):
+            return
+        if viscous is None:
+            f = self.friction
+        elif not self.honour_scales:
+            f = self._no_compensation()
+        else:
+            f = replace(
+                self.friction,
+                compensation=True,
+                viscous_scale=tuple(np.clip(viscous, 0, None)),
+                coulomb_scale=tuple(np.clip(coulomb, 0, None)),
+            )
+        if f is not self._friction_now and f != self._friction_now:
+            self._friction_now = f
+            c.friction = f
+
+    def _no_compensation(self):
+        nc = getattr(self, "_nc", None)
+        if nc is None:
+            nc = self._nc = replace(self.friction, compensation=False)
+        return nc
+
+    # -- outputs -----------------------------------------------------------------------
+    def _set_outputs(self) -> None:
+        s = self.state
+        s["runtime_state"] = RUNTIME_PLAYING if self.running else RUNTIME_STOPPED
+        s["robot_status_bits"] = ROBOT_POWER_ON | (ROBOT_PROGRAM_RUNNING if self.running else 0)
+        if self.protective_stopped:
+            s["safety_mode"] = s["safety_status"] = SAFETY_PROTECTIVE_STOP
+            s["safety_status_bits"] = STATUS_BIT_PROTECTIVE
+        else:
+            s["safety_mode"] = s["safety_status"] = SAFETY_NORMAL
+            s["safety_status_bits"] = STATUS_BIT_NORMAL
+
+    def _write_async_finished(self) -> None:
+        # reset_async_progress(): write count 1, operation id 0, not running
+        self.state["output_int_register_2"] = 1 * 65536
+
+
+class _Trajectory:
+    """A joint reference (q, v, a)(t): a synchronised trapezoid or a deceleration."""
+
+    def __init__(self, t0, q0, direction, length, v, a, v0=0.0) -> None:
+        self.t0, self.q0, self.dir = t0, q0, direction
+        self.length, self.vmax, self.acc, self.v0 = length, v, a, v0
+        if v0 > 0:  # decelerate from v0 to rest
+            self.t1 = self.t2 = 0.0
+            self.t_end = t0 + v0 / a
+        elif length <= 0:
+            self.t1 = self.t2 = 0.0
+            self.t_end = t0
+        else:
+            t_acc = v / a
+            if a * t_acc * t_acc >= length:  # triangular
+                t_acc = math.sqrt(length / a)
+                self.vmax = a * t_acc
+            self.t1 = t_acc
+            self.t2 = length / self.vmax
+            self.t_end = t0 + self.t2 + t_acc
+
+    @classmethod
+    def move(cls, t0, q0, target, speed, acc):
+        d = target - q0
+        length = float(np.max(np.abs(d)))
+        direction = d / length if length > 0 else np.zeros(6)
+        return cls(t0, q0, direction, length, speed, acc)
+
+    @classmethod
+    def stop(cls, t0, q0, v0, acc):
+        speed = float(np.max(np.abs(v0)))
+        direction = v0 / speed if speed > 0 else np.zeros(6)
+        return cls(t0, q0, direction, 0.0, 0.0, acc, v0=speed)
+
+    def at(self, t: float):
+        """(q, v, a) at t: the path s(t) along ``dir``."""
+        tau = max(0.0, t - self.t0)
+        a = self.acc
+        if self.v0 > 0:
+            T = self.v0 / a
+            tau = min(tau, T)
+            s = self.v0 * tau - 0.5 * a * tau * tau
+            sd = self.v0 - a * tau
+            sdd = -a if tau < T else 0.0
+        elif self.length <= 0:
+            s = sd = sdd = 0.0
+        else:
+            t1, t2, vm = self.t1, self.t2, self.vmax
+            T = t2 + t1
+            if tau < t1:
+                s, sd, sdd = 0.5 * a * tau * tau, a * tau, a
+            elif tau < t2:
+                s, sd, sdd = 0.5 * a * t1 * t1 + vm * (tau - t1), vm, 0.0
+            elif tau < T:
+                r = T - tau
+                s, sd, sdd = self.length - 0.5 * a * r * r, a * r, -a
+            else:
+                s, sd, sdd = self.length, 0.0, 0.0
+        return self.q0 + s * self.dir, sd * self.dir, sdd * self.dir
