@@ -132,8 +132,8 @@ def summarize(result: RealtimeResult, config: RunConfig, where: str) -> dict:
     p_des = rows[:, col["p_des_x"] : col["p_des_x"] + 3]
     error = np.linalg.norm(p - p_des, axis=1) * 1e3
     late = rows[:, col["late_s"]] * 1e3
-    # A period's length: from its start to the next one's (the schedule plus lateness).
-    period = PERIOD * 1e3 + np.diff(late)
+    # A period's length, from the start of the one before: 2 ms plus its lateness.
+    period = PERIOD * 1e3 + late[1:]
     age = rows[:, col["plan_age_s"]] * 1e3
     work = rows[:, col["work_s"]] * 1e3
     w = result.watchdogs

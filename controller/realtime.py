@@ -167,6 +167,7 @@ def run_realtime(
     tau, u, p = np.zeros(nq), np.zeros(nq), np.zeros(3)
     guard = _Guard(w, robot)
     k = 0
+    previous = 0.0  # when the period before began (monotonic clock)
     log_start = float("nan")
     stop: Stop | None = None
     with MpcProcess(config, config.mpc.horizon, duration) as mpc, _no_gc():
@@ -182,12 +183,11 @@ def run_realtime(
             while stop is None and k < n_periods:
                 token = io.start_period()
                 started = time.monotonic()
-                if k == 0:
-                    first = started
                 t = k * PERIOD
-                # How late this period began against the schedule of the first one (what
-                # the robot's waitPeriod and the twin's pacer both keep).
-                late = started - (first + t)
+                # How late this period began after the one before: ur_rtde's waitPeriod
+                # keeps the period from each start (no absolute schedule to fall behind).
+                late = 0.0 if k == 0 else started - (previous + PERIOD)
+                previous = started
                 stamp = io.read(q, v)
                 if k == 0:
                     log_start = stamp

@@ -34,10 +34,11 @@ import numpy as np
 from twin.friction import UR_COULOMB_SCALE, UR_VISCOUS_SCALE
 from twin.outcome import InputError, one_line
 
-# rad/s^2: the deceleration of the leading joint in ``stop`` (``stopJ``'s own default in
-# ur_rtde 1.6.5, ``stopJ(a: float = 2.0, asynchronous: bool = False)``): a 1 rad/s joint
-# stops within 0.5 s and 0.25 rad.
-STOP_DECELERATION = 2.0
+# rad/s^2: the deceleration of the leading joint in ``stop``. Not ``stopJ``'s default of
+# 2.0: a wrist at 3 rad/s (the default task's, the dry run shows) would travel 2.25 rad
+# before it stops, past its limit (seen against `twin-cosim serve`); at 10 it stops
+# within 0.3 s and 0.45 rad.
+STOP_DECELERATION = 10.0
 # The most the e-Series' RTDE interface runs at (its control rate); CB3 robots: 125 Hz.
 MAX_FREQUENCY = 500.0
 ZERO6 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)

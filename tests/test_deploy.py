@@ -232,3 +232,42 @@ def test_the_robot_path_after_the_dry_run(params, tmp_path, monkeypatch):
     np.testing.assert_allclose(q, prepare(TASK)[2])  # to the task's start pose
     assert s["dry_run"]["completed"] and (out / "dry_run" / "rtde_log.csv").is_file()
     assert len(read_log(out / "rtde_log.csv")) == 200
+
+
+def test_deploy_to_the_rtde_twin_end_to_end(params, tmp_path):
+    """deploy --robot-ip 127.0.0.1 against `serve`: the dry run, the approach (moveJ), the
+    task through the real ur_rtde client, the stop; the robot's own RTDE recording reads."""
+    import select
+    import socket
+    import subprocess
+    import sys
+
+    for port in (29999, 30003, 30004):
+        with socket.socket() as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                pytest.skip(f"port {port} on 127.0.0.1 is taken")
+    serve = subprocess.Popen(
+        [sys.executable, "-m", "twin_cosim", "serve"], stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        ready, _, _ = select.select([serve.stdout], [], [], 30.0)
+        assert ready and "RTDE on 127.0.0.1:30004" in serve.stdout.readline()
+        out = tmp_path / "dep"
+        lenient = tmp_path / "watchdogs.toml"  # three processes on two cores
+        lenient.write_text("velocity_fraction = 2.0\nmax_misses = 100000\n")
+        args = ["deploy", "--params", str(params), "--robot-ip", "127.0.0.1", "--yes",
+                "--stop-time", "0.4", "--out", str(out), "--watchdogs", str(lenient)]  # fmt: skip
+        assert main(args) == 0
+    finally:
+        serve.send_signal(signal.SIGTERM)
+        said, _ = serve.communicate(timeout=20)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["where"] == "robot" and s["completed"] and s["periods"] == 200
+    assert s["dry_run"]["completed"] and s["tracking_error_mm"]["max"] < 10.0
+    log = read_log(out / "rtde_log.csv")  # ur_rtde's own startFileRecording
+    assert log.has("actual_q", "actual_qd", "target_moment", "actual_TCP_pose")
+    assert "control program stopped: stopScript" in said

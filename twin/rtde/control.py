@@ -113,6 +113,8 @@ class ControlScript:
         self.model = robot.model
         self.data = robot.create_data()
         self.tau_max = np.asarray(robot.tau_max, dtype=float)
+        self.q_min = np.asarray(robot.q_min, dtype=float)
+        self.q_max = np.asarray(robot.q_max, dtype=float)
         self.state = state
         self.component = component
         self.friction = friction
@@ -182,6 +184,10 @@ class ControlScript:
         self._q, self._v = q, v
         if self.running:
             self._script_cycle(t, q, v)
+        if self.running and (np.any(q <= self.q_min) or np.any(q >= self.q_max)):
+            # The controller's safety system: a joint at its position limit stops the arm.
+            j = int(np.argmax((q <= self.q_min) | (q >= self.q_max)))
+            self.protective_stop(f"joint {j} at {q[j]:+.3f} rad, at its position limit", q, v)
         if self.mode == "torque":
             tau = self.tau
             if np.any(np.abs(tau + self._gravity(q)) > self.tau_max):
