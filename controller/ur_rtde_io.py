@@ -7,10 +7,11 @@ Every vector sent to the robot is checked first to be exactly 6 finite numbers: 
 non-finite torque or joint target is never sent (``ValueError``).
 
 The torque command is ``directTorque(torque, viscous_scale, coulomb_scale)`` (PolyScope
-5.23 or newer): ``torque`` excludes gravity (the UR controller adds g(q)), and the
-controller cancels ``viscous_scale`` / ``coulomb_scale`` of each joint's friction, the
-share that ``twin.friction`` subtracts in the twin (``UR_VISCOUS_SCALE`` /
-``UR_COULOMB_SCALE`` by default, the same as ur_rtde's defaults).
+5.26 or newer: ur_rtde 1.6.5 drops its direct_torque call for older controllers):
+``torque`` excludes gravity (the UR controller adds g(q)), and the controller cancels
+``viscous_scale`` / ``coulomb_scale`` of each joint's friction, the share that
+``twin.friction`` subtracts in the twin (``UR_VISCOUS_SCALE`` / ``UR_COULOMB_SCALE`` by
+default, the same as ur_rtde's defaults).
 
 Observed in the installed ur_rtde 1.6.5 (its URScript control program, embedded in
 ``librtde.so``; only a real robot can confirm what it does): the direct-torque lines carry
@@ -146,7 +147,7 @@ class UrRtdeIO:
             raise InputError(
                 f"cannot start ur_rtde's control script on {where}: {_flat(e)}; check that "
                 "the pendant is in remote control mode, no program or other RTDE client is "
-                "running, and PolyScope is 5.23 or newer (needed for direct torque)"
+                "running, and PolyScope is 5.26 or newer (ur_rtde 1.6.5's direct torque needs it)"
             ) from None
         lost = [n for n, i in (("receive", r), ("control", c)) if not _quietly(i.isConnected)]
         if lost:

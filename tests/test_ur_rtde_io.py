@@ -324,7 +324,7 @@ def test_connect_twice_is_one_connection(world):
     ("failing", "words"),
     [
         ("receive.__init__", ["network"]),
-        ("control.__init__", ["remote control", "PolyScope", "5.23"]),
+        ("control.__init__", ["remote control", "PolyScope", "5.26"]),
     ],
 )
 def test_connect_failure_is_one_line_naming_the_host(world, failing, words):
