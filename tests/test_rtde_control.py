@@ -111,9 +111,9 @@ def test_direct_torque_moves_the_twin(clients):
     c, r = clients
     assert c.isConnected() and c.isProgramRunning()
     np.testing.assert_allclose(r.getActualQ(), Q0, atol=1e-9, rtol=0)
-    tau = [0.0, 0.0, 0.0, 0.0, 1.0, 0.0]
+    tau = [0.0, 0.0, 0.0, 0.0, 0.25, 0.0]
     w0 = time.monotonic()
-    for _ in range(500):
+    for _ in range(250):
         t = c.initPeriod()
         assert c.directTorque(tau)
         c.waitPeriod(t)
@@ -121,12 +121,14 @@ def test_direct_torque_moves_the_twin(clients):
     q, v = np.array(r.getActualQ()), np.array(r.getActualQd())
     c.stopJ(20.0)  # the register keeps the last command: the torque acts until the stop
     assert c.isProgramRunning()
+    time.sleep(0.2)  # the hold settles (its PD rings for ~0.1 s after the deceleration)
     np.testing.assert_allclose(r.getActualQd(), np.zeros(6), atol=0.02)
-    # 1 N m on the wrist (no friction in the default twin): ~9 rad/s^2 for ~1 s
-    assert 3.0 < q[4] - Q0[4] < 7.0
+    # 0.25 N m on the wrist (no friction in the default twin): ~2.2 rad/s^2 for ~0.5 s,
+    # within its 3.14 rad/s speed limit
+    assert 0.1 < q[4] - Q0[4] < 0.6
     # the same torques offline on the same plant: the step count that matches joint 5's
     # speed is the loop's length, and there every joint agrees
-    qs, vs = _offline(tau, 700)
+    qs, vs = _offline(tau, 400)
     n = int(np.argmin(np.abs(vs[:, 4] - v[4])))
     assert abs((n + 1) * 0.002 - wall) < 0.1
     np.testing.assert_allclose(q, qs[n], atol=0.03, rtol=0)
@@ -180,6 +182,40 @@ def test_speed_stop_and_watchdog(clients, server):
     time.sleep(0.2)
     assert not c.isProgramRunning()
     assert not c.directTorque([0.0] * 6)  # clears the command register
+    assert _restart(c)
+
+
+def _unlock(r) -> None:
+    d = dashboard_client.DashboardClient("127.0.0.1")
+    d.connect()
+    try:
+        d.unlockProtectiveStop()
+        time.sleep(0.05)
+        assert not r.isProtectiveStopped()
+    finally:
+        d.disconnect()
+
+
+def test_a_joint_over_its_speed_limit_is_a_protective_stop(clients):
+    """As the UR safety system does: 1 N m on the light wrist passes 180 deg/s in ~0.35 s."""
+    c, r = clients
+    if not c.isProgramRunning():
+        assert _restart(c)
+    for _ in range(400):
+        t = c.initPeriod()
+        if not c.directTorque([0.0, 0.0, 0.0, 0.0, 1.0, 0.0]):
+            break
+        c.waitPeriod(t)
+    deadline = time.monotonic() + 1.0
+    while not r.isProtectiveStopped() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert r.isProtectiveStopped() and not c.isProgramRunning()
+    deadline = time.monotonic() + 3.0  # it decelerates, then holds
+    while np.abs(r.getActualQd()).max() > 0.01 and time.monotonic() < deadline:
+        time.sleep(0.02)
+    np.testing.assert_allclose(r.getActualQd(), np.zeros(6), atol=0.02)
+    _unlock(r)
+    assert not c.directTorque([0.0] * 6)  # clears the command register (see below)
     assert _restart(c)
 
 

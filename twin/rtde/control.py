@@ -114,6 +114,7 @@ class ControlScript:
         self.data = robot.create_data()
         self.tau_max = np.asarray(robot.tau_max, dtype=float)
         self.q_min = np.asarray(robot.q_min, dtype=float)
+        self.v_max = np.asarray(robot.v_max, dtype=float)
         self.q_max = np.asarray(robot.q_max, dtype=float)
         self.state = state
         self.component = component
@@ -188,6 +189,12 @@ class ControlScript:
             # The controller's safety system: a joint at its position limit stops the arm.
             j = int(np.argmax((q <= self.q_min) | (q >= self.q_max)))
             self.protective_stop(f"joint {j} at {q[j]:+.3f} rad, at its position limit", q, v)
+        elif self.running and np.any(np.abs(v) > self.v_max):
+            # ... and so does one over its speed limit (120 / 180 deg/s).
+            j = int(np.argmax(np.abs(v) / self.v_max))
+            self.protective_stop(
+                f"joint {j} at {v[j]:+.2f} rad/s, over its speed limit {self.v_max[j]:.2f}", q, v
+            )
         if self.mode == "torque":
             tau = self.tau
             if np.any(np.abs(tau + self._gravity(q)) > self.tau_max):
