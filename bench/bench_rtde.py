@@ -7,8 +7,10 @@ streams, polling ``getTimestamp()`` every ~0.2 ms: the differences of the timest
 it sees (2 ms when no package is missed) and the wall-clock intervals between their
 arrivals (resolution: the poll). Then a raw socket client (a 500 Hz recipe of
 ``timestamp,actual_q``, blocking reads) measures the arrival intervals exactly. The
-serve loop's own lateness and step + publish time come from its stats file. Prints the
-median over rounds of each number.
+serve loop's own lateness and step + publish time come from its stats file. Last, the
+round trip of a command: ``directTorque`` from ur_rtde's control interface until its
+receive interface shows the joint moving (20 trials from rest). Prints the median over
+rounds of each number.
 
     .venv/bin/python bench/bench_rtde.py [--rounds 3] [--seconds 3] [--spin 0.001]
 """
@@ -119,6 +121,34 @@ def pct(x: np.ndarray) -> tuple[float, float, float]:
     return float(np.percentile(x, 50)), float(np.percentile(x, 99)), float(x.max())
 
 
+def torque_round_trip(trials: int = 20) -> np.ndarray:
+    """Seconds from a ``directTorque`` call (2 N m on the wrist_3, held still before)
+    until ur_rtde's receive interface shows its speed changed by 5e-3 rad/s (a 2 ms step
+    of that torque changes it by ~0.04), per trial."""
+    import rtde_control
+    import rtde_receive
+
+    c = rtde_control.RTDEControlInterface("127.0.0.1")
+    r = rtde_receive.RTDEReceiveInterface("127.0.0.1", 500.0)
+    out = []
+    try:
+        for _ in range(trials):
+            c.stopJ(20.0)  # at rest, held
+            time.sleep(0.3)
+            before = r.getActualQd()[5]
+            t0 = time.monotonic()
+            c.directTorque([0.0, 0.0, 0.0, 0.0, 0.0, 2.0])
+            while abs(r.getActualQd()[5] - before) < 5e-3 and time.monotonic() - t0 < 0.5:
+                pass
+            out.append(time.monotonic() - t0)
+        c.stopJ(20.0)
+        c.stopScript()
+    finally:
+        r.disconnect()
+        c.disconnect()
+    return np.array(out)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=3)
@@ -143,6 +173,7 @@ def main() -> None:
                 busy, (dts, dwall) = cpu_over(ps, a.seconds, ur_rtde_stream)
                 time.sleep(0.6)
                 raw_cpu, raw = cpu_over(ps, a.seconds, raw_stream)
+                trip = torque_round_trip()
             finally:
                 proc.send_signal(signal.SIGTERM)
                 proc.wait(10)
@@ -154,6 +185,7 @@ def main() -> None:
         add("ur_rtde: packages missed by the poll [%]", (100 * float(np.mean(dts > 0.003)),))
         add("ur_rtde: arrival intervals [ms] p50/p99/max", [1e3 * v for v in pct(dwall)])
         add("raw client: arrival intervals [ms] p50/p99/max", [1e3 * v for v in pct(raw)])
+        add("directTorque to a moving joint [ms] p50/p99/max", [1e3 * v for v in pct(trip)])
         add(
             "serve loop: step lateness [ms] p50/p99/max",
             [1e3 * s[k] for k in ("lateness_p50", "lateness_p99", "lateness_max")],
