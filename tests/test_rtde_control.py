@@ -287,3 +287,14 @@ def test_control_script_offline_friction_and_version():
     v, said = run(False)
     np.testing.assert_allclose(v, np.zeros(6), atol=1e-12)
     assert "direct-torque branch is empty" in said
+
+
+def test_a_second_control_client_is_refused_as_by_the_robot(clients):
+    """The registers are the first client's (IN_USE): ur_rtde's own error for a robot
+    whose registers are taken, and the first client goes on."""
+    c, _ = clients
+    if not c.isProgramRunning():
+        assert _restart(c)
+    with pytest.raises(RuntimeError, match="RTDE input registers are already in use"):
+        rtde_control.RTDEControlInterface("127.0.0.1")
+    assert c.isConnected() and c.isProgramRunning() and c.directTorque([0.0] * 6)
