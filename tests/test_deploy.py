@@ -165,7 +165,9 @@ def test_ctrl_c_and_sigterm_stop_the_twin_and_keep_the_log(
     s = json.loads((out / "summary.json").read_text())
     assert s["stop"]["code"] == code and 0 < s["periods"] < 2500
     assert s["watchdogs"]["velocity_fraction"] == 2.0
-    assert len(read_log(out / "rtde_log.csv")) == s["periods"]
+    # The signal may land between the command (logged by the twin) and the loop's own
+    # record of that period: one row more in the RTDE log then.
+    assert s["periods"] <= len(read_log(out / "rtde_log.csv")) <= s["periods"] + 1
 
 
 def test_gates_refuse_before_anything_runs(params, tmp_path, capsys):

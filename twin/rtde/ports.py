@@ -21,6 +21,8 @@ import selectors
 import socket
 from collections.abc import Callable
 
+from twin.rtde.server import listening_socket
+
 MAX_LINE = 4096
 MAX_SCRIPT = 4 * 1024 * 1024
 CONTROL_SCRIPT_MARKER = b"def rtde_cmd():"
@@ -39,16 +41,7 @@ class TcpPort:
 
     def __init__(self, sel: selectors.BaseSelector, host: str, port: int) -> None:
         self.sel = sel
-        family = socket.AF_INET6 if ":" in host else socket.AF_INET
-        self.listener = socket.socket(family, socket.SOCK_STREAM)
-        try:
-            self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            self.listener.bind((host, port))
-            self.listener.listen(8)
-            self.listener.setblocking(False)
-        except OSError:
-            self.listener.close()
-            raise
+        self.listener = listening_socket(host, port, backlog=8)
         self.address = self.listener.getsockname()[:2]
         self.conns: dict[int, _Conn] = {}
         self.accepted = 0

@@ -66,6 +66,21 @@ class _Client:
         self.writing = False
 
 
+def listening_socket(host: str, port: int, backlog: int) -> socket.socket:
+    """A non-blocking TCP listener on (host, port); OSError (closed) when it cannot bind."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    listener = socket.socket(family, socket.SOCK_STREAM)
+    try:
+        listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        listener.bind((host, port))
+        listener.listen(backlog)
+        listener.setblocking(False)
+    except OSError:
+        listener.close()
+        raise
+    return listener
+
+
 class RtdeServer:
     """``state``: the output fields' current values by name (every name in
     ``OUTPUT_FIELDS``; the owner updates it before each ``publish``)."""
@@ -81,16 +96,7 @@ class RtdeServer:
         self.dropped = 0
         self.accepted = 0
         self.sel = selectors.DefaultSelector()
-        family = socket.AF_INET6 if ":" in host else socket.AF_INET
-        self.listener = socket.socket(family, socket.SOCK_STREAM)
-        try:
-            self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            self.listener.bind((host, port))
-            self.listener.listen(16)
-            self.listener.setblocking(False)
-        except OSError:
-            self.listener.close()
-            raise
+        self.listener = listening_socket(host, port, backlog=16)
         self.address = self.listener.getsockname()[:2]
         self.sel.register(self.listener, selectors.EVENT_READ, None)
 
