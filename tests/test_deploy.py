@@ -239,25 +239,11 @@ def test_the_robot_path_after_the_dry_run(params, tmp_path, monkeypatch):
 def test_deploy_to_the_rtde_twin_end_to_end(params, tmp_path):
     """deploy --robot-ip 127.0.0.1 against `serve`: the dry run, the approach (moveJ), the
     task through the real ur_rtde client, the stop; the robot's own RTDE recording reads."""
-    import select
-    import socket
-    import subprocess
-    import sys
+    from tests.conftest import skip_unless_free, start_serve
 
-    for port in (29999, 30003, 30004):
-        with socket.socket() as s:
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            try:
-                s.bind(("127.0.0.1", port))
-            except OSError:
-                pytest.skip(f"port {port} on 127.0.0.1 is taken")
-    serve = subprocess.Popen(
-        [sys.executable, "-m", "twin_cosim", "serve"], stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
+    skip_unless_free(29999, 30003, 30004)
+    serve = start_serve(["-m", "twin_cosim", "serve"], "RTDE on 127.0.0.1:30004", 30.0)
     try:
-        ready, _, _ = select.select([serve.stdout], [], [], 30.0)
-        assert ready and "RTDE on 127.0.0.1:30004" in serve.stdout.readline()
         out = tmp_path / "dep"
         lenient = tmp_path / "watchdogs.toml"  # three processes on two cores
         lenient.write_text("velocity_fraction = 2.0\nmax_misses = 100000\n")

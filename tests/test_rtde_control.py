@@ -6,16 +6,14 @@ constructors hold the GIL while they connect) and these tests skip if a port is 
 
 from __future__ import annotations
 
-import select
 import signal
-import socket
 import subprocess
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
+
+from tests.conftest import skip_unless_free, start_serve
 
 rtde_control = pytest.importorskip("rtde_control")
 rtde_receive = pytest.importorskip("rtde_receive")
@@ -23,39 +21,13 @@ dashboard_client = pytest.importorskip("dashboard_client")
 
 PORTS = (29999, 30003, 30004)
 Q0 = [0.3, -1.2, 1.4, -1.5, -1.5, 0.2]
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _ports_free() -> bool:
-    for port in PORTS:
-        s = socket.socket()
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-        finally:
-            s.close()
-    return True
 
 
 @pytest.fixture(scope="module")
 def server():
-    if not _ports_free():
-        pytest.skip(f"one of the ports {PORTS} on 127.0.0.1 is taken")
+    skip_unless_free(*PORTS)
     code = f"from twin.serve import serve; serve(q0={Q0!r}, duration=120)"
-    proc = subprocess.Popen(
-        [sys.executable, "-c", code],
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    ready, _, _ = select.select([proc.stdout], [], [], 20.0)
-    line = proc.stdout.readline() if ready else ""
-    if "dashboard :29999, script :30003" not in line:
-        proc.kill()
-        pytest.fail(f"serve did not start: {line!r} {proc.stderr.read()!r}")
+    proc = start_serve(["-c", code], "dashboard :29999, script :30003")
     yield proc
     proc.send_signal(signal.SIGTERM)
     try:

@@ -9,14 +9,11 @@ from __future__ import annotations
 
 import json
 import os
-import select
 import signal
 import socket
 import struct
 import subprocess
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
@@ -24,46 +21,22 @@ import pytest
 
 rtde_receive = pytest.importorskip("rtde_receive")
 
+from tests.conftest import skip_unless_free, start_serve  # noqa: E402
 from twin.model import Ur10eDescription  # noqa: E402
 from twin.rtde import protocol as p  # noqa: E402
 
 PORT = 30004
 Q0 = [0.3, -1.2, 1.4, -1.5, -1.5, 0.2]
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _port_free() -> bool:
-    s = socket.socket()
-    s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-    try:
-        s.bind(("127.0.0.1", PORT))
-        return True
-    except OSError:
-        return False
-    finally:
-        s.close()
 
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    if not _port_free():
-        pytest.skip(f"port {PORT} on 127.0.0.1 is taken")
+    skip_unless_free(PORT)
     stats = tmp_path_factory.mktemp("serve") / "stats.json"
     code = (
         f"from twin.serve import serve; serve(q0={Q0!r}, duration=120, stats_file={str(stats)!r})"
     )
-    proc = subprocess.Popen(
-        [sys.executable, "-c", code],
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    ready, _, _ = select.select([proc.stdout], [], [], 20.0)
-    line = proc.stdout.readline() if ready else ""
-    if "RTDE on 127.0.0.1:30004" not in line:
-        proc.kill()
-        pytest.fail(f"serve did not start: {line!r} {proc.stderr.read()!r}")
+    proc = start_serve(["-c", code], "RTDE on 127.0.0.1:30004")
     yield proc, stats
     proc.send_signal(signal.SIGTERM)
     try:

@@ -21,7 +21,7 @@ import selectors
 import socket
 from collections.abc import Callable
 
-from twin.rtde.server import listening_socket
+from twin.rtde.server import listening_socket, send_pending
 
 MAX_LINE = 4096
 MAX_SCRIPT = 4 * 1024 * 1024
@@ -84,15 +84,9 @@ class TcpPort:
             self._flush(c)
 
     def _flush(self, c: _Conn) -> None:
-        if c.outbuf:
-            try:
-                n = c.sock.send(c.outbuf)
-                del c.outbuf[:n]
-            except (BlockingIOError, InterruptedError):
-                pass
-            except OSError:
-                self._drop(c)
-                return
+        if not send_pending(c.sock, c.outbuf):
+            self._drop(c)
+            return
         want = bool(c.outbuf)
         if want != c.writing:
             events = selectors.EVENT_READ | (selectors.EVENT_WRITE if want else 0)

@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import collections
 import contextlib
-import errno
 import selectors
 import socket
 import struct
@@ -79,6 +78,19 @@ def listening_socket(host: str, port: int, backlog: int) -> socket.socket:
         listener.close()
         raise
     return listener
+
+
+def send_pending(sock: socket.socket, outbuf: bytearray) -> bool:
+    """Send what a non-blocking socket takes of ``outbuf`` now (removed from it); False
+    when the connection is gone (EAGAIN is BlockingIOError: not gone, only full)."""
+    if outbuf:
+        try:
+            del outbuf[: sock.send(outbuf)]
+        except (BlockingIOError, InterruptedError):
+            pass
+        except OSError:
+            return False
+    return True
 
 
 class RtdeServer:
@@ -208,16 +220,9 @@ class RtdeServer:
             self._flush(c)
 
     def _flush(self, c: _Client) -> None:
-        if c.outbuf:
-            try:
-                n = c.sock.send(c.outbuf)
-                del c.outbuf[:n]
-            except (BlockingIOError, InterruptedError):
-                pass
-            except OSError as e:
-                if e.errno not in (errno.EAGAIN, errno.EWOULDBLOCK):
-                    self._drop(c)
-                    return
+        if not send_pending(c.sock, c.outbuf):
+            self._drop(c)
+            return
         want = bool(c.outbuf)
         if want != c.writing:
             events = selectors.EVENT_READ | (selectors.EVENT_WRITE if want else 0)
