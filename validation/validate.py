@@ -112,11 +112,7 @@ def run_checks(
     """``torque_constants`` [N m/A]: the dynamics check and the replay use actual_current
     times them (the torque acting now, so at no delay) instead of target_moment;
     ``replay_plants``: the plants the logged torques are replayed open loop on."""
-    twin = twin or TwinConfig()
-    torque_log, column = log, "target_moment"
-    if torque_constants is not None:  # the current acts now: the twin's delay is behind it
-        torque_log, column = checks.with_current_torque(log, torque_constants), CURRENT_TORQUE
-        twin = replace(twin, delay=0.0)
+    torque_log, column, twin = torque_source(log, twin or TwinConfig(), torque_constants)
     results = {
         "timing": checks.timing(log),
         "kinematics": checks.kinematics(log, robot),
@@ -126,6 +122,18 @@ def run_checks(
     if replay_plants:
         results["replay"] = replay(torque_log, robot, replay_plants, twin, torque=column)
     return results
+
+
+def torque_source(
+    log: RobotLog, twin: TwinConfig, torque_constants: tuple[float, ...] | None
+) -> tuple[RobotLog, str, TwinConfig]:
+    """The log with the torque to hold the twin against, that torque's column, and the
+    twin as it applies to it: target_moment as logged; or actual_current times the
+    torque constants, which acts now: the twin's delay is behind it (no delay)."""
+    if torque_constants is None:
+        return log, "target_moment", twin
+    current = checks.with_current_torque(log, torque_constants)
+    return current, CURRENT_TORQUE, replace(twin, delay=0.0)
 
 
 def closed_loop_check(
@@ -290,8 +298,11 @@ def validate(
     if calibration is not None:
         # The calibrated twin against the whole log: the residual after, beside before.
         calibrated, _ = calibrated_twin(calibration, twin_config, base)
-        after = run_checks(log, calibrated.robot_description(base).build(), calibrated, kt)
-        results["dynamics_calibrated"] = after["dynamics"]
+        torque_log, column, applied = torque_source(log, calibrated, kt)
+        results["dynamics_calibrated"] = checks.dynamics(
+            torque_log, calibrated.robot_description(base).build(), applied.friction, column,
+            applied.delay,
+        )  # fmt: skip
     record = {
         "log": {
             "path": str(Path(log_path).resolve()),
@@ -348,10 +359,10 @@ def _calibration(
     result: dict = {}
     dynamic = tuple(t for t in targets if t in DYNAMIC_TARGETS)
     if dynamic:
-        torque_log, column = log, "target_moment"
-        if kt is not None:
-            torque_log, column = checks.with_current_torque(log, kt), CURRENT_TORQUE
-        result = fit(torque_log, desc, twin.friction, dynamic, train_fraction, twin.delay, column)
+        torque_log, column, applied = torque_source(log, twin, kt)
+        result = fit(
+            torque_log, desc, applied.friction, dynamic, train_fraction, applied.delay, column
+        )
     if kinematics is not None:
         result["kinematics"] = kinematics
     return result
