@@ -259,3 +259,16 @@ def test_deploy_to_the_rtde_twin_end_to_end(params, tmp_path):
     log = read_log(out / "rtde_log.csv")  # ur_rtde's own startFileRecording
     assert log.has("actual_q", "actual_qd", "target_moment", "actual_TCP_pose")
     assert "control program stopped: stopScript" in said
+    # that log, validated against the twin that produced it (serve's pinocchio plant).
+    # ur_rtde's recorder samples on its own timer: on two busy cores it loses 20-30% of
+    # the packages (the timing threshold fails: exit 5; the dynamics check, which needs
+    # 21 rows in a row, is often skipped) and tears a few rows (q from one package, the
+    # pose from the next: the kinematics' max); the twin's own numbers agree.
+    val = tmp_path / "val"
+    code = main(["validate", str(out / "rtde_log.csv"), "--replay", "none", "--out", str(val)])
+    checks = json.loads((val / "validation.json").read_text())["checks"]
+    assert code in (0, 5)
+    assert checks["kinematics"]["figures"]["position_mm"]["rms"] < 0.05
+    assert checks["current"]["status"] == "skipped"  # serve has no motor model: zeros
+    loop = checks["closed_loop"]["figures"]
+    assert abs(loop["mean_tracking_difference_mm"]) < 1.0

@@ -11,9 +11,11 @@ import subprocess
 import time
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from tests.conftest import skip_unless_free, start_serve
+from tests.rtde_raw import Recorder
 
 rtde_control = pytest.importorskip("rtde_control")
 rtde_receive = pytest.importorskip("rtde_receive")
@@ -41,15 +43,18 @@ def server():
     assert "PROTECTIVE STOP" in out
     assert "moveL) is not emulated by the twin" in out
     assert "RTDE watchdog" in out
+    assert "the control client's RTDE connection closed" in out
+    assert "was received: the twin does not interpret URScript, it is not run" in out
 
 
 @pytest.fixture(scope="module")
 def clients(server):
     c = rtde_control.RTDEControlInterface("127.0.0.1")
     r = rtde_receive.RTDEReceiveInterface("127.0.0.1", 500.0)
-    yield c, r
-    r.disconnect()
-    c.disconnect()
+    both = [c, r]  # a test may replace the control client (see the disconnect test)
+    yield both
+    both[1].disconnect()
+    both[0].disconnect()
 
 
 def _offline(tau, n):
@@ -79,32 +84,49 @@ def _restart(c) -> bool:
     return c.isProgramRunning()
 
 
-def test_direct_torque_moves_the_twin(clients):
+def test_direct_torque_moves_the_twin_as_runs_plant_does(clients):
+    """2 s of directTorque from ur_rtde; every data package recorded (q, v and the torque
+    applied in the step that led to it): the same plant as ``run``'s, stepped offline from
+    the first package's state under the recorded torques, passes through every state."""
     c, r = clients
     assert c.isConnected() and c.isProgramRunning()
     np.testing.assert_allclose(r.getActualQ(), Q0, atol=1e-9, rtol=0)
-    tau = [0.0, 0.0, 0.0, 0.0, 0.25, 0.0]
-    w0 = time.monotonic()
-    for _ in range(250):
+    rec = Recorder(["timestamp", "actual_q", "actual_qd", "target_moment"])
+    rec.start()
+    time.sleep(0.05)
+    for k in range(1000):
         t = c.initPeriod()
-        assert c.directTorque(tau)
+        assert c.directTorque([0.0, 0.0, 0.0, 0.0, 0.1 * np.sin(k / 100), 0.05])
         c.waitPeriod(t)
-    wall = time.monotonic() - w0
-    q, v = np.array(r.getActualQ()), np.array(r.getActualQd())
+    time.sleep(0.05)
+    rows = rec.stop()
     c.stopJ(20.0)  # the register keeps the last command: the torque acts until the stop
     assert c.isProgramRunning()
-    time.sleep(0.2)  # the hold settles (its PD rings for ~0.1 s after the deceleration)
-    np.testing.assert_allclose(r.getActualQd(), np.zeros(6), atol=0.02)
-    # 0.25 N m on the wrist (no friction in the default twin): ~2.2 rad/s^2 for ~0.5 s,
-    # within its 3.14 rad/s speed limit
-    assert 0.1 < q[4] - Q0[4] < 0.6
-    # the same torques offline on the same plant: the step count that matches joint 5's
-    # speed is the loop's length, and there every joint agrees
-    qs, vs = _offline(tau, 400)
-    n = int(np.argmin(np.abs(vs[:, 4] - v[4])))
-    assert abs((n + 1) * 0.002 - wall) < 0.1
-    np.testing.assert_allclose(q, qs[n], atol=0.03, rtol=0)
-    np.testing.assert_allclose(v, vs[n], atol=0.03, rtol=0)
+    ticks = np.round(np.array([x["timestamp"] for x in rows]) / 0.002).astype(int)
+    assert np.all(np.diff(ticks) == 1)  # every package, none skipped
+    q = np.array([x["actual_q"] for x in rows])
+    v = np.array([x["actual_qd"] for x in rows])
+    tau_applied = np.array([x["target_moment"] for x in rows])
+    moved = np.abs(q[:, 4] - Q0[4]).max()
+    assert moved > 0.05 and len(rows) > 1000  # the torque acted, for ~2 s
+
+    from twin.model import Ur10eDescription
+    from twin.plants.factory import make_plant
+
+    robot = Ur10eDescription().build()
+    data = robot.create_data()
+    plant = make_plant("pinocchio", robot, q[0])
+    plant.setup(0)
+    plant.outputs["v"][:] = v[0]
+    pq, pv = plant.outputs["q"], plant.outputs["v"]
+    worst = 0.0
+    for k in range(1, len(rows)):
+        plant.inputs["tau"][:] = tau_applied[k] - pin.computeGeneralizedGravity(
+            robot.model, data, pq
+        )
+        plant.step(int(ticks[k - 1]) * 2_000_000, 2_000_000)
+        worst = max(worst, float(np.abs(pq - q[k]).max()), float(np.abs(pv - v[k]).max()) * 0.002)
+    assert worst < 1e-6, worst
 
 
 def test_move_j_and_unsupported_commands(clients):
@@ -270,3 +292,153 @@ def test_a_second_control_client_is_refused_as_by_the_robot(clients):
     with pytest.raises(RuntimeError, match="RTDE input registers are already in use"):
         rtde_control.RTDEControlInterface("127.0.0.1")
     assert c.isConnected() and c.isProgramRunning() and c.directTorque([0.0] * 6)
+
+
+def _twice(get):
+    """ur_rtde 1.6.5 reads a getter's output registers without waiting for the script
+    (realtime commands): on a robot as on the twin, a call returns what the previous
+    call asked for. The second of two calls a few cycles apart is the current value."""
+    get()
+    time.sleep(0.01)
+    return np.array(get())
+
+
+def test_getters_are_the_twins_model(clients):
+    c, r = clients
+    if not c.isProgramRunning():
+        assert _restart(c)
+    c.stopJ(20.0)
+    time.sleep(0.3)  # held: q moves by micro-radians between the calls (the hold's PD)
+    from twin.model import Ur10eDescription
+
+    robot = Ur10eDescription().build()
+    m, d = robot.model, robot.create_data()
+    q = np.array(r.getActualQ())
+    M = pin.crba(m, d, q)
+    M = np.triu(M) + np.triu(M, 1).T
+    np.testing.assert_allclose(_twice(c.getMassMatrix).reshape(6, 6).T, M, atol=1e-5)
+    pin.computeJointJacobians(m, d, q)
+    J = pin.getFrameJacobian(m, d, robot.tool_id, pin.LOCAL_WORLD_ALIGNED)
+    np.testing.assert_allclose(_twice(c.getJacobian).reshape(6, 6).T, J, atol=1e-5)
+    assert _twice(c.getStepTime)[()] == pytest.approx(0.002, abs=1e-12)
+    np.testing.assert_allclose(_twice(c.getTargetWaypoint), r.getTargetTCPPose(), atol=1e-5)
+    # held: no external torque, no Coriolis
+    np.testing.assert_allclose(_twice(c.getJointTorques), np.zeros(6), atol=1e-6)
+    np.testing.assert_allclose(_twice(c.getCoriolisAndCentrifugalTorques), 0.0, atol=1e-6)
+    # moving at 0.3 rad/s: the history 100 cycles back is the q the twin sent then
+    assert c.speedJ([0.0, 0.0, 0.0, 0.0, 0.0, 0.3], 2.0, 0.002)
+    time.sleep(0.3)
+    rec = Recorder(["timestamp", "actual_q"])
+    rec.start()
+    time.sleep(0.3)
+    old = _twice(lambda: c.getActualJointPositionsHistory(100))
+    time.sleep(0.02)
+    rows = rec.stop()
+    assert c.speedStop(5.0)
+    qs = np.array([x["actual_q"] for x in rows])
+    k = int(np.argmin(np.abs(qs - old).max(axis=1)))
+    np.testing.assert_allclose(qs[k], old, atol=1e-12, rtol=0)  # one of the states sent
+    assert 95 <= len(rows) - 1 - k <= 120  # ~100 cycles before the last (10 ms sleeps)
+
+
+def test_servo_j_and_speed_j(clients):
+    c, r = clients
+    if not c.isProgramRunning():
+        assert _restart(c)
+    c.stopJ(20.0)
+    time.sleep(0.2)
+    q0 = np.array(r.getActualQ())
+    target = q0.copy()
+    for k in range(500):  # joint 5 by 0.2 rad at 0.25 rad/s, then 0.2 s at the target
+        t = c.initPeriod()
+        target[5] = q0[5] + 0.2 * min(1.0, k / 400)
+        assert c.servoJ(target.tolist(), 0.5, 0.5, 0.002, 0.1, 300)
+        c.waitPeriod(t)
+    # a first-order lag of the 0.1 s lookahead: 0.025 rad behind at 0.25 rad/s, that
+    # decays by e^-2 in the 0.2 s at rest
+    lag = target[5] - r.getActualQ()[5]
+    assert 0.002 < lag < 0.005
+    np.testing.assert_allclose(r.getTargetQ(), r.getActualQ(), atol=1e-3)
+    assert c.servoStop(10.0)  # stops where the arm is, short of the target
+    time.sleep(0.3)
+    np.testing.assert_allclose(r.getActualQd(), np.zeros(6), atol=0.01)
+    np.testing.assert_allclose(r.getActualQ(), target, atol=0.005)
+    # speedJ: the wrist to 0.3 rad/s at 1 rad/s^2, held there, then stopped
+    assert c.speedJ([0.0, 0.0, 0.0, 0.0, 0.0, -0.3], 1.0, 0.002)
+    time.sleep(0.8)
+    np.testing.assert_allclose(r.getActualQd(), [0, 0, 0, 0, 0, -0.3], atol=2e-3)
+    np.testing.assert_allclose(r.getTargetQd(), [0, 0, 0, 0, 0, -0.3], atol=1e-9)
+    assert c.speedStop(2.0)
+    np.testing.assert_allclose(r.getActualQd(), np.zeros(6), atol=0.01)
+    assert c.isProgramRunning()
+
+
+def test_bad_clients_on_every_port_leave_the_twin_serving(clients, server):
+    import os
+    import socket
+    import struct
+
+    from tests.rtde_raw import Raw, negotiate_v2
+    from twin.rtde import protocol as p
+
+    c, _ = clients
+    if not c.isProgramRunning():
+        assert _restart(c)
+    rec = Recorder(["timestamp", "input_int_register_40"])
+    rec.start()
+    # garbage on the dashboard and the script port: answered / reported, nothing run
+    for port, junk in (
+        (29999, b"\x00\xffbogus\nstop now\n" + os.urandom(3000)),
+        (30003, os.urandom(5000)),
+    ):
+        with socket.create_connection(("127.0.0.1", port), timeout=5) as g:
+            g.sendall(junk)
+            time.sleep(0.05)
+    # an input stream at 5 kHz (10x the controller's rate) for 1 s
+    f = Raw()
+    negotiate_v2(f)
+    f.send(p.CONTROL_PACKAGE_SETUP_INPUTS, b"input_int_register_40")
+    rid = f.recv(p.CONTROL_PACKAGE_SETUP_INPUTS)[1][0]
+    assert rid != 0
+    f.send(p.CONTROL_PACKAGE_START)
+    assert f.recv(p.CONTROL_PACKAGE_START)[1] == b"\x01"
+    t0 = time.monotonic()
+    n = 0
+    while time.monotonic() - t0 < 1.0:
+        n += 1
+        f.s.sendall(p.package(p.DATA_PACKAGE, struct.pack(">Bi", rid, n)))
+        time.sleep(0.0002)
+    time.sleep(0.05)
+    rows = rec.stop()
+    f.close()
+    assert n > 2500  # the stream really was over 5x the twin's rate
+    ticks = np.round(np.array([x["timestamp"] for x in rows]) / 0.002).astype(int)
+    assert np.all(np.diff(ticks) == 1)  # the twin stepped and streamed every cycle
+    assert rows[-1]["input_int_register_40"] == n  # the last value written is the one read
+    # and the control client still drives the arm
+    assert c.isProgramRunning() and c.directTorque([0.0] * 6)
+    c.stopJ(10.0)
+
+
+def test_a_client_gone_mid_motion_stops_the_program(clients):
+    """The control client's connection closes during an asynchronous moveJ: the twin
+    stops the program and the arm (a robot's program would run on with the last
+    command: the twin is the safer one), and serves the next client."""
+    c, r = clients
+    if not c.isProgramRunning():
+        assert _restart(c)
+    target = (np.array(r.getActualQ()) + 0.5).tolist()
+    assert c.moveJ(target, 0.5, 1.0, True)
+    time.sleep(0.3)
+    assert np.abs(r.getActualQd()).max() > 0.1  # moving
+    c.disconnect()
+    deadline = time.monotonic() + 2.0
+    while r.getRuntimeState() != 1 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert r.getRuntimeState() == 1  # STOPPED
+    time.sleep(0.5)
+    np.testing.assert_allclose(r.getActualQd(), np.zeros(6), atol=0.01)
+    assert np.abs(np.array(r.getActualQ()) - target).max() > 0.2  # short of the target
+    clients[0] = c = rtde_control.RTDEControlInterface("127.0.0.1")
+    assert c.isProgramRunning() and c.directTorque([0.0] * 6)
+    c.stopJ(10.0)

@@ -22,6 +22,7 @@ import pytest
 rtde_receive = pytest.importorskip("rtde_receive")
 
 from tests.conftest import skip_unless_free, start_serve  # noqa: E402
+from tests.rtde_raw import Raw, negotiate_v2  # noqa: E402
 from twin.model import Ur10eDescription  # noqa: E402
 from twin.rtde import protocol as p  # noqa: E402
 
@@ -93,44 +94,10 @@ def test_file_recording_reads_back_at_500_hz(server, tmp_path):
     np.testing.assert_allclose(log.get("actual_q")[-1], Q0, atol=1e-6)
 
 
-class Raw:
-    """A hand-written RTDE client: what ur_rtde does not let a test send."""
-
-    def __init__(self) -> None:
-        self.s = socket.create_connection(("127.0.0.1", PORT), timeout=5)
-        self.buf = bytearray()
-
-    def send(self, command: int, payload: bytes = b"") -> None:
-        self.s.sendall(p.package(command, payload))
-
-    def recv(self, command: int | None = None) -> tuple[int, bytes]:
-        while True:
-            got = p.split_packages(self.buf)
-            if got:
-                # keep the rest for the next call
-                rest = b"".join(p.package(c, x) for c, x in got[1:])
-                self.buf[:0] = rest
-                if command is None or got[0][0] == command:
-                    return got[0]
-                continue
-            data = self.s.recv(65536)
-            if not data:
-                raise ConnectionError("server closed")
-            self.buf += data
-
-    def close(self) -> None:
-        self.s.close()
-
-
-def _v2(c: Raw) -> None:
-    c.send(p.REQUEST_PROTOCOL_VERSION, struct.pack(">H", 2))
-    assert c.recv(p.REQUEST_PROTOCOL_VERSION)[1] == b"\x01"
-
-
 def test_recipes_are_answered_as_the_robot_does(server):
     a, b = Raw(), Raw()
     try:
-        _v2(a)
+        negotiate_v2(a)
         a.send(p.GET_URCONTROL_VERSION)
         major, minor, _, _ = struct.unpack(">IIII", a.recv(p.GET_URCONTROL_VERSION)[1])
         assert (major, minor) >= (5, 23)
@@ -145,7 +112,7 @@ def test_recipes_are_answered_as_the_robot_does(server):
         a.send(p.CONTROL_PACKAGE_SETUP_INPUTS, b"input_int_register_40")
         ida = a.recv(p.CONTROL_PACKAGE_SETUP_INPUTS)[1]
         assert ida[0] != 0 and ida[1:] == b"INT32"
-        _v2(b)
+        negotiate_v2(b)
         b.send(p.CONTROL_PACKAGE_SETUP_INPUTS, b"input_int_register_40,bogus")
         assert b.recv(p.CONTROL_PACKAGE_SETUP_INPUTS)[1] == b"\x00IN_USE,NOT_FOUND"
         # a good output recipe at 125 Hz, with the register the other client writes
@@ -188,7 +155,7 @@ def test_input_recipe_ids_count_from_one(server):
     # commands with input recipe ids 1, 2, ... that it never reads from the answers
     c = Raw()
     try:
-        _v2(c)
+        negotiate_v2(c)
         c.send(p.CONTROL_PACKAGE_SETUP_OUTPUTS, struct.pack(">d", 125.0) + b"timestamp")
         assert c.recv(p.CONTROL_PACKAGE_SETUP_OUTPUTS)[1][0] == 1
         ids = []

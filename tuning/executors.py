@@ -169,7 +169,9 @@ class LocalExecutor:
             for proc in list(getattr(self._pool, "_processes", {}).values()):
                 with contextlib.suppress(ProcessLookupError, OSError):
                     proc.terminate()
-        self._pool.shutdown(wait=False, cancel_futures=True)
+        # wait: a worker the pool is still spawning unpickles the started-queue; freed
+        # under it, the new interpreter dies printing a FileNotFoundError traceback.
+        self._pool.shutdown(wait=True, cancel_futures=True)
 
     def __enter__(self) -> LocalExecutor:
         return self

@@ -20,13 +20,14 @@ What the RTDE fields carry (the rest: ``fields.zero_value``, zeros):
 ================================  ======================================================
 timestamp                         s since serve started (the simulated time, 2 ms ticks)
 actual_q / actual_qd              the plant's q, v
-target_q / target_qd              the same (the controller holds the arm where it is);
-target_qdd                        zeros
+target_q / target_qd /            the control program's reference while the arm tracks
+target_qdd                        one (moveJ, servoJ, speedJ, a stop); else actual q, qd
+                                  and zeros (the arm held where it is)
 target_moment,                    the plant's applied joint torque (zero input + g(q))
 actual_current_as_torque
-actual_TCP_pose, target_TCP_pose  tool0 in base by Pinocchio FK: x, y, z, rotation
-                                  vector (``pin.log3``); the TCP is the flange (no TCP
-                                  offset is set on the twin)
+actual_TCP_pose, target_TCP_pose  tool0 in base by Pinocchio FK (of target_q for the
+                                  target): x, y, z, rotation vector (``pin.log3``); the
+                                  TCP is the flange (no TCP offset is set on the twin)
 actual_TCP_speed, target_TCP_...  tool0's velocity, base-aligned (v, omega)
 actual_tool_accelerometer         gravity's reaction in the tool0 frame, m/s^2
 elbow_position / elbow_velocity   the elbow joint's origin in base, and its velocity
@@ -54,15 +55,15 @@ measurement (e.g. the loop's own execution time) is published; ``ServeStats`` ha
 Input registers written by RTDE clients are readable as outputs.
 
 ur_rtde's ``RTDEControlInterface`` works too (``control=True``, the default): the
-dashboard server (``dashboard_port``, 29999) and the script port (``script_port``, 30003)
-listen on the same host (``twin.rtde.ports``); the control script it uploads is not
-interpreted but emulated (``twin.rtde.control``): its register protocol drives the
-plant's torque input from the next 2 ms step (``directTorque``, ``moveJ``, ``stopJ``,
-``speedStop``, the watchdog, ``stopScript``), runtime_state is 2 (PLAYING) while it runs,
-and a torque beyond the model's limits is a protective stop. While no program runs the
-input is zero, as above; after one stopped the arm decelerates and is held where it
-came to rest. The control client going away (its RTDE connection closed) stops the
-program too (a robot would keep running it with the last command).
+dashboard server (``dashboard_port``, 29999) and the script port (``script_port``,
+30003) listen on the same host (``twin.rtde.ports``); the control script it uploads is
+not interpreted but emulated (``twin.rtde.control``): its register protocol drives the
+plant's torque input from the next 2 ms step (``directTorque``, ``moveJ``, ``servoJ``,
+``speedJ``, the stops, the getters, the watchdog, ``stopScript``), runtime_state is 2
+(PLAYING) while it runs, and a torque beyond the model's limits is a protective stop.
+While no program runs the input is zero, as above; after one stopped the arm decelerates
+and is held where it came to rest. The control client going away (its RTDE connection
+closed) stops the program too (a robot would keep running it with the last command).
 """
 
 from __future__ import annotations
@@ -152,7 +153,11 @@ class TwinOutputs:
         self.values["payload_inertia"] = tuple(map(float, payload_inertia))
         self.values["target_qdd"] = (0.0,) * 6
 
-    def update(self, t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> None:
+    def update(
+        self, t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray, target: tuple | None = None
+    ) -> None:
+        """``target``: the controller's reference (q, v, a) while it tracks one; else the
+        targets are the actual state (the arm held where it is)."""
         m, d = self.model, self.data
         pin.forwardKinematics(m, d, q, v)
         pin.updateFramePlacement(m, d, self.tool_id)
@@ -167,6 +172,10 @@ class TwinOutputs:
         s["timestamp"] = t
         s["actual_q"] = s["target_q"] = tuple(q.tolist())
         s["actual_qd"] = s["target_qd"] = tuple(v.tolist())
+        if target is not None:
+            s["target_q"], s["target_qd"], s["target_qdd"] = (tuple(x.tolist()) for x in target)
+        else:
+            s["target_qdd"] = (0.0,) * 6
         s["target_moment"] = s["actual_current_as_torque"] = tuple(tau.tolist())
         s["actual_TCP_pose"] = s["target_TCP_pose"] = tuple(map(float, pose))
         s["actual_TCP_speed"] = s["target_TCP_speed"] = tuple(map(float, speed))
@@ -174,6 +183,16 @@ class TwinOutputs:
         s["elbow_position"] = tuple(elbow.translation.tolist())
         s["elbow_velocity"] = tuple(elbow_v.tolist())
         s["actual_momentum"] = float(self.mass * np.linalg.norm(d.vcom[0]))
+        if target is not None:  # the TCP where the reference has it
+            pin.forwardKinematics(m, d, target[0], target[1])
+            pin.updateFramePlacement(m, d, self.tool_id)
+            tool = d.oMf[self.tool_id]
+            s["target_TCP_pose"] = (
+                *map(float, tool.translation),
+                *map(float, pin.log3(tool.rotation)),
+            )
+            twist = pin.getFrameVelocity(m, d, self.tool_id, pin.LOCAL_WORLD_ALIGNED)
+            s["target_TCP_speed"] = (*map(float, twist.linear), *map(float, twist.angular))
 
 
 def check_host(host: str) -> str:
@@ -362,7 +381,8 @@ def _loop(
                 tau_in[:] = script.step(tick * period, qo, vo)
             component.step(tick * PERIOD_NS, PERIOD_NS)
             tick += 1
-            outputs.update(tick * period, qo, vo, np.asarray(tau_out))
+            target = script.target if script is not None else None
+            outputs.update(tick * period, qo, vo, np.asarray(tau_out), target)
             server.publish()
             done = clock()
             i = (tick - 1) % n_keep

@@ -369,6 +369,11 @@ def motor_current(log: RobotLog, torque_constants: tuple[float, ...] | None = No
     if skipped is not None:
         return skipped
     t, cur, tau = log.t, log.get("actual_current"), log.get("target_moment")
+    if not np.any(cur):
+        # a logger (or a twin: serve) that does not measure the current writes zeros
+        return CheckResult(
+            "current", needs, "skipped", "actual_current is zero throughout: not measured"
+        )
     period = sample_period(t)
     max_shift = round(MAX_SHIFT_S / period)
     rows = np.flatnonzero(after_stretch_starts(t, max_shift + 1))

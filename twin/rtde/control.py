@@ -34,8 +34,37 @@ torque does):
 1      movej               a joint move to doubles 0-5 at speed 6, acceleration 7
                            (a synchronised trapezoid), tracked by the hold controller;
                            int 1 = 1: asynchronous (done at once)
+11     servoj              (realtime) the reference follows the latest target (doubles
+                           0-5) through a first-order lag of ``lookahead_time`` (double
+                           9, 0.03-0.2 s), at most each joint's speed limit, tracked by
+                           the hold controller with stiffness ``gain`` (double 10,
+                           1/s^2) and critical damping; speed / acceleration (6, 7) are
+                           unused, as UR documents for servoj
+9      speedj              (realtime) the reference speed goes to doubles 0-5 at
+                           acceleration double 6 (the leading joint's; the others in
+                           proportion), integrated to a reference position
 34     stopj               decelerate at double 0 rad/s^2, then hold
 15     speed_stop          the same
+16     servo_stop          the same (the script calls ``stopl(a)``; the twin decelerates
+                           the joints at a rad/s^2)
+38     get_joint_torques   (realtime) output doubles 0-5: the joint torques less what
+                           moving the arm itself takes (``rnea`` at the last step's
+                           acceleration, and the twin file's friction): what an
+                           external force would show; the twin has none, so ~0
+67     get_mass_matrix     (realtime) M(q) with the payload, column-major in output
+                           doubles 0-23 and 36-47
+68     get_coriolis_...    (realtime) C(q, v) v, output doubles 0-5
+69     get_target_joint_   (realtime) the reference's acceleration, output doubles 0-5
+       accelerations
+70     get_jacobian        (realtime) tool0's 6x6 Jacobian in base (v then omega),
+                           column-major in output doubles 0-23 and 36-47
+71     get_jacobian_time_  (realtime) its time derivative, the same layout
+       derivative
+26     get_steptime        (realtime) 0.002 in output double 0
+27     get_actual_joint_   (realtime) q from int 1 cycles ago (the twin keeps 2 s),
+       positions_history   output doubles 0-5
+28     get_target_waypoint tool0's pose (x, y, z, rotation vector) at the end of the
+                           active move, or the target pose outside one; doubles 0-5
 35     set_watchdog        double 0 = the minimum frequency of writes to int register 0;
                            slower: the program stops ("stop" action)
 99     watchdog kick       nothing (the write itself feeds the watchdog)
@@ -48,7 +77,9 @@ sees the script not running (``sendCommand`` returns False, as when a robot's sc
 fails) instead of a command that did nothing.
 
 Hold: a joint PD with inverse-dynamics feed-forward (``tau = rnea(q, v, a_ref + Kp e +
-Kd de) - g(q)``), the UR controller's position hold in spirit, not its gains.
+Kd de) - g(q)``), the UR controller's position hold in spirit, not its gains. The
+reference (q, v, a) is what the RTDE target_q / target_qd / target_qdd fields carry
+while the arm tracks one (``target``).
 
 Protective stop: a joint torque the command asks for (``tau + g(q)``) beyond the model's
 ``tau_max`` stops the program, sets safety mode PROTECTIVE_STOP (3) and the protective-
@@ -58,6 +89,7 @@ stop bit of ``safety_status_bits``, and the arm decelerates and holds. The dashb
 
 from __future__ import annotations
 
+import collections
 import math
 import sys
 from dataclasses import replace
@@ -75,17 +107,23 @@ ROBOT_POWER_ON, ROBOT_PROGRAM_RUNNING = 1 << 0, 1 << 1
 # The script's realtime commands (processed every cycle, no "done"): as its main loop lists them.
 REALTIME = {24, 11, 9, 10, 6, 25, 26, 27, 38, 58, 66, 67, 68, 69, 70, 71}
 CMD_MOVEJ, CMD_SPEED_STOP, CMD_STOPJ, CMD_SET_WATCHDOG = 1, 15, 34, 35
+CMD_SPEEDJ, CMD_SERVOJ, CMD_SERVO_STOP = 9, 11, 16
 CMD_DIRECT_TORQUE, CMD_WATCHDOG, CMD_STOP_SCRIPT = 66, 99, 255
+CMD_STEP_TIME, CMD_Q_HISTORY, CMD_TARGET_WAYPOINT, CMD_JOINT_TORQUES = 26, 27, 28, 38
+CMD_MASS_MATRIX, CMD_CORIOLIS, CMD_TARGET_QDD, CMD_JACOBIAN, CMD_JACOBIAN_DOT = 67, 68, 69, 70, 71
+HISTORY_STEPS = 1000  # getActualJointPositionsHistory reaches back 2 s
 CONTROL_OWNER_FIELD = "input_int_register_0"  # the command register
 NAMES = {
     1: "moveJ", 2: "moveJ_IK", 3: "moveL", 4: "moveL_FK", 6: "forceMode",
     7: "forceModeStop", 8: "zeroFtSensor", 9: "speedJ", 10: "speedL", 11: "servoJ",
     12: "servoC", 15: "speedStop", 16: "servoStop", 17: "setPayload", 18: "teachMode",
     19: "endTeachMode", 24: "stopL (async)", 25: "toolContact", 26: "getStepTime",
-    27: "getActualJointPositionsHistory", 29: "setTcp", 30: "getInverseKinematics",
+    27: "getActualJointPositionsHistory", 28: "getTargetWaypoint", 29: "setTcp",
+    30: "getInverseKinematics",
     31: "triggerProtectiveStop", 33: "stopL", 34: "stopJ", 35: "setWatchdog",
     38: "getJointTorques", 45: "movePath", 66: "directTorque", 67: "getMassMatrix",
-    68: "getCoriolisAndCentrifugalTorques", 70: "getJacobian", 99: "kickWatchdog",
+    68: "getCoriolisAndCentrifugalTorques", 69: "getTargetJointAccelerations",
+    70: "getJacobian", 71: "getJacobianTimeDerivative", 99: "kickWatchdog",
     255: "stopScript",
 }  # fmt: skip
 STOP_DECELERATION = 4.0  # rad/s^2 when the program stops or a protective stop occurs
@@ -112,6 +150,7 @@ class ControlScript:
     ) -> None:
         self.model = robot.model
         self.data = robot.create_data()
+        self.tool_id = robot.tool_id
         self.tau_max = np.asarray(robot.tau_max, dtype=float)
         self.q_min = np.asarray(robot.q_min, dtype=float)
         self.v_max = np.asarray(robot.v_max, dtype=float)
@@ -138,6 +177,9 @@ class ControlScript:
         self.direct_torque_in_script = True
         self._friction_now = friction
         self._q = self._v = np.zeros(6)
+        self.target: tuple | None = None  # the tracked reference (q, v, a), or None
+        self._history: collections.deque = collections.deque(maxlen=HISTORY_STEPS + 1)
+        self._last = None  # (q, v, tau + g) of the step before, for getJointTorques
         self._set_outputs()
         self._write_async_finished()
 
@@ -182,6 +224,12 @@ class ControlScript:
     # -- once per cycle, before the plant steps ---------------------------------------
     def step(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """The plant's torque input for the step from t (gravity excluded)."""
+        tau = self._step(t, q, v)
+        self._history.append(q.copy())
+        self._last = (q.copy(), v.copy(), tau + self._gravity(q))
+        return tau
+
+    def _step(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         self._q, self._v = q, v
         if self.running:
             self._script_cycle(t, q, v)
@@ -206,9 +254,11 @@ class ControlScript:
                     v,
                 )
             else:
+                self.target = None
                 return tau
         if self.mode == "track":
-            return self._track(t, q, v)
+            return self._track(t, q, v)  # sets target
+        self.target = None
         return np.zeros(6)
 
     def protective_stop(self, why: str, q, v) -> None:
@@ -275,11 +325,37 @@ class ControlScript:
                 self.mode = "torque"
             self._use_scales(self._regs(6), self._regs(12))
             return True
-        if cmd in (CMD_STOPJ, CMD_SPEED_STOP):
+        if cmd in (CMD_STOPJ, CMD_SPEED_STOP, CMD_SERVO_STOP):
             a = self._reg(0)
             self._decelerate(q, v, a if a > 0 else STOP_DECELERATION, t)
             asynchronous = cmd == CMD_STOPJ and int(s.get("input_int_register_1", 0)) == 1
             self.pending_done = not asynchronous
+            return True
+        if cmd == CMD_SERVOJ:
+            target = self._regs(0)
+            lookahead, gain = self._reg(9), self._reg(10)
+            if not (np.all(np.isfinite(target)) and lookahead > 0 and gain > 0):
+                self.stop_program("servoJ with a non-finite target or lookahead/gain <= 0", q, v)
+                return False
+            if not isinstance(self.ref, _Servo):
+                self._use_scales(None, None)
+                self.ref = _Servo(t, q, v, self.v_max)
+                self.mode = "track"
+            self.ref.set(target, lookahead, gain)
+            return True
+        if cmd == CMD_SPEEDJ:
+            qd, acc = self._regs(0), self._reg(6)
+            if not (np.all(np.isfinite(qd)) and acc > 0):
+                self.stop_program("speedJ with a non-finite speed or an acceleration <= 0", q, v)
+                return False
+            if not isinstance(self.ref, _Speed):
+                self._use_scales(None, None)
+                self.ref = _Speed(t, q, v)
+                self.mode = "track"
+            self.ref.set(qd, acc)
+            return True
+        if cmd in GETTERS:
+            self._write_doubles(GETTERS[cmd](self, q, v))
             return True
         if cmd == CMD_MOVEJ:
             target = self._regs(0)
@@ -325,8 +401,9 @@ class ControlScript:
         return float(self.state.get("timestamp", 0.0))
 
     def _track(self, t: float, q, v) -> np.ndarray:
-        q_ref, v_ref, a_ref = self.ref.at(t)
-        a = a_ref + KP * (q_ref - q) + KD * (v_ref - v)
+        q_ref, v_ref, a_ref = self.target = self.ref.at(t)
+        kp, kd = self.ref.gains
+        a = a_ref + kp * (q_ref - q) + kd * (v_ref - v)
         tau = pin.rnea(self.model, self.data, q, v, a) - self._gravity(q)
         return np.clip(tau, -self.tau_max, self.tau_max)
 
@@ -360,6 +437,65 @@ class ControlScript:
             nc = self._nc = replace(self.friction, compensation=False)
         return nc
 
+    # -- what the getters read ----------------------------------------------------------
+    def _write_doubles(self, values: dict) -> None:
+        for i, x in values.items():
+            self.state[f"output_double_register_{i}"] = float(x)
+
+    def _joint_torques(self, q, v) -> dict:
+        if self._last is None:
+            return _vector(np.zeros(6))
+        q0, v0, tau0 = self._last
+        a = (v - v0) / self.period
+        tau = tau0 - pin.rnea(self.model, self.data, q0, v0, a)
+        if self.friction is not None:
+            tau = tau + self.friction.torque(v)  # the controller's friction model, corrected
+        return _vector(tau)
+
+    def _mass_matrix(self, q, v) -> dict:
+        M = pin.crba(self.model, self.data, q)
+        return _matrix(np.triu(M) + np.triu(M, 1).T)
+
+    def _coriolis(self, q, v) -> dict:
+        return _vector(pin.rnea(self.model, self.data, q, v, np.zeros(6)) - self._gravity(q))
+
+    def _target_qdd(self, q, v) -> dict:
+        return _vector(self.target[2] if self.target is not None else np.zeros(6))
+
+    def _jacobian(self, q, v) -> dict:
+        m, d = self.model, self.data
+        pin.computeJointJacobians(m, d, q)
+        return _matrix(pin.getFrameJacobian(m, d, self.tool_id, pin.LOCAL_WORLD_ALIGNED))
+
+    def _jacobian_dot(self, q, v) -> dict:
+        m, d = self.model, self.data
+        pin.computeJointJacobiansTimeVariation(m, d, q, v)
+        pin.updateFramePlacements(m, d)
+        return _matrix(
+            pin.getFrameJacobianTimeVariation(m, d, self.tool_id, pin.LOCAL_WORLD_ALIGNED)
+        )
+
+    def _step_time(self, q, v) -> dict:
+        return {0: self.period}
+
+    def _q_history(self, q, v) -> dict:
+        steps = int(self.state.get("input_int_register_1", 0))
+        steps = min(max(steps, 0), len(self._history) - 1) if self._history else 0
+        return _vector(self._history[-1 - steps] if self._history else q)
+
+    def _target_waypoint(self, q, v) -> dict:
+        ref = self.ref
+        if self.mode == "track" and isinstance(ref, _Trajectory) and ref.length > 0:
+            qt = ref.q0 + ref.length * ref.dir  # the move's end
+        elif self.target is not None:
+            qt = self.target[0]
+        else:
+            qt = q
+        m, d = self.model, self.data
+        pin.framesForwardKinematics(m, d, qt)
+        tool = d.oMf[self.tool_id]
+        return _vector(np.concatenate([tool.translation, pin.log3(tool.rotation)]))
+
     # -- outputs -----------------------------------------------------------------------
     def _set_outputs(self) -> None:
         s = self.state
@@ -377,8 +513,89 @@ class ControlScript:
         self.state["output_int_register_2"] = 1 * 65536
 
 
+GETTERS = {
+    CMD_JOINT_TORQUES: ControlScript._joint_torques,
+    CMD_MASS_MATRIX: ControlScript._mass_matrix,
+    CMD_CORIOLIS: ControlScript._coriolis,
+    CMD_TARGET_QDD: ControlScript._target_qdd,
+    CMD_JACOBIAN: ControlScript._jacobian,
+    CMD_JACOBIAN_DOT: ControlScript._jacobian_dot,
+    CMD_STEP_TIME: ControlScript._step_time,
+    CMD_Q_HISTORY: ControlScript._q_history,
+    CMD_TARGET_WAYPOINT: ControlScript._target_waypoint,
+}
+
+
+def _vector(x) -> dict:
+    return dict(enumerate(np.asarray(x, dtype=float)[:6]))
+
+
+def _matrix(m) -> dict:
+    """A 6x6 matrix as the script writes it: column-major, registers 0-23 then 36-47."""
+    flat = np.asarray(m, dtype=float).T.reshape(36)
+    return {(i if i < 24 else i + 12): x for i, x in enumerate(flat)}
+
+
+class _Servo:
+    """servoJ's reference: a first-order lag of ``lookahead`` s towards the latest
+    target, each joint at most at its speed limit; tracked with stiffness ``gain``."""
+
+    t_end = math.inf
+
+    def __init__(self, t: float, q, v, v_max) -> None:
+        self.t = t
+        self.q, self.v, self.a = np.array(q, dtype=float), np.array(v, dtype=float), np.zeros(6)
+        self.target = self.q.copy()
+        self.v_max = np.asarray(v_max, dtype=float)
+        self.lookahead = 0.1
+        self.gains = (KP, KD)
+
+    def set(self, target, lookahead: float, gain: float) -> None:
+        self.target = np.asarray(target, dtype=float)
+        self.lookahead = lookahead
+        self.gains = (gain, 2.0 * math.sqrt(gain))
+
+    def at(self, t: float):
+        dt = t - self.t
+        if dt > 0:
+            v = np.clip((self.target - self.q) / self.lookahead, -self.v_max, self.v_max)
+            self.a = (v - self.v) / dt
+            self.q = self.q + 0.5 * (self.v + v) * dt
+            self.v, self.t = v, t
+        return self.q, self.v, self.a
+
+
+class _Speed:
+    """speedJ's reference: the speed goes to the target at ``acc`` (the leading joint's;
+    the others in proportion, so all arrive together), the position its integral."""
+
+    t_end = math.inf
+    gains = (KP, KD)
+
+    def __init__(self, t: float, q, v) -> None:
+        self.t = t
+        self.q, self.v, self.a = np.array(q, dtype=float), np.array(v, dtype=float), np.zeros(6)
+        self.qd, self.acc = self.v.copy(), 1.0
+
+    def set(self, qd, acc: float) -> None:
+        self.qd, self.acc = np.asarray(qd, dtype=float), acc
+
+    def at(self, t: float):
+        dt = t - self.t
+        if dt > 0:
+            dv = self.qd - self.v
+            lead = float(np.max(np.abs(dv)))
+            v = self.v + (dv if lead <= self.acc * dt else dv * (self.acc * dt / lead))
+            self.a = (v - self.v) / dt
+            self.q = self.q + 0.5 * (self.v + v) * dt
+            self.v, self.t = v, t
+        return self.q, self.v, self.a
+
+
 class _Trajectory:
     """A joint reference (q, v, a)(t): a synchronised trapezoid or a deceleration."""
+
+    gains = (KP, KD)
 
     def __init__(self, t0, q0, direction, length, v, a, v0=0.0) -> None:
         self.t0, self.q0, self.dir = t0, q0, direction
