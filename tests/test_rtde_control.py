@@ -442,3 +442,38 @@ def test_a_client_gone_mid_motion_stops_the_program(clients):
     clients[0] = c = rtde_control.RTDEControlInterface("127.0.0.1")
     assert c.isProgramRunning() and c.directTorque([0.0] * 6)
     c.stopJ(10.0)
+
+
+def test_the_served_twin_has_the_twin_files_delay_and_noise():
+    """serve's plant under a twin file with [delay] and [noise]: the torque reaches the
+    plant round(delay / 2 ms) periods late, the clients see the state with noise."""
+    from twin.model import Ur10eDescription
+    from twin.outcome import InputError
+    from twin.plants.factory import make_plant
+    from twin.serve import ServedTwin, serve
+    from twin.twin_config import NoiseParams, TwinConfig
+
+    robot = Ur10eDescription().build()
+    tau = np.array([0.0, 0.0, 0.0, 0.0, 0.3, 0.0])
+    runs = {}
+    for name, cfg in (
+        ("plain", TwinConfig()),
+        ("delayed", TwinConfig(delay=0.006)),
+        ("noisy", TwinConfig(noise=NoiseParams(q_std=1e-4, v_std=1e-2))),
+    ):
+        twin = ServedTwin(make_plant("pinocchio", robot, np.array(Q0)), cfg, seed=3)
+        twin.setup()
+        qs, true = [], []
+        for k in range(400):
+            twin.step(k, tau)
+            qs.append(twin.q.copy())
+            true.append(twin.plant.outputs["q"].copy())
+        runs[name] = np.array(qs), np.array(true)
+    plain, delayed, noisy = runs["plain"][0], runs["delayed"][0], runs["noisy"]
+    np.testing.assert_allclose(delayed[3:], plain[:-3], atol=1e-12, rtol=0)  # 3 periods
+    np.testing.assert_allclose(delayed[:3], np.tile(Q0, (3, 1)), atol=1e-12)
+    np.testing.assert_allclose(noisy[1], plain, atol=1e-12, rtol=0)  # the plant: noise-free
+    err = noisy[0] - noisy[1]
+    assert err.std() == pytest.approx(1e-4, rel=0.05)
+    with pytest.raises(InputError, match="this twin has no \\[noise\\] table"):
+        serve(seed=1, duration=0.01)

@@ -19,7 +19,9 @@ What the RTDE fields carry (the rest: ``fields.zero_value``, zeros):
 
 ================================  ======================================================
 timestamp                         s since serve started (the simulated time, 2 ms ticks)
-actual_q / actual_qd              the plant's q, v
+actual_q / actual_qd              the plant's q, v (measured: with the twin file's
+                                  [noise]; its [delay] delays every torque the
+                                  controller applies, as in ``run``)
 target_q / target_qd /            the control program's reference while the arm tracks
 target_qdd                        one (moveJ, servoJ, speedJ, a stop); else actual q, qd
                                   and zeros (the arm held where it is)
@@ -82,6 +84,7 @@ from typing import TextIO
 import numpy as np
 import pinocchio as pin
 
+from twin.blocks import DelayBlock, NoiseBlock
 from twin.outcome import InputError, Terminated
 from twin.rtde import protocol as rtde_protocol
 from twin.rtde.control import CONTROL_OWNER_FIELD, ControlScript
@@ -195,6 +198,42 @@ class TwinOutputs:
             s["target_TCP_speed"] = (*map(float, twist.linear), *map(float, twist.angular))
 
 
+class ServedTwin:
+    """The plant with the twin file's actuation delay and sensor noise (``twin.blocks``,
+    as ``run`` has them): ``measured`` is what the controller and the clients see,
+    ``step(k, tau)`` applies the controller's torque (gravity excluded) through the delay."""
+
+    def __init__(self, component, cfg: TwinConfig, seed: int) -> None:
+        n = len(component.outputs["q"])
+        self.plant = component
+        self.delay = DelayBlock(n, cfg.delay, PERIOD_NS * 1e-9)
+        self.noise = None
+        if cfg.noise is not None:
+            self.noise = NoiseBlock(n, cfg.noise.q_std, cfg.noise.v_std, seed)
+            self.noise.inputs = {"q": component.outputs["q"], "v": component.outputs["v"]}
+
+    def setup(self) -> None:
+        self.plant.setup(0)
+        self.plant.inputs["tau"][:] = 0.0
+        self.delay.setup(0)
+        src = self.plant.outputs
+        if self.noise is not None:
+            self.noise.setup(0)
+            self.noise.step(0, PERIOD_NS)
+            src = self.noise.outputs
+        self.q, self.v = src["q"], src["v"]
+        self.tau_applied = self.plant.outputs.get("tau_applied", self.plant.inputs["tau"])
+
+    def step(self, k: int, tau: np.ndarray) -> None:
+        t_ns = k * PERIOD_NS
+        self.delay.inputs["u"][:] = tau
+        self.delay.step(t_ns, PERIOD_NS)
+        self.plant.inputs["tau"][:] = self.delay.outputs["y"]
+        self.plant.step(t_ns, PERIOD_NS)
+        if self.noise is not None:
+            self.noise.step(t_ns + PERIOD_NS, PERIOD_NS)
+
+
 def check_host(host: str) -> str:
     """An IP address to bind to (a name is refused: say which interface)."""
     try:
@@ -220,10 +259,12 @@ def serve(
     control: bool = True,
     dashboard_port: int = 29999,
     script_port: int = 30003,
+    seed: int | None = None,
 ) -> ServeStats:
     """Serve the twin on ``host:port`` until Ctrl-C, SIGTERM, ``stop`` is set or
     ``duration`` seconds have passed; returns what it measured (also written as JSON to
     ``stats_file``). ``payload``: the payload mass [kg] on tool0 (or the twin file's [payload]).
+    The twin file's friction, delay and noise act as in ``run`` (``seed``: the noise's).
     ``control``: also serve the dashboard (``dashboard_port``) and script
     (``script_port``) ports and emulate ur_rtde's control script. Prints one line on
     ``out`` (stdout) once it listens."""
@@ -255,7 +296,10 @@ def serve(
     if np.any(q < robot.q_min) or np.any(q > robot.q_max):
         raise InputError("q0 is outside the UR10e's joint limits")
 
+    if seed is not None and cfg.noise is None:
+        raise InputError("--seed sets the twin's sensor noise: this twin has no [noise] table")
     component = make_plant(plant, robot, q, friction=cfg.friction)
+    twin = ServedTwin(component, cfg, 0 if seed is None else int(seed))
     outputs = TwinOutputs(robot, desc.payload_inertia)
     try:
         server = RtdeServer(host, int(port), outputs.values)
@@ -307,12 +351,8 @@ def serve(
         previous = signal.signal(signal.SIGTERM, _raise_terminated)
     cpu0 = time.process_time()
     try:
-        component.setup(0)
-        tau_in = component.inputs["tau"]
-        tau_in[:] = 0.0
-        qo, vo = component.outputs["q"], component.outputs["v"]
-        tau_out = component.outputs.get("tau_applied", tau_in)
-        outputs.update(0.0, qo, vo, np.asarray(tau_out))
+        twin.setup()
+        outputs.update(0.0, twin.q, twin.v, np.asarray(twin.tau_applied))
         extra = "".join(f", {n} :{x.address[1]}" for n, x in zip(("dashboard", "script"), ports))
         print(
             f"twin-cosim serve: RTDE on {server.address[0]}:{server.address[1]}{extra} "
@@ -322,10 +362,7 @@ def serve(
         )
         if control_note:
             print(f"twin-cosim serve: {control_note}", file=out, flush=True)
-        _loop(
-            component, outputs, server, stats, duration, stop, spin, qo, vo, tau_out,
-            script, tau_in,
-        )  # fmt: skip
+        _loop(twin, outputs, server, stats, duration, stop, spin, script)
     except KeyboardInterrupt:
         pass
     finally:
@@ -347,11 +384,9 @@ def _raise_terminated(signum: int, frame: object) -> None:
     raise Terminated()
 
 
-def _loop(
-    component, outputs, server, stats, duration, stop, spin, qo, vo, tau_out,
-    script=None, tau_in=None,
-) -> None:  # fmt: skip
+def _loop(twin, outputs, server, stats, duration, stop, spin, script=None) -> None:
     period = PERIOD_NS * 1e-9
+    zero = np.zeros(len(twin.q))
     n_keep = 1 << 16
     late = np.zeros(n_keep)
     work = np.zeros(n_keep)
@@ -374,15 +409,17 @@ def _loop(
             while clock() < deadline:
                 pass
             start = clock()
+            q, v = twin.q, twin.v
             if script is not None:
                 script.write_count = server.write_counts[CONTROL_OWNER_FIELD]
                 if script.running and server.owners.get(CONTROL_OWNER_FIELD) != script.owner:
-                    script.stop_program("the control client's RTDE connection closed", qo, vo)
-                tau_in[:] = script.step(tick * period, qo, vo)
-            component.step(tick * PERIOD_NS, PERIOD_NS)
+                    script.stop_program("the control client's RTDE connection closed", q, v)
+                twin.step(tick, script.step(tick * period, q, v))
+            else:
+                twin.step(tick, zero)
             tick += 1
             target = script.target if script is not None else None
-            outputs.update(tick * period, qo, vo, np.asarray(tau_out), target)
+            outputs.update(tick * period, q, v, np.asarray(twin.tau_applied), target)
             server.publish()
             done = clock()
             i = (tick - 1) % n_keep

@@ -40,6 +40,12 @@ def add_serve_command(sub: argparse._SubParsersAction) -> None:
         metavar="KG",
         help="payload mass on tool0 [kg] (or the twin file's [payload], not both)",
     )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="seed of the twin file's sensor noise ([noise]; 0 if not given)",
+    )
     p.set_defaults(func=cmd_serve)
 
 
@@ -48,5 +54,5 @@ def cmd_serve(a: argparse.Namespace) -> int:
     from twin.twin_config import load_twin_config
 
     cfg = load_twin_config(a.twin) if a.twin is not None else None
-    serve(plant=a.plant, twin_config=cfg, host=a.host, port=a.port, payload=a.payload)
+    serve(plant=a.plant, twin_config=cfg, host=a.host, port=a.port, payload=a.payload, seed=a.seed)
     return 0
