@@ -33,9 +33,13 @@ class MpcConfig:
     horizon: int = 20
     dt: float = 0.0025
     max_iter: int = 10
-    # FDDP stops when its stopping criterion (sum of |Q_u|^2 over the nodes) falls below
-    # th_stop. Crocoddyl's 1e-9 iterates on noise-level improvements: 0.1 gives 1.003
-    # iterations per call and the same tracking (2.251 against 2.253 mm, bench/README.md).
+    # FDDP (Crocoddyl 3.2.1) stops once ``solver.stop`` falls below th_stop: the cost
+    # reduction a full step is expected to bring, |d1 + d2/2| (``expectedImprovement``),
+    # in Crocoddyl's cost units (half the paper's) -- not the sum of |Q_u|^2 of older
+    # Crocoddyl (measured after each solve: stop = |d1 + d2/2|, sum |Q_u|^2 is 1e4 times
+    # smaller). 0.1 ends nearly every call after its one iteration (1.003 per call) with
+    # the tracking of 1e-9 (2.251 against 2.253 mm, bench/README.md), which is also why a
+    # cost on iterations barely moves (issue 12).
     th_stop: float = 1e-1
     # Crocoddyl's OpenMP threads for calc / calcDiff over the nodes. One: on this 2-core
     # machine two threads solve 13% faster when it is idle, and 4-5x slower (p99 23 ms)

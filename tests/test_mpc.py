@@ -122,3 +122,16 @@ def test_the_shifted_warm_start_is_read_once_per_shift(robot):
     np.testing.assert_array_equal(i0[:3], [1, 2, 3])
     np.testing.assert_allclose(frac[:3, 0], [0.6, 0.6, 0.6], atol=1e-12)
     assert i0[-1] == 18 and i1[-1] == 19 and frac[-1, 0] == 1.0
+
+
+def test_th_stop_is_crocoddyls_expected_improvement(robot):
+    """What th_stop is compared with in Crocoddyl 3.2.1 (controller/mpc.py's comment):
+    the expected cost reduction of a full step, |d1 + d2/2|, not the sum of |Q_u|^2."""
+    m = TorqueMpc(robot, make_trajectory(), config=MpcConfig(max_iter=3, th_stop=1e-12))
+    x = np.concatenate([Q_START, np.zeros(6)])
+    for k in range(3):
+        m.solve(0.004 * k, x)
+        d = np.asarray(m.solver.expectedImprovement())
+        assert m.solver.stop == pytest.approx(abs(d[0] + 0.5 * d[1]), rel=1e-9)
+        qu2 = sum(float(np.sum(np.asarray(q) ** 2)) for q in m.solver.Qu)
+        assert qu2 < 1e-2 * m.solver.stop
