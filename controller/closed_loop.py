@@ -88,7 +88,7 @@ def assemble(config: RunConfig) -> ClosedLoop:
         dict(config.start_values),
         config.twin.friction,
     )
-    mpc_c = MpcComponent(TorqueMpc(robot, traj, config.params, config.mpc))
+    mpc_c = MpcComponent(TorqueMpc(robot, traj, config.params, config.mpc), config.mpc_latency)
     fb_c = FeedbackComponent(FeedbackLaw(robot, config.params, config.plan_mode))
 
     # Order within a base step: measure, plan, feed back, delay, then advance the plant.
@@ -197,6 +197,18 @@ def simulate(
         if folder is not None:
             folder.discard()
         raise
+
+
+def measure_mpc_latency(config: RunConfig, calls: int = 100) -> float:
+    """This machine's MPC latency for ``config`` [s]: the median wall time of ``calls``
+    warm-started solves at the MPC's rate along the start of the path, from the start
+    state (the transient, where solves take longest, included)."""
+    traj = validate(config)
+    robot = config.robot_description().build()
+    mpc = TorqueMpc(robot, traj, config.params, config.mpc)
+    x = np.concatenate([start_configuration(robot, traj), np.zeros(robot.model.nv)])
+    times = [mpc.solve(k / config.mpc_rate, x).solve_time for k in range(calls)]
+    return float(np.median(times))
 
 
 def _stop_time(config: RunConfig) -> float:

@@ -8,6 +8,7 @@ and outputs ``tau`` (the command, gravity excluded), ``u`` (the saturated u~), `
 
 from __future__ import annotations
 
+import collections
 import math
 
 import numpy as np
@@ -18,16 +19,38 @@ from twin.component import Component, ComponentError, StopSimulation
 
 
 class PlanHolder:
-    solution: MpcSolution | None = None
+    """The plan the feedback uses (``at``). A plan published for a later time is pending
+    until then, the previous one acting meanwhile; the first plan acts at once (a robot's
+    loop starts once its first plan exists, as deploy's does)."""
+
+    def __init__(self) -> None:
+        self.solution: MpcSolution | None = None
+        self._pending: collections.deque = collections.deque()
+
+    def publish(self, sol: MpcSolution, t_apply_ns: int) -> None:
+        if self.solution is None:
+            self.solution = sol
+        else:
+            self._pending.append((t_apply_ns, sol))
+
+    def at(self, t_ns: int) -> MpcSolution | None:
+        pending = self._pending
+        while pending and pending[0][0] <= t_ns:
+            self.solution = pending.popleft()[1]
+        return self.solution
 
 
 class MpcComponent(Component):
+    """``latency`` [s]: the plan computed from x(t) is used from t + latency (the robot's
+    MPC takes that long to solve); 0: at once, within the same 2 ms step."""
+
     name = "mpc"
 
-    def __init__(self, mpc: TorqueMpc) -> None:
+    def __init__(self, mpc: TorqueMpc, latency: float = 0.0) -> None:
         super().__init__()
         nq = mpc.robot.nq
         self.mpc = mpc
+        self.latency_ns = round(latency * 1e9)
         self.inputs = {"q": np.zeros(nq), "v": np.zeros(mpc.robot.model.nv)}
         self.outputs = {"plan": PlanHolder()}
         # Per-call log: t, solve time, iterations, cost (L in the formula's units).
@@ -47,7 +70,7 @@ class MpcComponent(Component):
             # non-finite state): a non-finite plan is the solver's failure.
             raise ComponentError(f"mpc returned a non-finite solution at t = {t:.3f} s", t_ns)
         self.calls.append((t, sol.solve_time, sol.iterations, sol.cost))
-        self._plan.solution = sol
+        self._plan.publish(sol, t_ns + self.latency_ns)
 
 
 class FeedbackComponent(Component):
@@ -71,7 +94,7 @@ class FeedbackComponent(Component):
         self._p, self._sat = self.outputs["p"], self.outputs["saturated"]
 
     def step(self, t_ns: int, dt_ns: int) -> None:
-        sol = self._plan.solution
+        sol = self._plan.at(t_ns)
         if sol is None:
             raise StopSimulation("feedback ran before the first MPC solution", t_ns, "error")
         sat = self.law.command(sol, t_ns * 1e-9, self._q, self._v, self._tau, self._u, self._p)

@@ -6,6 +6,7 @@ runs before anything is built or written.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field
 
 from controller.mpc import MpcConfig
@@ -24,6 +25,7 @@ MPC_RATES = (125.0, 250.0, 500.0)
 REALISTIC_TWIN = TwinConfig(friction=FrictionParams(), delay=0.004)
 FEEDBACK_RATE = 500.0
 BASE_STEP = 0.002
+MAX_MPC_LATENCY = 0.1  # s: a plan older than this is not a controller any more
 
 
 @dataclass(frozen=True)
@@ -47,6 +49,9 @@ class RunConfig:
     payload_mass: float = 0.0
     twin: TwinConfig = field(default_factory=TwinConfig)
     seed: int = 0
+    # The MPC's computation latency [s]: its plan acts from t + mpc_latency (run's
+    # --mpc-latency; ``measure_mpc_latency`` gives this machine's).
+    mpc_latency: float = 0.0
 
     def robot_description(self) -> Ur10eDescription:
         """The robot the plant simulates and the controller's model carries: the
@@ -122,6 +127,10 @@ def _validate(config: RunConfig) -> Trajectory:
         )
     if config.stop_time is not None and not (0.0 < config.stop_time < 1e6):
         raise ValueError(f"stop time must be > 0 s, got {config.stop_time}")
+    if not (math.isfinite(config.mpc_latency) and 0.0 <= config.mpc_latency <= MAX_MPC_LATENCY):
+        raise ValueError(
+            f"MPC latency must be between 0 and {MAX_MPC_LATENCY:g} s, got {config.mpc_latency}"
+        )
     threads = config.mpc.nthreads
     if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
         raise ValueError(f"--mpc-threads must be an integer >= 1, got {threads!r}")

@@ -82,6 +82,8 @@ def test_runs_are_bit_identical(tmp_path):
         (["--center", "-0.6", "nan", "0.4"], "--center must be 3 finite numbers"),
         (["--params", "nowhere.toml"], "params file 'nowhere.toml' not found"),
         (["--start-value", "delay"], "--start-value expects NAME=VALUE"),
+        (["--mpc-latency", "soon"], "--mpc-latency must be 'measured' or seconds in [0, 0.1]"),
+        (["--mpc-latency", "0.5"], "--mpc-latency must be 'measured' or seconds in [0, 0.1]"),
     ],
 )
 def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, capsys, args, message):
@@ -159,3 +161,28 @@ def test_ctrl_c_and_sigterm_keep_partial_results(tmp_path, sig, code):
     assert len(ts) == s["tracking_error_mm"]["samples"] > 0
     assert "status: interrupted" in stdout
     assert stderr.strip().splitlines()[-1].startswith("twin-cosim run: interrupted")
+
+
+def test_mpc_latency_holds_the_previous_plan(tmp_path):
+    """--mpc-latency: each plan acts from its state's time + the latency, the previous
+    one until then (the first at once); 0 is the run without it, bit for bit."""
+    from controller.components import PlanHolder
+
+    h = PlanHolder()
+    h.publish("plan0", 4_000_000)
+    assert h.at(0) == "plan0"  # the first acts at once
+    h.publish("plan1", 4_000_000 + 3_000_000)
+    assert h.at(4_000_000) == "plan0" and h.at(6_000_000) == "plan0"
+    assert h.at(7_000_000) == "plan1"
+    runs = {}
+    for latency in ("0", "0.006", "measured"):
+        out = tmp_path / latency
+        assert main(["run", "--out", str(out), "--stop-time", "0.5", "--quiet",
+                     "--mpc-latency", latency]) == 0  # fmt: skip
+        cfg = json.loads((out / "config.json").read_text())["config"]
+        runs[latency] = (out / "timeseries.parquet").read_bytes(), cfg["mpc_latency"]
+    assert runs["0"][1] == 0.0 and runs["0.006"][1] == 0.006
+    assert 1e-5 < runs["measured"][1] < 0.05  # a solve on this machine, recorded
+    assert main(["run", "--out", str(tmp_path / "plain"), "--stop-time", "0.5", "--quiet"]) == 0
+    assert (tmp_path / "plain" / "timeseries.parquet").read_bytes() == runs["0"][0]
+    assert runs["0.006"][0] != runs["0"][0]

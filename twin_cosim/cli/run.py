@@ -7,6 +7,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from twin.outcome import InputError
 from twin_cosim.cli.task_args import add_task_arguments, run_config_from_args
 
 
@@ -52,6 +53,14 @@ def add_run_command(sub: argparse._SubParsersAction) -> None:
         help="Crocoddyl's OpenMP threads for the MPC (1: 2 are 13%% faster on an idle "
         "2-core machine and 4x slower when another job holds a core; bench/README.md)",
     )
+    p.add_argument(
+        "--mpc-latency",
+        default="0",
+        metavar="measured|SECONDS",
+        help="the MPC's computation latency: the plan computed from x(t) acts from t + "
+        "latency, the previous one until then (as on the robot); 'measured': the median "
+        "solve time of 100 solves on this machine, recorded in config.json",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed for every random block")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_run)
@@ -62,9 +71,8 @@ def cmd_run(a: argparse.Namespace) -> int:
 
     # simulate() checks every input (plant, FMU, IK along the path, the output folder)
     # before it writes anything.
-    result = simulate(
-        run_config_from_args(a), out_dir=a.out, progress=not a.quiet, overwrite=a.overwrite
-    )
+    config = with_mpc_latency(run_config_from_args(a), a.mpc_latency)
+    result = simulate(config, out_dir=a.out, progress=not a.quiet, overwrite=a.overwrite)
     print_summary(result.summary, a.out)
     s = result.summary
     if s["status"] in ("diverged", "error"):
@@ -97,3 +105,30 @@ def print_summary(s: dict, out: Path) -> None:
         )
     lines.append(f"results: {out}/summary.json")
     print("\n".join(lines))
+
+
+def with_mpc_latency(config, text: str):
+    """``config`` with ``--mpc-latency`` (seconds, or 'measured' on this machine)."""
+    import math
+    from dataclasses import replace
+
+    from controller.closed_loop import measure_mpc_latency
+    from controller.run_config import MAX_MPC_LATENCY, validate
+
+    if text.strip().lower() == "measured":
+        validate(config)  # a bad task is reported as such, not as a failed measurement
+        latency = measure_mpc_latency(config)
+        print(
+            f"MPC latency measured on this machine: {latency * 1e3:.3f} ms (median of 100 solves)"
+        )
+        return replace(config, mpc_latency=latency)
+    try:
+        latency = float(text)
+    except ValueError:
+        latency = math.nan
+    if not (math.isfinite(latency) and 0.0 <= latency <= MAX_MPC_LATENCY):
+        raise InputError(
+            f"--mpc-latency must be 'measured' or seconds in [0, {MAX_MPC_LATENCY:g}], "
+            f"got {text!r}; e.g. 0.0005"
+        )
+    return replace(config, mpc_latency=latency)
