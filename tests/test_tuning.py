@@ -356,9 +356,12 @@ def test_short_real_study_and_report(tmp_path, capsys):
     assert trials[0]["kind"] == "reference" and trials[0]["J"] == 1.0
     ref = trials[0]["metrics"]
     assert 0.5 < ref["error_mean_mm"] < 4.0
-    # L is the integral of e^2 over 1 s: between (mean e)^2 and (max e)^2 times 1 s.
+    # low runs the first third of the 1 s task on the realistic twin
+    assert ref["simulated_time"] == pytest.approx(1.0 / 3.0, abs=0.002)
+    # L is the integral of e^2 over that: between (mean e)^2 and (max e)^2 times it.
     lo, hi = (ref["error_mean_mm"] * 1e-3) ** 2, (ref["error_max_mm"] * 1e-3) ** 2
-    assert 0.95 * lo <= ref["L"] <= 1.05 * hi
+    T = ref["simulated_time"]
+    assert 0.95 * lo * T <= ref["L"] <= 1.05 * hi * T
     high = [t for t in trials if t["fidelity"] == "high"]
     assert [t["kind"] for t in high] == ["reference", "promote", "bo"]
     result = json.loads((study / "result.json").read_text())
@@ -369,7 +372,10 @@ def test_short_real_study_and_report(tmp_path, capsys):
     best = load_params(study / "best_params.toml")
     np.testing.assert_allclose(best.theta(), best_trial["theta"], rtol=1e-12)
     # The tuned parameters, run again on the high-fidelity twin, track as the trial did.
-    high_twin = ["--plant", "fmus/ur10e.fmu", "--friction", "--delay", "0.004"]
+    latency = json.loads((study / "study.json").read_text())["problem"]["task"]["mpc_latency"]
+    assert 1e-5 < latency < 0.05  # measured on this machine when the study began
+    high_twin = ["--plant", "fmus/ur10e.fmu", "--friction", "--delay", "0.004",
+                 "--mpc-latency", repr(latency)]  # fmt: skip
     run_args = ["run", "--params", str(study / "best_params.toml"), "--stop-time", "1"]
     assert main([*run_args, *high_twin, "--out", str(tmp_path / "check"), "--quiet"]) == 0
     summary = json.loads((tmp_path / "check" / "summary.json").read_text())

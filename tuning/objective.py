@@ -54,32 +54,55 @@ def objective(metrics: dict, reference: dict, alpha: float) -> float:
 
 @dataclass(frozen=True)
 class Fidelity:
-    """A named twin: which plant, with which friction / delay / noise blocks."""
+    """A named twin and how much of the task it runs: which plant, with which friction /
+    delay / noise blocks, over the first ``task_fraction`` of the task's time."""
 
     name: str
     plant: str = "pinocchio"
     twin: TwinConfig = field(default_factory=TwinConfig)
+    task_fraction: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not (0.0 < self.task_fraction <= 1.0):
+            raise ValueError(f"fidelity {self.name!r}: task_fraction must be in (0, 1]")
 
     def to_dict(self) -> dict:
-        return {"name": self.name, "plant": self.plant, "twin": self.twin.to_dict()}
+        return {
+            "name": self.name,
+            "plant": self.plant,
+            "twin": self.twin.to_dict(),
+            "task_fraction": self.task_fraction,
+        }
 
     @classmethod
     def from_dict(cls, d: dict) -> Fidelity:
-        return cls(d["name"], d["plant"], TwinConfig.from_dict(d.get("twin", {})))
+        return cls(
+            d["name"], d["plant"], TwinConfig.from_dict(d.get("twin", {})),
+            float(d.get("task_fraction", 1.0)),
+        )  # fmt: skip
 
 
-# low: the ideal Pinocchio twin. high: the native FMU with joint friction (UR-compensated)
-# and a 4 ms actuation delay — what the MPC's model does not know.
+# The cheap fidelity runs the first third of the task (the start-up transient included).
+LOW_TASK_FRACTION = 1.0 / 3.0
+# low and high: the same realistic twin (the native FMU with joint friction, UR-
+# compensated, and a 4 ms actuation delay: what the MPC's model does not know); low runs
+# the first third of the task, high all of it. ideal: the Pinocchio twin without any of
+# it, the whole task (``--fidelity ideal``: studies of the controller itself; its optimum,
+# the stiffest MPC, diverges on the realistic twin, bench/README.md).
 FIDELITIES: dict[str, Fidelity] = {
-    "low": Fidelity("low", "pinocchio"),
+    "low": Fidelity("low", str(DEFAULT_FMU), REALISTIC_TWIN, LOW_TASK_FRACTION),
     "high": Fidelity("high", str(DEFAULT_FMU), REALISTIC_TWIN),
+    "ideal": Fidelity("ideal", "pinocchio"),
 }
-DEFAULT_FIDELITIES = (FIDELITIES["low"], FIDELITIES["high"])
+DEFAULT_FIDELITIES = tuple(FIDELITIES.values())
 
 
 def twin_fidelities(plant: str, twin: TwinConfig) -> tuple[Fidelity, ...]:
-    """Every fidelity on the one twin the user described."""
-    return tuple(Fidelity(name, plant, twin) for name in FIDELITIES)
+    """low and high on the one twin the user described; ideal stays ideal."""
+    return tuple(
+        Fidelity(f.name, plant, twin, f.task_fraction) if f.name != "ideal" else f
+        for f in FIDELITIES.values()
+    )
 
 
 @dataclass(frozen=True)
@@ -128,11 +151,13 @@ class TwinProblem:
     def config(self, params, fidelity: str):
         """The RunConfig of these parameters at this fidelity."""
         f = self.fidelity(fidelity)
+        stop = self.task.stop_time if self.task.stop_time is not None else self.task.duration
         return replace(
             self.task,
             params=params,
             plant=f.plant,
             twin=f.twin,
+            stop_time=stop * f.task_fraction if f.task_fraction < 1.0 else self.task.stop_time,
             mpc=replace(self.task.mpc, nthreads=self.mpc_threads),
         )
 

@@ -10,15 +10,18 @@ critical path, at the price of treating the trial that just finished as pending.
 surrogate models y = -log J (standardised); with two fidelities it gets a 13th input, the
 fidelity indicator, and proposals hold it at the current fidelity.
 
-Fidelity rule (``low-high``): BO runs on the ideal twin until ``promote_after`` BO trials
-in a row bring no improvement there, or until it has used its share of the BO budget
-(1 - ``high_share``); then the reference and the ``promote_top`` best low-fidelity points
-are evaluated on the high-fidelity twin, and BO continues there with the rest.
-Early stop: ``patience`` BO trials in a row without improvement at the current fidelity.
-The reported best is the best trial at the highest fidelity the study used (with ``low``
-only, a low-fidelity result, said so). The default is ``low-high``: on the ideal twin the
-MPC's model is exact, and its optimum (stiffest weights) can diverge once friction and
-delay are in (bench/README.md).
+Fidelities (``tuning.objective``): ``low`` and ``high`` are the same realistic twin,
+``low`` over the first third of the task (a third of the cost, its J rank-correlated with
+``high``'s: bench/README.md), ``high`` over all of it; ``ideal`` is the twin without
+friction, delay or noise, for studies of the controller itself.
+Fidelity rule (``low-high``, a documented rule rather than a cost-aware acquisition):
+the design and BO run at ``low`` until ``promote_after`` BO trials in a row bring no
+improvement there, or until BO has used its share of the budget (1 - ``high_share``);
+then the reference and the ``promote_top`` best low-fidelity points are evaluated at
+``high``, and BO continues there with the rest, its GP given every trial with the
+fidelity as a 13th input. Early stop: ``patience`` BO trials in a row without
+improvement at the current fidelity. The reported best is the best trial at the highest
+fidelity the study used (with ``low`` only, a result on part of the task, said so).
 
 A reference trial that fails (the default parameters diverge, or the twin errors, at a
 fidelity) ends the study with ``ReferenceFailed``: J has no reference there. The trial
@@ -42,7 +45,12 @@ from tuning.surrogates import METHODS, make_surrogate, torch_threads
 from twin.component import StopSimulation
 from twin.outcome import ExitCode, InputError, Terminated
 
-FIDELITY_POLICIES = {"low": ("low",), "high": ("high",), "low-high": ("low", "high")}
+FIDELITY_POLICIES = {
+    "low": ("low",),
+    "high": ("high",),
+    "low-high": ("low", "high"),
+    "ideal": ("ideal",),
+}
 IMPROVEMENT = 1e-3  # relative decrease of the best J that counts as an improvement
 
 # StudySettings field -> the ``tune`` flag that sets it (messages name both).

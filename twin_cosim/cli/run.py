@@ -109,8 +109,15 @@ def print_summary(s: dict, out: Path) -> None:
 
 def with_mpc_latency(config, text: str):
     """``config`` with ``--mpc-latency`` (seconds, or 'measured' on this machine)."""
-    import math
     from dataclasses import replace
+
+    return replace(config, mpc_latency=resolve_mpc_latency(config, text))
+
+
+def resolve_mpc_latency(config, text: str) -> float:
+    """``--mpc-latency``'s seconds: a number, or 'measured' (the median of 100 solves of
+    ``config``'s MPC on this machine, said on stdout)."""
+    import math
 
     from controller.closed_loop import measure_mpc_latency
     from controller.run_config import MAX_MPC_LATENCY, validate
@@ -121,7 +128,7 @@ def with_mpc_latency(config, text: str):
         print(
             f"MPC latency measured on this machine: {latency * 1e3:.3f} ms (median of 100 solves)"
         )
-        return replace(config, mpc_latency=latency)
+        return latency
     try:
         latency = float(text)
     except ValueError:
@@ -131,4 +138,4 @@ def with_mpc_latency(config, text: str):
             f"--mpc-latency must be 'measured' or seconds in [0, {MAX_MPC_LATENCY:g}], "
             f"got {text!r}; e.g. 0.0005"
         )
-    return replace(config, mpc_latency=latency)
+    return latency

@@ -117,9 +117,11 @@ def add_tune_command(sub: argparse._SubParsersAction) -> None:
         "--fidelity",
         choices=sorted(FIDELITY_POLICIES),
         default=None,
-        help="low: ideal Pinocchio twin; high: FMU with friction and delay (both: the "
-        "twin the task flags describe, if given); low-high: low until it stalls, then "
-        f"high, reporting a high-fidelity best (default {d.fidelity})",
+        help="low: the realistic twin (the FMU with friction and a 4 ms delay, or the "
+        "twin the task flags describe) over the first third of the task; high: the same "
+        "twin over all of it; low-high: low until it stalls, then high, reporting a "
+        "high-fidelity best; ideal: the twin without friction, delay or noise, for "
+        f"studies of the controller itself (default {d.fidelity})",
     )
     p.add_argument(
         "--promote-after",
@@ -198,6 +200,14 @@ def add_tune_command(sub: argparse._SubParsersAction) -> None:
         help="seed of the design, the fits and the acquisition (default 0)",
     )
     add_task_arguments(p, defaults=False)
+    p.add_argument(
+        "--mpc-latency",
+        default=None,
+        metavar="measured|SECONDS",
+        help="the MPC's computation latency in every trial (run --mpc-latency): the plan "
+        "from x(t) acts from t + latency (default for a new study: measured on this "
+        "machine, recorded in study.json; a resumed study keeps its own)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_tune)
 
@@ -232,6 +242,8 @@ def cmd_tune(a: argparse.Namespace) -> int:
                 f"{stored['problem']['kind']}, not {a.problem}; start a new --study"
             )
         problem = with_flags(stored_problem, a)
+        if a.mpc_latency is not None and a.problem != "synthetic":
+            problem = _with_latency(problem, a.mpc_latency)
         result = tuning.resume_study(a.resume, problem, progress=not a.quiet, **given)
         folder = a.resume
     else:
@@ -239,12 +251,25 @@ def cmd_tune(a: argparse.Namespace) -> int:
         settings = StudySettings(**given)
         _refuse_inapplicable(given, settings.to_dict())
         problem = new_problem(a, settings.seed)
-        if settings.fidelity != "low" and a.problem != "synthetic":
-            _check_high_fidelity(problem)
+        if a.problem != "synthetic":
+            problem = _with_latency(problem, a.mpc_latency or "measured")
+        if a.problem != "synthetic":
+            _check_fidelity_fmus(problem, FIDELITY_POLICIES[settings.fidelity])
         folder = a.study or Path("studies") / f"{settings.method}-seed{settings.seed}"
         result = tuning.run_study(settings, problem, folder, progress=not a.quiet)
     _print_result(result, Path(folder))
     return 0
+
+
+def _with_latency(problem, text: str):
+    from dataclasses import replace
+
+    from twin_cosim.cli.run import resolve_mpc_latency
+
+    if not hasattr(problem, "task"):
+        raise InputError("--mpc-latency: no effect with --problem synthetic (no MPC); drop it")
+    latency = resolve_mpc_latency(problem.config(problem.task.params, "high"), text)
+    return replace(problem, task=replace(problem.task, mpc_latency=latency))
 
 
 def _refuse_inapplicable(given: dict, settings: dict) -> None:
@@ -302,6 +327,8 @@ def _task_fields(a: argparse.Namespace) -> dict:
 
 def _refuse_with_synthetic(a: argparse.Namespace) -> None:
     given = [f"--{k}" for k in ("bounds", "cost") if getattr(a, k) is not None]
+    if getattr(a, "mpc_latency", None) is not None:
+        given.append("--mpc-latency")
     given += [TASK_FLAGS.get(k, f"--{k.replace('_', '-')}") for k in _task_fields(a)]
     if given:
         raise InputError(
@@ -310,12 +337,13 @@ def _refuse_with_synthetic(a: argparse.Namespace) -> None:
         )
 
 
-def _check_high_fidelity(problem) -> None:
+def _check_fidelity_fmus(problem, names: tuple[str, ...]) -> None:
     from twin.plants.fmu_plant import BUILD_HINT, require_fmu
 
-    plant = problem.fidelity("high").plant
-    if plant.endswith(".fmu"):
-        require_fmu(plant, "high-fidelity FMU", f"{BUILD_HINT}, or tune with --fidelity low")
+    for name in names:
+        plant = problem.fidelity(name).plant
+        if plant.endswith(".fmu"):
+            require_fmu(plant, f"{name}-fidelity FMU", f"{BUILD_HINT}, or give --plant")
 
 
 def _print_result(result: dict, folder: Path) -> None:
