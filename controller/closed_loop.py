@@ -55,7 +55,7 @@ class RunResult:
     summary: dict
     timeseries: np.ndarray
     columns: list[str]
-    calls: np.ndarray  # (n_calls, 4): t, solve_time, iterations, cost
+    calls: np.ndarray  # (n_calls, 5): t, solve_time, iterations, cost, solve_cpu_time
     exit_code: int
     error: np.ndarray  # tracking error [m] at each recorded sample
 
@@ -248,7 +248,7 @@ class _ProgressBar:
 def _results(loop: ClosedLoop, outcome, folder: Path | None) -> RunResult:
     ts = loop.recorder.array()
     cols = loop.recorder.columns
-    calls = np.array(loop.mpc.calls) if loop.mpc.calls else np.empty((0, 4))
+    calls = np.array(loop.mpc.calls) if loop.mpc.calls else np.empty((0, 5))
     summary = summarize(loop.config, loop.trajectory, ts, cols, calls, outcome)
     err = tracking_error(ts, cols)
     if folder is not None:
@@ -266,5 +266,5 @@ def write_calls(path: Path, calls: np.ndarray) -> None:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    cols = ["t", "solve_time", "iterations", "cost"]
+    cols = ["t", "solve_time", "iterations", "cost", "solve_cpu_time"]
     pq.write_table(pa.table({c: calls[:, i] for i, c in enumerate(cols)}), path)

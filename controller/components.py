@@ -53,8 +53,9 @@ class MpcComponent(Component):
         self.latency_ns = round(latency * 1e9)
         self.inputs = {"q": np.zeros(nq), "v": np.zeros(mpc.robot.model.nv)}
         self.outputs = {"plan": PlanHolder()}
-        # Per-call log: t, solve time, iterations, cost (L in the formula's units).
-        self.calls: list[tuple[float, float, int, float]] = []
+        # Per-call log: t, solve time, iterations, cost (L in the formula's units), the
+        # solve's CPU time on its thread.
+        self.calls: list[tuple[float, float, int, float, float]] = []
         self._x = np.zeros(nq + mpc.robot.model.nv)
 
     def setup(self, t0_ns: int) -> None:
@@ -69,7 +70,7 @@ class MpcComponent(Component):
             # The state it was given is finite (the monitor stops a run on the first
             # non-finite state): a non-finite plan is the solver's failure.
             raise ComponentError(f"mpc returned a non-finite solution at t = {t:.3f} s", t_ns)
-        self.calls.append((t, sol.solve_time, sol.iterations, sol.cost))
+        self.calls.append((t, sol.solve_time, sol.iterations, sol.cost, sol.solve_cpu_time))
         self._plan.publish(sol, t_ns + self.latency_ns)
 
 

@@ -92,6 +92,7 @@ def summarize(
                 "max": stat(solve, np.max),
             },
             "iterations_mean": stat(calls[:, 2], np.mean) if len(calls) else None,
+            "solve_cpu_ms_mean": stat(calls[:, 4] * 1e3, np.mean) if len(calls) else None,
             "rate_hz": config.mpc_rate,
         },
         "saturated_fraction": stat(ts[:, columns.index("saturated")], np.mean) if len(ts) else None,

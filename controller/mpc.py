@@ -60,6 +60,9 @@ class MpcSolution:
     iterations: int = 0
     solve_time: float = 0.0
     converged: bool = False
+    # CPU time of the solve on the calling thread [s] (Crocoddyl's default single thread
+    # solves there): unlike wall time, not stretched by another process holding the core.
+    solve_cpu_time: float = 0.0
 
 
 class TorqueMpc:
@@ -196,9 +199,10 @@ class TorqueMpc:
         xs, us = self._warm_start(t, x)
         # Read before the solve, which resizes the solver's vectors if it is set.
         resized = self.problem.is_updated
-        t_start = time.perf_counter()
+        t_start, cpu_start = time.perf_counter(), time.thread_time()
         converged = self.solver.solve(xs, us, self.config.max_iter, self.solution is not None)
         elapsed = time.perf_counter() - t_start
+        cpu = time.thread_time() - cpu_start
         # Crocoddyl's ``iter`` is the index of the last iteration: on convergence it
         # returns from inside iteration ``iter``, so iter + 1 Newton steps were taken.
         steps = int(self.solver.iter) + (1 if converged else 0)
@@ -213,6 +217,7 @@ class TorqueMpc:
             iterations=steps,
             solve_time=elapsed,
             converged=bool(converged),
+            solve_cpu_time=cpu,
         )
         self.solution = sol
         return sol

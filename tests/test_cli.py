@@ -65,8 +65,9 @@ def test_runs_are_bit_identical(tmp_path):
     assert main(["run", "--out", str(a), "--stop-time", "0.5", "--quiet"]) == 0
     assert main(["run", "--out", str(b), "--stop-time", "0.5", "--quiet"]) == 0
     assert (a / "timeseries.parquet").read_bytes() == (b / "timeseries.parquet").read_bytes()
-    ca = pq.read_table(a / "mpc_calls.parquet").to_pandas().drop(columns="solve_time")
-    cb = pq.read_table(b / "mpc_calls.parquet").to_pandas().drop(columns="solve_time")
+    timed = ["solve_time", "solve_cpu_time"]
+    ca = pq.read_table(a / "mpc_calls.parquet").to_pandas().drop(columns=timed)
+    cb = pq.read_table(b / "mpc_calls.parquet").to_pandas().drop(columns=timed)
     assert ca.equals(cb)
 
 

@@ -413,3 +413,23 @@ def test_refit_schedule_holds_hyperparameters_between_fits(method):
     s.fit(X[:23], y[:23])
     s.fit(X, y)
     assert s.last.full_fit
+
+
+def test_cost_with_the_maximum_and_the_cpu_time_term():
+    from controller.run_config import RunConfig
+    from tuning.objective import TwinProblem, objective
+
+    ref = {"status": "ok", "L": 2.0, "L_max": 4.0, "S": 1.0}
+    half_max = {**ref, "L_max": 2.0}
+    # J = 0.8 (0.5 L/L_ref + 0.5 e_max/e_max_ref) + 0.2 S/S_ref
+    assert objective(half_max, ref, 0.8) == pytest.approx(0.8 * 0.75 + 0.2, abs=1e-12)
+    assert objective({**ref, "L": 1.0}, {**ref}, 0.8) == pytest.approx(0.8 * 0.75 + 0.2)
+    plain = {k: v for k, v in ref.items() if k != "L_max"}
+    assert objective({**plain, "L": 1.0}, plain, 0.8) == pytest.approx(0.8 * 0.5 + 0.2)
+    problem = TwinProblem(task=RunConfig(stop_time=0.3), cost="tracking-max", time_term="cpu")
+    problem.check(("ideal",))
+    m = problem.evaluate(problem.reference_x(), "ideal")
+    assert m["status"] == "ok" and m["L_max"] == m["error_max_mm"] > 0.5
+    assert m["S"] == m["solve_cpu_ms"] and 0.05 < m["S"] < 5.0  # a 0.3 ms solve, on CPU
+    with pytest.raises(InputError, match="unknown time term 'wall'"):
+        TwinProblem(task=RunConfig(), time_term="wall").check(("ideal",))

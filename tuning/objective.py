@@ -7,23 +7,30 @@ same fidelity:
     J = alpha * L / L_ref + (1 - alpha) * S / S_ref        (J = 1 for the defaults)
 
 - L, the accumulated cost. ``cost="tracking"`` (default): the integral of the squared
-  tool0 tracking error over the run, |p - p_des|^2 dt [m^2 s]. ``cost="mpc"``: the
-  paper's literal L, the sum of the MPC's optimal costs over its calls — which scales
-  with the very weights being tuned (all four weights x 0.1 gives L x 0.1 with the same
-  motion; bench/README.md), so a tuner can lower it without tracking better.
-- S, the solve-time term: the mean number of FDDP iterations per MPC call. Wall-clock
-  solve time is noisy on a shared machine; one iteration costs a near-constant time
-  (0.24 ms here, bench/README.md), so S / S_ref equals t_solve / t_solve_ref without the
-  noise, and a study is reproducible.
+  tool0 tracking error over the run, |p - p_des|^2 dt [m^2 s]. ``cost="tracking-max"``:
+  that and the maximum error, half each (L/L_ref becomes 0.5 ISE/ISE_ref + 0.5
+  e_max/e_max_ref): the integral barely weighs the start-up transient, where the maximum
+  is. ``cost="mpc"``: the paper's literal L, the sum of the MPC's optimal costs over its
+  calls — which scales with the very weights being tuned (all four weights x 0.1 gives L
+  x 0.1 with the same motion; bench/README.md), so a tuner can lower it without tracking
+  better.
+- S, the solve-cost term. ``time_term="iterations"`` (default): the mean number of FDDP
+  iterations per MPC call, noise-free and reproducible, but with ``th_stop = 0.1`` it is
+  1.003 for the defaults and at least 1 for anything, so (1 - alpha) S / S_ref hardly
+  moves and alpha hardly matters. ``time_term="cpu"``: the mean CPU time of a solve on
+  its thread, which moves with the problem's cost per iteration and is not stretched by
+  another process holding the core as wall time is (its noise: bench/README.md), at the
+  price of a study that is not bit-reproducible.
 - A trial that diverges, fails or cannot be simulated gets J = FAILED_J (10: ten times
   the defaults) and status "failed"; it never stops the study.
 
-Fidelities (the twin each one simulates): by default ``low`` is the ideal Pinocchio twin
-and ``high`` the native FMU with joint friction and a 4 ms delay. A user who describes
-the twin they mean (``twin_fidelities``: a plant and a ``TwinConfig``, the CLI's
-``--plant / --twin / --friction / --delay / --noise``) gets that twin at every fidelity:
-fidelities differ in cost, not in realism. ``TwinProblem.simulate`` is the one place
-that runs given parameters at a fidelity (trials and the report's re-simulations).
+Fidelities (the twin each one simulates, and how much of the task): ``low`` and ``high``
+are the same realistic twin (the native FMU with joint friction and a 4 ms delay, or the
+twin a user describes with ``twin_fidelities``: the CLI's ``--plant / --twin /
+--friction / --delay / --noise``), ``low`` over the first third of the task, ``high``
+over all of it: they differ in cost, not in realism. ``ideal`` is the Pinocchio twin
+without friction, delay or noise. ``TwinProblem.simulate`` is the one place that runs
+given parameters at a fidelity (trials and the report's re-simulations).
 """
 
 from __future__ import annotations
@@ -42,13 +49,17 @@ from twin.outcome import InputError
 from twin.twin_config import TwinConfig
 
 FAILED_J = 10.0
-COSTS = ("tracking", "mpc")
+COSTS = ("tracking", "mpc", "tracking-max")
+TIME_TERMS = ("iterations", "cpu")
 
 
 def objective(metrics: dict, reference: dict, alpha: float) -> float:
     if metrics.get("status") != "ok":
         return FAILED_J
-    j = alpha * metrics["L"] / reference["L"] + (1.0 - alpha) * metrics["S"] / reference["S"]
+    cost = metrics["L"] / reference["L"]
+    if "L_max" in metrics:  # cost "tracking-max": the maximum error weighs as much
+        cost = 0.5 * cost + 0.5 * metrics["L_max"] / reference["L_max"]
+    j = alpha * cost + (1.0 - alpha) * metrics["S"] / reference["S"]
     return float(j) if math.isfinite(j) else FAILED_J
 
 
@@ -114,6 +125,7 @@ class TwinProblem:
     fidelities: tuple[Fidelity, ...] = DEFAULT_FIDELITIES
     cost: str = "tracking"
     mpc_threads: int = 1
+    time_term: str = "iterations"
 
     @property
     def dim(self) -> int:
@@ -145,6 +157,10 @@ class TwinProblem:
                 raise InputError(f"fidelity {f.name!r}: {e}") from None
         if self.cost not in COSTS:
             raise InputError(f"unknown cost {self.cost!r}; choose one of {', '.join(COSTS)}")
+        if self.time_term not in TIME_TERMS:
+            raise InputError(
+                f"unknown time term {self.time_term!r}; choose one of {', '.join(TIME_TERMS)}"
+            )
         if not self.space.contains(self.task.params.theta()):
             raise InputError("the default parameters lie outside the bounds; widen them")
 
@@ -170,12 +186,14 @@ class TwinProblem:
     def evaluate(self, x: np.ndarray, fidelity: str) -> dict:
         s = self.simulate(self.space.params(x), fidelity).summary
         ise = s["tracking_ise"] if s["tracking_ise"] is not None else math.inf
-        return {
+        cpu = s["mpc"].get("solve_cpu_ms_mean")
+        metrics = {
             "status": "ok" if s["status"] == "ok" else "failed",
             "outcome": s["status"],
             "reason": s["reason"],
-            "L": ise if self.cost == "tracking" else s["cost_L"],
-            "S": s["mpc"]["iterations_mean"],
+            "L": s["cost_L"] if self.cost == "mpc" else ise,
+            "S": cpu if self.time_term == "cpu" else s["mpc"]["iterations_mean"],
+            "solve_cpu_ms": cpu,
             "ise": ise,
             "cost_mpc": s["cost_L"],
             "error_mean_mm": s["tracking_error_mm"]["mean"],
@@ -186,6 +204,9 @@ class TwinProblem:
             "simulated_time": s["simulated_time"],
             "saturated_fraction": s["saturated_fraction"],
         }
+        if self.cost == "tracking-max":
+            metrics["L_max"] = s["tracking_error_mm"]["max"]
+        return metrics
 
     def describe(self) -> dict:
         """What study.json records: the task (its plant and twin are the fidelities'),
@@ -198,6 +219,7 @@ class TwinProblem:
             "space": self.space.to_dict(),
             "fidelities": [f.to_dict() for f in self.fidelities],
             "cost": self.cost,
+            "time_term": self.time_term,
         }
 
 
@@ -259,6 +281,7 @@ def problem_from_description(desc: dict) -> TwinProblem | SyntheticProblem:
         space=ParameterSpace.from_dict(desc["space"]),
         fidelities=tuple(Fidelity.from_dict(f) for f in desc["fidelities"]),
         cost=desc["cost"],
+        time_term=desc.get("time_term", "iterations"),  # older studies: iterations
     )
 
 

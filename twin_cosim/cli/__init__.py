@@ -31,6 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     from twin_cosim.cli.deploy import add_deploy_command
     from twin_cosim.cli.fmu import add_fmu_commands
     from twin_cosim.cli.report import add_report_command
+    from twin_cosim.cli.robustness import add_robustness_command
     from twin_cosim.cli.run import add_run_command
     from twin_cosim.cli.serve import add_serve_command
     from twin_cosim.cli.tune import add_tune_command
@@ -50,6 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_validate_command(sub)
     add_deploy_command(sub)
     add_serve_command(sub)
+    add_robustness_command(sub)
     return parser
 
 

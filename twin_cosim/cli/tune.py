@@ -109,9 +109,17 @@ def add_tune_command(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--cost",
-        choices=("tracking", "mpc"),
+        choices=("tracking", "mpc", "tracking-max"),
         default=None,
-        help="L: integral of the squared tracking error (default) or the paper's sum of MPC costs",
+        help="L: integral of the squared tracking error (default), that and the maximum "
+        "error half each (tracking-max), or the paper's sum of MPC costs (mpc)",
+    )
+    p.add_argument(
+        "--time-term",
+        choices=("iterations", "cpu"),
+        default=None,
+        help="S: FDDP iterations per MPC call (default; ~1 for any parameters, so alpha "
+        "hardly matters) or the solve's CPU time on its thread (moves, not reproducible)",
     )
     p.add_argument(
         "--fidelity",
@@ -313,6 +321,8 @@ def with_flags(problem, a: argparse.Namespace):
         changes["space"] = load_space(a.bounds)
     if a.cost is not None:
         changes["cost"] = a.cost
+    if a.time_term is not None:
+        changes["time_term"] = a.time_term
     return replace(problem, **changes)
 
 
@@ -327,6 +337,8 @@ def _task_fields(a: argparse.Namespace) -> dict:
 
 def _refuse_with_synthetic(a: argparse.Namespace) -> None:
     given = [f"--{k}" for k in ("bounds", "cost") if getattr(a, k) is not None]
+    if getattr(a, "time_term", None) is not None:
+        given.append("--time-term")
     if getattr(a, "mpc_latency", None) is not None:
         given.append("--mpc-latency")
     given += [TASK_FLAGS.get(k, f"--{k.replace('_', '-')}") for k in _task_fields(a)]

@@ -1,0 +1,789 @@
+"""Do tuned gains survive the twin's uncertainty? The tuned and the default parameters
+on the nominal twin and on a set of perturbed twins, side by side.
+
+A twin is calibrated, not known: the payload on the flange changes from job to job, the
+friction from the fitted values with temperature and wear, the actuation delay with the
+network, the armature is an estimate. Gains tuned on one twin can be overfit to it: they
+beat the defaults there and lose to them, or diverge, on a twin a little different.
+Before they go to a robot, ``run_robustness`` runs the task with both parameter sets on
+the nominal twin and on ``n`` perturbed ones and reports, per parameter set, the
+distribution of the tracking error (the mean error of each run: median, quantiles,
+worst; the max error too), the runs that diverged or failed, and how much of the
+nominal improvement the tuned gains keep on the perturbed twins.
+
+``perturbed_twins`` draws the twins: a Latin hypercube (``tuning.space.latin_hypercube``,
+from the seed only) over four factors, each drawn independently per twin:
+
+===================  =========  =====================================================
+ factor               default    what it does to the base twin
+===================  =========  =====================================================
+ ``payload_kg``       0 - 5      the mass of the twin's ``[payload]`` (a point mass at
+                                 the base twin's payload CoM, else at the flange);
+                                 uniform
+ ``friction_scale``   0.5 - 2    multiplies the viscous and Coulomb coefficients of the
+                                 base twin's friction (the UR controller's compensated
+                                 shares stay); log-uniform, so x0.5 and x2 are as likely
+ ``delay_s``          2 - 8 ms   the actuation delay, a whole number of 2 ms control
+                                 periods (``controller.run_config.check_delay_period``),
+                                 each period count in the range equally likely
+ ``armature_scale``   0.5 - 2    multiplies the base twin's armature (else the UR10e
+                                 description's 0.1 kg m^2 per joint); log-uniform
+===================  =========  =====================================================
+
+Each perturbed twin is a whole ``TwinConfig``: the payload is in its ``[payload]``
+table, so ``RunConfig.payload_mass`` stays 0 (``RunConfig.robot_description`` takes the
+twin's payload; giving both is refused) and ``twin.to_toml()`` is a twin file that
+``twin-cosim run --twin`` reproduces the run with. ``PerturbedTwin.run_config`` makes the
+run of a task on it.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import contextlib
+import json
+import math
+import multiprocessing as mp
+import os
+import signal
+import sys
+from collections.abc import Iterator
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from controller.params import MpcParams, load_params_with_provenance
+from controller.run_config import FEEDBACK_RATE, RunConfig, check_delay_period, validate
+from twin.config_files import describe, is_number, read_mapping
+from twin.model import Ur10eDescription
+from twin.outcome import ExitCode, InputError, deferred_signals, interrupt_code, one_line
+from twin.outputs import ResultFolder
+from twin.twin_config import MAX_ARMATURE, MAX_DELAY, MAX_PAYLOAD_KG, PayloadParams, TwinConfig
+from twin.versions import versions
+
+# The factors, in the order of the Latin hypercube's columns (a seed's design depends on it).
+FACTORS = ("payload_kg", "friction_scale", "delay_s", "armature_scale")
+LOG_UNIFORM = frozenset({"friction_scale", "armature_scale"})
+PARAM_SETS = ("default", "tuned")
+NOMINAL = "nominal"
+MARKER = "robustness.json"  # what a robustness folder holds: ResultFolder's marker
+EXAMPLES = {
+    "payload_kg": "payload_kg = [0.0, 5.0]",
+    "friction_scale": "friction_scale = [0.5, 2.0]",
+    "delay_s": "delay_s = [0.002, 0.008]",
+    "armature_scale": "armature_scale = [0.5, 2.0]",
+}
+MAX_RUN_TRIES = 3  # a run whose worker process dies this often is recorded as an error
+
+
+# -- the perturbations --------------------------------------------------------------------
+def _check_range(name: str, value: object, where: str) -> tuple[float, float]:
+    """[low, high] of one factor, checked: every bad value is refused naming ``where``."""
+    example = EXAMPLES[name]
+    if not (isinstance(value, (list, tuple)) and len(value) == 2 and all(map(is_number, value))):
+        raise InputError(
+            f"{where} must be [low, high], got {describe(value)}; write e.g. {example}"
+        )
+    lo, hi = (float(x) for x in value)
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        raise InputError(f"{where} must be finite numbers, got {list(value)!r}; e.g. {example}")
+    if lo > hi:
+        raise InputError(f"{where} is inverted: [{lo:g}, {hi:g}]; give [low, high], e.g. {example}")
+    if name == "payload_kg" and not (lo >= 0.0 and hi <= MAX_PAYLOAD_KG):
+        raise InputError(
+            f"{where} must lie in [0, {MAX_PAYLOAD_KG:g}] kg, got [{lo:g}, {hi:g}]; e.g. {example}"
+        )
+    if name in LOG_UNIFORM and not lo > 0.0:
+        raise InputError(f"{where} must be scale factors > 0, got [{lo:g}, {hi:g}]; e.g. {example}")
+    if name == "delay_s":
+        if not (lo >= 0.0 and hi <= MAX_DELAY):
+            raise InputError(
+                f"{where} must lie in [0, {MAX_DELAY:g}] s, got [{lo:g}, {hi:g}]; e.g. {example}"
+            )
+        for x in (lo, hi):
+            check_delay_period(x, where)
+    return lo, hi
+
+
+@dataclass(frozen=True)
+class Ranges:
+    """The box the perturbed twins are drawn from: [low, high] per factor (a range with
+    low == high fixes the factor)."""
+
+    payload_kg: tuple[float, float] = (0.0, 5.0)
+    friction_scale: tuple[float, float] = (0.5, 2.0)
+    delay_s: tuple[float, float] = (0.002, 0.008)
+    armature_scale: tuple[float, float] = (0.5, 2.0)
+
+    def __post_init__(self) -> None:
+        for name in FACTORS:
+            object.__setattr__(self, name, _check_range(name, getattr(self, name), name))
+
+    def to_dict(self) -> dict[str, list[float]]:
+        return {name: list(getattr(self, name)) for name in FACTORS}
+
+    @classmethod
+    def from_dict(cls, data: dict, source: str = "ranges") -> Ranges:
+        """Any subset of the four factors; an unknown key is refused, never ignored (a
+        misspelt factor would silently keep its default range)."""
+        unknown = sorted(str(k) for k in set(data) - set(FACTORS))
+        if unknown:
+            raise InputError(
+                f"{source}: unknown key {unknown[0]!r}; the keys are {', '.join(FACTORS)}"
+            )
+        return cls(**{k: _check_range(k, v, f"{source} {k}") for k, v in data.items()})
+
+
+DEFAULT_RANGES = Ranges()
+
+
+def load_ranges(path: str | Path) -> Ranges:
+    """A ranges file (TOML, or YAML/JSON by extension): ``factor = [low, high]`` for any
+    of ``FACTORS``; the others keep ``DEFAULT_RANGES``."""
+    return Ranges.from_dict(read_mapping(path, "ranges file"), f"ranges file {str(path)!r}")
+
+
+@dataclass(frozen=True)
+class PerturbedTwin:
+    """One twin of a robustness check: its name, the factors drawn for it (the values
+    applied: the delay in seconds, on the 2 ms grid) and the whole twin."""
+
+    name: str
+    factors: dict[str, float]
+    twin: TwinConfig
+
+    @property
+    def payload_mass(self) -> float:
+        """The payload this twin carries [kg] (in its ``[payload]`` table)."""
+        return self.twin.payload.mass if self.twin.payload is not None else 0.0
+
+    def run_config(self, task: RunConfig, params: MpcParams | None = None) -> RunConfig:
+        """``task`` on this twin (with ``params``, if given). The twin carries the
+        payload: a task with a payload of its own is refused (it would be given twice)."""
+        if task.payload_mass:
+            raise InputError(
+                f"the task has a payload of {task.payload_mass:g} kg, and the perturbed twins "
+                "carry their own (payload_kg); leave the task's payload at 0"
+            )
+        return replace(task, twin=self.twin, params=task.params if params is None else params)
+
+
+def nominal_twin(base: TwinConfig) -> PerturbedTwin:
+    """The base twin itself, named ``nominal``, with the factors it has."""
+    factors = {
+        "payload_kg": base.payload.mass if base.payload is not None else 0.0,
+        "friction_scale": 1.0,
+        "delay_s": base.delay,
+        "armature_scale": 1.0,
+    }
+    return PerturbedTwin(NOMINAL, factors, base)
+
+
+def _factor(name: str, lo: float, hi: float, u: float) -> float:
+    """The value of one factor at the unit coordinate ``u`` of the hypercube."""
+    if name == "delay_s":
+        # Periods, not seconds, are drawn: rounding a uniform delay to the grid would
+        # give the two ends of the range half the weight of the periods between them.
+        p_lo, p_hi = round(lo * FEEDBACK_RATE), round(hi * FEEDBACK_RATE)
+        return (p_lo + min(int(u * (p_hi - p_lo + 1)), p_hi - p_lo)) / FEEDBACK_RATE
+    if name in LOG_UNIFORM:
+        return lo * (hi / lo) ** u
+    return lo + u * (hi - lo)
+
+
+def apply_factors(base: TwinConfig, factors: dict[str, float]) -> TwinConfig:
+    """``base`` with the four factors applied (see the module's table)."""
+    com = base.payload.com if base.payload is not None else (0.0, 0.0, 0.0)
+    friction = base.friction
+    if friction is not None:
+        s = factors["friction_scale"]
+        friction = replace(
+            friction,
+            viscous=tuple(x * s for x in friction.viscous),
+            coulomb=tuple(x * s for x in friction.coulomb),
+        )
+    armature = base.armature if base.armature is not None else Ur10eDescription().armature
+    return replace(
+        base,
+        payload=PayloadParams(factors["payload_kg"], com),
+        friction=friction,
+        delay=factors["delay_s"],
+        armature=tuple(a * factors["armature_scale"] for a in armature),
+    )
+
+
+def perturbed_twins(
+    base: TwinConfig, n: int, seed: int, ranges: Ranges = DEFAULT_RANGES
+) -> list[PerturbedTwin]:
+    """``n`` twins around ``base``, from a Latin hypercube over ``ranges`` seeded by
+    ``seed`` only (the same arguments give the same twins, on any machine), named
+    ``twin_01`` ... Raises InputError for what cannot be drawn: no twin, a negative
+    seed, friction to scale on a base twin without friction, an armature beyond the
+    twin's bound."""
+    from tuning.space import latin_hypercube
+
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise InputError(f"the number of perturbed twins must be at least 1, got {n!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise InputError(f"the seed must be a non-negative integer, got {seed!r}")
+    if base.friction is None and ranges.friction_scale != (1.0, 1.0):
+        raise InputError(
+            "the base twin has no friction to scale (friction_scale); give a twin with a "
+            "[friction] table, or fix friction_scale = [1.0, 1.0] in the ranges"
+        )
+    armature = base.armature if base.armature is not None else Ur10eDescription().armature
+    if max(armature) * ranges.armature_scale[1] > MAX_ARMATURE:
+        raise InputError(
+            f"armature_scale up to {ranges.armature_scale[1]:g} takes the armature "
+            f"{max(armature):g} kg m^2 beyond the twin's bound of {MAX_ARMATURE:g} kg m^2; "
+            "lower the range's upper end"
+        )
+    u = latin_hypercube(n, len(FACTORS), seed)
+    twins = []
+    width = max(2, len(str(n)))
+    for i, row in enumerate(u, start=1):
+        factors = {
+            name: _factor(name, *getattr(ranges, name), float(x)) for name, x in zip(FACTORS, row)
+        }
+        twins.append(PerturbedTwin(f"twin_{i:0{width}d}", factors, apply_factors(base, factors)))
+    return twins
+
+
+# -- the runs -----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _Job:
+    twin: str
+    params: str  # one of PARAM_SETS
+    config: RunConfig
+
+
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def _worker_init() -> None:
+    # Ctrl-C at a terminal reaches the whole process group: the parent handles it and
+    # ends the workers, which must not die printing tracebacks.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for var in _THREAD_VARS:  # one simulation per worker: one thread per library
+        os.environ[var] = "1"
+
+
+@contextlib.contextmanager
+def _one_thread_per_library() -> Iterator[None]:
+    """Spawned workers inherit the environment: libraries they load while unpickling
+    their first job (before the initializer runs) start single-threaded too."""
+    old = {v: os.environ.get(v) for v in _THREAD_VARS}
+    os.environ.update(dict.fromkeys(_THREAD_VARS, "1"))
+    try:
+        yield
+    finally:
+        for v, x in old.items():
+            if x is None:
+                os.environ.pop(v, None)
+            else:
+                os.environ[v] = x
+
+
+def _run_one(config: RunConfig) -> dict:
+    """One run in a worker: what the robustness summary needs of its summary."""
+    from controller.closed_loop import simulate
+
+    s = simulate(config, out_dir=None, progress=False).summary
+    e = s["tracking_error_mm"]
+    return {
+        "status": s["status"],
+        "reason": s["reason"],
+        "exit_code": s["exit_code"],
+        "mean_mm": e["mean"],
+        "max_mm": e["max"],
+        "std_mm": e["std"],
+        "simulated_time": s["simulated_time"],
+        "wall_time": s["wall_time"],
+        "saturated_fraction": s["saturated_fraction"],
+        "iterations_mean": s["mpc"]["iterations_mean"],
+    }
+
+
+def _failed(reason: str) -> dict:
+    return {"status": "error", "reason": reason, "exit_code": int(ExitCode.COMPONENT_FAILED)}
+
+
+def _new_pool(workers: int) -> cf.ProcessPoolExecutor:
+    return cf.ProcessPoolExecutor(
+        max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_worker_init
+    )
+
+
+def _stop_pool(pool: cf.ProcessPoolExecutor, stop_running: bool) -> None:
+    if stop_running:  # their results are not wanted: do not wait for them
+        for proc in list((getattr(pool, "_processes", None) or {}).values()):
+            with contextlib.suppress(ProcessLookupError, OSError):
+                proc.terminate()
+    pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _run_all(
+    jobs: list[_Job], log_path: Path, workers: int, progress: bool
+) -> tuple[list[dict], BaseException | None]:
+    """Run ``jobs`` in ``workers`` spawned processes; each finished run is appended to
+    ``log_path`` (one JSON line, fsync'd) before the next is recorded. Returns the
+    records and the interruption (Ctrl-C / SIGTERM) that ended it early, if one did."""
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(jobs), unit="run", desc="robustness", file=sys.stderr)
+    records: list[dict] = []
+    pending = list(range(len(jobs)))
+    tries = [0] * len(jobs)
+    running: dict[cf.Future, int] = {}
+    interrupted: BaseException | None = None
+    with _one_thread_per_library():
+        pool = _new_pool(workers)
+    try:
+        with open(log_path, "a") as log:
+            while pending or running:
+                with _one_thread_per_library():
+                    while pending and len(running) < workers:
+                        i = pending.pop(0)
+                        running[pool.submit(_run_one, jobs[i].config)] = i
+                done, _ = cf.wait(list(running), return_when=cf.FIRST_COMPLETED)
+                broken = False
+                for future in done:
+                    i = running.pop(future)
+                    try:
+                        result = future.result()
+                    except cf.process.BrokenProcessPool:
+                        # A worker died (a segfault in a native library, a kill): every run
+                        # in the pool fails with it; each gets tries of its own.
+                        tries[i] += 1
+                        broken = True
+                        if tries[i] < MAX_RUN_TRIES:
+                            pending.insert(0, i)
+                            continue
+                        result = _failed(f"worker process died {tries[i]} times")
+                    except Exception as e:
+                        result = _failed(f"{type(e).__name__}: {one_line(e)}")
+                    job = jobs[i]
+                    record = {"twin": job.twin, "params": job.params, **result}
+                    with deferred_signals():  # a line is written whole
+                        log.write(json.dumps(record) + "\n")
+                        log.flush()
+                        os.fsync(log.fileno())
+                    records.append(record)
+                    if bar is not None:
+                        failed = sum(r["status"] != "ok" for r in records)
+                        bar.set_postfix_str(f"{failed} failed", refresh=False)
+                        bar.update(1)
+                if broken:
+                    pending[:0] = running.values()
+                    running.clear()
+                    _stop_pool(pool, stop_running=True)
+                    with _one_thread_per_library():
+                        pool = _new_pool(workers)
+    except KeyboardInterrupt as e:  # Ctrl-C, or SIGTERM (twin.outcome.Terminated)
+        interrupted = e
+    finally:
+        _stop_pool(pool, stop_running=interrupted is not None or bool(running))
+        if bar is not None:
+            bar.close()
+    return records, interrupted
+
+
+# -- the summary --------------------------------------------------------------------------
+def _spread(values: list[float]) -> dict[str, float | None]:
+    """Best, quartiles, p90 and worst of a list of errors (None where it is empty)."""
+    keys = ("best", "p25", "median", "p75", "p90", "worst")
+    if not values:
+        return dict.fromkeys(keys)
+    q = np.quantile(np.asarray(values, dtype=float), [0.0, 0.25, 0.5, 0.75, 0.9, 1.0])
+    return {k: float(x) for k, x in zip(keys, q)}
+
+
+def _run_row(record: dict | None) -> dict | None:
+    if record is None:
+        return None
+    keys = ("status", "reason", "mean_mm", "max_mm", "simulated_time")
+    return {k: record.get(k) for k in keys}
+
+
+def _relative_gain(default: dict | None, tuned: dict | None) -> float | None:
+    """1 - tuned / default mean error, where both ran to their end."""
+    if not (default and tuned and default["status"] == "ok" and tuned["status"] == "ok"):
+        return None
+    return 1.0 - tuned["mean_mm"] / default["mean_mm"] if default["mean_mm"] > 0 else None
+
+
+def summarize(records: list[dict], twins: list[PerturbedTwin], total: int) -> dict:
+    """The robustness summary of the runs recorded so far (``twins``: the nominal twin
+    first, then the perturbed ones).
+
+    Per parameter set, over the perturbed twins: how many runs ran, diverged, failed
+    (diverged or any other error), and the spread of the mean and the max tracking
+    error of the runs that ran to their end. The improvement: on each twin,
+    1 - tuned / default mean error; ``kept`` is a twin's improvement over the nominal
+    one (1: the tuned gains help as much there as on the nominal twin; 0: not at all;
+    below 0: they are worse than the defaults there). A relative, not a millimetre,
+    measure: a heavier payload raises both errors."""
+    by = {(r["twin"], r["params"]): r for r in records}
+    nominal, perturbed = twins[0], twins[1:]
+    sets: dict = {}
+    for ps in PARAM_SETS:
+        done = [r for t in perturbed if (r := by.get((t.name, ps))) is not None]
+        ok = [r for r in done if r["status"] == "ok"]
+        sets[ps] = {
+            "nominal": _run_row(by.get((nominal.name, ps))),
+            "runs": len(done),
+            "ok": len(ok),
+            "diverged": sum(r["status"] == "diverged" for r in done),
+            "failed": len(done) - len(ok),
+            "mean_error_mm": _spread([r["mean_mm"] for r in ok]),
+            "max_error_mm": _spread([r["max_mm"] for r in ok]),
+        }
+    gain_nominal = _relative_gain(by.get((NOMINAL, "default")), by.get((NOMINAL, "tuned")))
+    rows, gains, kept = [], [], []
+    for t in twins:
+        d, tu = by.get((t.name, "default")), by.get((t.name, "tuned"))
+        g = _relative_gain(d, tu)
+        k = g / gain_nominal if g is not None and gain_nominal and gain_nominal > 0 else None
+        if t is not nominal and g is not None:
+            gains.append(g)
+            if k is not None:
+                kept.append(k)
+        rows.append(
+            {
+                "twin": t.name,
+                "factors": t.factors,
+                "default": _run_row(d),
+                "tuned": _run_row(tu),
+                "improvement": g,
+                "kept": k,
+            }
+        )
+
+    def median_worst(x: list[float]) -> dict[str, float | None]:
+        # Larger is better here: the worst is the smallest.
+        if not x:
+            return {"median": None, "worst": None, "best": None}
+        return {"median": float(np.median(x)), "worst": min(x), "best": max(x)}
+
+    both = [
+        (by.get((t.name, "default")), by.get((t.name, "tuned")))
+        for t in perturbed
+        if (t.name, "default") in by and (t.name, "tuned") in by
+    ]
+    improvement = {
+        "nominal": gain_nominal,
+        "perturbed": median_worst(gains),
+        "kept": median_worst(kept),
+        "compared": len(gains),
+        "tuned_better": sum(g > 0 for g in gains),
+        "only_tuned_failed": sum(d["status"] == "ok" and t["status"] != "ok" for d, t in both),
+        "only_default_failed": sum(d["status"] != "ok" and t["status"] == "ok" for d, t in both),
+    }
+    return {
+        "runs": {"done": len(records), "total": total},
+        "params": sets,
+        "improvement": improvement,
+        "twins": rows,
+    }
+
+
+# -- the report ---------------------------------------------------------------------------
+def _mm(x: float | None) -> str:
+    return "-" if x is None else f"{x:.3f}"
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{100.0 * x:.0f}%"
+
+
+def _run_cell(row: dict | None) -> str:
+    if row is None:
+        return "not run"
+    if row["status"] == "ok":
+        return _mm(row["mean_mm"])
+    t = row.get("simulated_time")
+    return f"**{row['status']}**" + (f" at {t:.2f} s" if t is not None else "")
+
+
+def _range_text(ranges: Ranges) -> str:
+    p, f, d, a = (getattr(ranges, k) for k in FACTORS)
+    return (
+        f"payload {p[0]:g}-{p[1]:g} kg, friction x{f[0]:g}-x{f[1]:g}, "
+        f"delay {d[0] * 1e3:g}-{d[1] * 1e3:g} ms, armature x{a[0]:g}-x{a[1]:g}"
+    )
+
+
+def report_markdown(summary: dict) -> str:
+    """``report.md``: what ran, the table per parameter set, the improvement, per twin."""
+    inp = summary["inputs"]
+    n = inp["n_twins"]
+    lines = [
+        f"# Robustness of {Path(inp['params_file']).name}",
+        "",
+        f"Tuned parameters `{inp['params_file']}` and the defaults on the nominal twin and "
+        f"{n} perturbed twins (Latin hypercube, seed {inp['seed']}: "
+        f"{_range_text(Ranges(**inp['ranges']))}); plant `{inp['plant']}`, "
+        f"{inp['task']}. {summary['runs']['done']} of {summary['runs']['total']} runs"
+        + (" (**interrupted**)." if summary["status"] == "interrupted" else "."),
+        "",
+        f"Mean tracking error of each run on the {n} perturbed twins, over the runs that "
+        "ran to their end; failed: diverged or another error.",
+        "",
+        "| parameters | nominal mean [mm] | runs | diverged | failed | mean: median [mm] "
+        "| p90 | worst | max: median [mm] | worst |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for ps in PARAM_SETS:
+        s = summary["params"][ps]
+        me, mx = s["mean_error_mm"], s["max_error_mm"]
+        lines.append(
+            f"| {ps} | {_run_cell(s['nominal'])} | {s['runs']} | {s['diverged']} | "
+            f"{s['failed']} | {_mm(me['median'])} | {_mm(me['p90'])} | {_mm(me['worst'])} | "
+            f"{_mm(mx['median'])} | {_mm(mx['worst'])} |"
+        )
+    imp = summary["improvement"]
+    lines += ["", "**Improvement** (1 - tuned / default mean error, on the same twin). "]
+    if imp["nominal"] is None:
+        lines[-1] += "On the nominal twin: not measured (a run failed or did not run). "
+    else:
+        lines[-1] += f"On the nominal twin: {_pct(imp['nominal'])}. "
+    p, k = imp["perturbed"], imp["kept"]
+    lines[-1] += (
+        f"On the perturbed twins where both ran to their end ({imp['compared']} of {n}): "
+        f"median {_pct(p['median'])}, worst {_pct(p['worst'])}; tuned better on "
+        f"{imp['tuned_better']} of {imp['compared']}. "
+    )
+    if k["median"] is not None:
+        lines[-1] += (
+            f"Share of the nominal improvement kept: median {_pct(k['median'])}, "
+            f"worst {_pct(k['worst'])}. "
+        )
+    lines[-1] += (
+        f"Failed with the tuned parameters only: {imp['only_tuned_failed']}; "
+        f"with the defaults only: {imp['only_default_failed']}."
+    )
+    lines += [
+        "",
+        "## Per twin",
+        "",
+        "| twin | payload [kg] | friction x | delay [ms] | armature x | default mean [mm] "
+        "| tuned mean [mm] | improvement | kept |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in summary["twins"]:
+        f = r["factors"]
+        lines.append(
+            f"| {r['twin']} | {f['payload_kg']:.2f} | {f['friction_scale']:.2f} | "
+            f"{f['delay_s'] * 1e3:g} | {f['armature_scale']:.2f} | {_run_cell(r['default'])} | "
+            f"{_run_cell(r['tuned'])} | {_pct(r['improvement'])} | {_pct(r['kept'])} |"
+        )
+    lines += [
+        "",
+        "Each twin's file is `twins/NAME.toml`: `twin-cosim run --twin twins/NAME.toml "
+        "--params ...` with the task above reproduces its run.",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def plot_robustness(summary: dict, path: Path) -> Path:
+    """Mean and max tracking error per parameter set over the perturbed twins: box, the
+    runs as points joined per twin, the nominal twin as a star, failed runs as crosses
+    above the axis' top."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [r for r in summary["twins"] if r["twin"] != NOMINAL]
+    nominal = next(r for r in summary["twins"] if r["twin"] == NOMINAL)
+    fig, axes = plt.subplots(1, 2, figsize=(9, 4.5))
+    rng = np.random.default_rng(0)
+    jitter = rng.uniform(-0.08, 0.08, len(rows))
+    for ax, key, title in zip(axes, ("mean_mm", "max_mm"), ("mean", "max")):
+        values = [[r[ps][key] if _ok(r[ps]) else np.nan for r in rows] for ps in PARAM_SETS]
+        finite = [[v for v in vs if np.isfinite(v)] for vs in values]
+        ax.boxplot(
+            [vs or [np.nan] for vs in finite], positions=[0, 1], widths=0.5, showfliers=False
+        )
+        for j in range(len(rows)):
+            ax.plot([jitter[j], 1 + jitter[j]], [values[0][j], values[1][j]], c="0.8", lw=0.7)
+        for i, vs in enumerate(values):
+            ax.scatter(i + jitter, vs, s=14, c="C0", zorder=3)
+        stars = [nominal[ps][key] for ps in PARAM_SETS if _ok(nominal[ps])]
+        top = max([v for vs in finite for v in vs] + stars or [1.0])
+        for i, ps in enumerate(PARAM_SETS):
+            if _ok(nominal[ps]):
+                ax.scatter(
+                    [i], [nominal[ps][key]], marker="*", s=140, c="C1", zorder=4,
+                    label="nominal twin" if i == 0 else None,
+                )  # fmt: skip
+            failed = sum(r[ps] is not None and r[ps]["status"] != "ok" for r in rows)
+            if failed:
+                ax.scatter([i], [top * 1.08], marker="x", s=60, c="C3", zorder=4)
+                ax.annotate(
+                    f"{failed} failed", (i, top * 1.08), textcoords="offset points",
+                    xytext=(8, -4), color="C3",
+                )  # fmt: skip
+        ax.set_xticks([0, 1], list(PARAM_SETS))
+        ax.set_ylim(0.0, top * 1.18)
+        ax.set_ylabel(f"{title} tracking error per run [mm]")
+        ax.set_title(f"{title} error, {len(rows)} perturbed twins")
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].legend(loc="lower left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def _ok(row: dict | None) -> bool:
+    return row is not None and row["status"] == "ok" and row["mean_mm"] is not None
+
+
+# -- the command --------------------------------------------------------------------------
+def _check_plant_starts(config: RunConfig) -> None:
+    """Load and start the plant of ``config`` (an FMU that refuses a start value is bad
+    input, found before anything is written), then release it."""
+    from controller.closed_loop import assemble
+    from twin.component import StopSimulation
+
+    loop = assemble(config)
+    try:
+        loop.execution.initialize()
+    except StopSimulation as e:
+        raise InputError(f"the plant cannot start: {e}") from None
+    finally:
+        loop.execution.close()
+
+
+def _task_text(task: RunConfig) -> str:
+    stop = task.stop_time if task.stop_time is not None else task.duration
+    return (
+        f"{task.trajectory} {task.size:g} m in the {task.plane} plane, {task.duration:g} s a "
+        f"lap, {stop:g} s simulated, MPC at {task.mpc_rate:g} Hz"
+    )
+
+
+def run_robustness(
+    params_file: str | Path,
+    task: RunConfig,
+    out: str | Path,
+    *,
+    twins: int = 16,
+    seed: int = 0,
+    ranges: Ranges = DEFAULT_RANGES,
+    workers: int | None = None,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> dict:
+    """The parameters of ``params_file`` (the ``best_params.toml`` a study wrote) and
+    the defaults (``MpcParams()``), each on ``task``'s twin (the nominal one) and on
+    ``twins`` perturbed twins (``perturbed_twins(task.twin, twins, seed, ranges)``),
+    ``task``'s plant and trajectory for all; ``workers`` spawned processes (default:
+    every core).
+
+    Every input is checked, the plant started once, before ``out`` is created. ``out``
+    is a ``ResultFolder`` (whole or untouched; an earlier robustness check there is
+    replaced only with ``overwrite``) holding ``robustness.json`` (what it ran with:
+    the params file's path and text, both parameter sets, seed, ranges, the task, the
+    factors and twin of every twin, versions), the params file's copy, ``twins/*.toml``,
+    ``runs.jsonl`` (each run, appended and fsync'd as it finishes: a process killed
+    leaves them in the staging folder), ``summary.json``, ``report.md`` and
+    ``robustness.png``. Ctrl-C or SIGTERM stops the runs and writes the folder with the
+    runs that finished (``status`` "interrupted", ``exit_code`` 130 / 143). Returns the
+    summary (``summarize``'s, with ``status``, ``exit_code``, ``inputs``, ``out``)."""
+    params_file = Path(params_file)
+    if not params_file.is_file():
+        raise InputError(
+            f"params file {str(params_file)!r} not found; give the best_params.toml a "
+            "study wrote (twin-cosim tune: STUDY/best_params.toml)"
+        )
+    tuned, provenance = load_params_with_provenance(params_file)
+    params_text = params_file.read_text()
+    if workers is None:
+        workers = os.cpu_count() or 1
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise InputError(f"--workers must be an integer >= 1, got {workers!r}; e.g. --workers 2")
+    nominal = nominal_twin(task.twin)
+    all_twins = [nominal, *perturbed_twins(task.twin, twins, seed, ranges)]
+    sets = {"default": MpcParams(), "tuned": tuned}
+    jobs = [_Job(t.name, ps, t.run_config(task, sets[ps])) for t in all_twins for ps in sets]
+    for job in jobs:
+        validate(job.config)
+    folder = ResultFolder(out, overwrite, marker=MARKER, what="output folder")
+    for t in all_twins[:2]:  # the nominal twin, and one with a payload and an armature
+        _check_plant_starts(t.run_config(task))
+    workers = min(workers, len(jobs))
+
+    inputs = {
+        "params_file": str(params_file),
+        "seed": seed,
+        "n_twins": twins,
+        "ranges": ranges.to_dict(),
+        "plant": task.plant,
+        "task": _task_text(task),
+        "workers": workers,
+    }
+    staging = folder.open()
+    try:
+        record = {
+            **inputs,
+            "params_file_text": params_text,
+            "params": {ps: p.to_dict() for ps, p in sets.items()},
+            "provenance": provenance,
+            "run_config": replace(task, params=MpcParams()).to_dict(),
+            "sampling": (
+                "Latin hypercube (tuning.space.latin_hypercube) over "
+                f"{', '.join(FACTORS)}; payload uniform, the scales log-uniform, the delay "
+                "a whole number of 2 ms periods, each equally likely"
+            ),
+            "twins": [
+                {"name": t.name, "factors": t.factors, "twin": t.twin.to_dict()} for t in all_twins
+            ],
+            "versions": versions(),
+        }
+        (staging / MARKER).write_text(json.dumps(record, indent=2, default=str) + "\n")
+        (staging / f"tuned_params{params_file.suffix or '.toml'}").write_text(params_text)
+        (staging / "twins").mkdir()
+        for t in all_twins:
+            (staging / "twins" / f"{t.name}.toml").write_text(t.twin.to_toml())
+    except BaseException:
+        folder.discard()  # nothing ran yet: nothing is lost
+        raise
+
+    # From here on the staging folder is kept on any failure: runs.jsonl holds what ran.
+    records, interrupted = _run_all(jobs, staging / "runs.jsonl", workers, progress)
+    with deferred_signals():  # the folder is written whole, also after a Ctrl-C
+        summary = summarize(records, all_twins, len(jobs))
+        summary = {
+            "status": "interrupted" if interrupted is not None else "complete",
+            "exit_code": int(interrupt_code(interrupted) if interrupted else ExitCode.OK),
+            "inputs": inputs,
+            **summary,
+            "versions": record["versions"],
+            "out": str(folder.final),
+        }
+        (staging / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        (staging / "report.md").write_text(report_markdown(summary))
+        plot_robustness(summary, staging / "robustness.png")
+        folder.commit()
+    return summary
+
+
+__all__ = [
+    "DEFAULT_RANGES",
+    "FACTORS",
+    "PARAM_SETS",
+    "PerturbedTwin",
+    "Ranges",
+    "apply_factors",
+    "load_ranges",
+    "nominal_twin",
+    "perturbed_twins",
+    "report_markdown",
+    "run_robustness",
+    "summarize",
+]

@@ -1,0 +1,146 @@
+"""``twin-cosim robustness``: parses, then calls ``tuning.robustness.run_robustness``."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from twin.outcome import InputError
+from twin_cosim.cli.task_args import add_task_arguments, check_seed, task_fields
+
+MAX_TWINS = 10_000  # a typo guard: each twin is two runs
+
+
+def add_robustness_command(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "robustness",
+        help="run tuned and default parameters on perturbed twins: tracking error "
+        "spread, divergences, the improvement kept",
+        description=(
+            "Runs the task with the tuned parameters (--params, the best_params.toml a "
+            "study wrote) and with the defaults on the nominal twin (the --twin file, else "
+            "the realistic twin: the built FMU with friction and a 4 ms delay) and on "
+            "--twins perturbed twins: a Latin hypercube from --seed over payload 0-5 kg, "
+            "friction x0.5-x2, actuation delay 2-8 ms (whole 2 ms periods) and armature "
+            "x0.5-x2 (--ranges FILE to change them). Writes robustness.json (what it ran "
+            "with), runs.jsonl (each run as it finishes), summary.json, report.md, "
+            "robustness.png and twins/*.toml into --out, whole. Exit codes: 0 every run "
+            "ran (diverged runs are results: summary.json counts them); 2 bad input "
+            "(nothing written); 130 / 143 Ctrl-C / SIGTERM (the runs that finished kept)."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument(
+        "--params", type=Path, required=True, help="the parameter file (STUDY/best_params.toml)"
+    )
+    add_task_arguments(p, defaults=False)
+    p.add_argument("--twins", type=int, default=16, metavar="N", help="perturbed twins")
+    p.add_argument("--seed", type=int, default=0, help="seed of the twins' Latin hypercube")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=os.cpu_count() or 1,
+        metavar="N",
+        help="runs at a time, one process each",
+    )
+    p.add_argument(
+        "--ranges",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="TOML/YAML/JSON: [low, high] of payload_kg, friction_scale, delay_s, "
+        "armature_scale (any of them; the others keep their defaults)",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="output folder (default: robustness/STUDY for STUDY/best_params.toml, else "
+        "robustness/<params file's stem>)",
+    )
+    p.add_argument(
+        "--overwrite", action="store_true", help="replace an earlier robustness check there"
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_robustness)
+
+
+def default_out(params: Path) -> Path:
+    """robustness/STUDY for a study's best_params file, else robustness/<stem>."""
+    name = params.stem
+    if name == "best_params" and params.resolve().parent.name:
+        name = params.resolve().parent.name
+    return Path("robustness") / name
+
+
+def cmd_robustness(a: argparse.Namespace) -> int:
+    from controller.run_config import REALISTIC_TWIN, RunConfig
+    from tuning.robustness import DEFAULT_RANGES, load_ranges, run_robustness
+    from twin.fmu_build import DEFAULT_OUTPUT
+
+    check_seed(a.seed)
+    if not 1 <= a.twins <= MAX_TWINS:
+        raise InputError(
+            f"--twins must be between 1 and {MAX_TWINS}, got {a.twins}; e.g. --twins 16"
+        )
+    if a.workers < 1:
+        raise InputError(f"--workers must be at least 1, got {a.workers}; e.g. --workers 2")
+    given = task_fields(a)
+    if given.pop("payload_mass", 0.0):
+        raise InputError(
+            "--payload: the payload is one of the perturbations (payload_kg, 0-5 kg; change "
+            "it with --ranges); put a payload's centre of mass in the --twin file's [payload]"
+        )
+    # As deploy's dry run: the realistic twin on the built FMU (else Pinocchio).
+    given.setdefault("plant", str(DEFAULT_OUTPUT) if DEFAULT_OUTPUT.is_file() else "pinocchio")
+    given.setdefault("twin", REALISTIC_TWIN)
+    ranges = load_ranges(a.ranges) if a.ranges is not None else DEFAULT_RANGES
+    out = a.out if a.out is not None else default_out(a.params)
+    task = RunConfig(**given, seed=a.seed)
+    s = run_robustness(
+        a.params,
+        task,
+        out,
+        twins=a.twins,
+        seed=a.seed,
+        ranges=ranges,
+        workers=a.workers,
+        overwrite=a.overwrite,
+        progress=not a.quiet,
+    )
+    print_summary(s)
+    if s["status"] == "interrupted":
+        print(f"twin-cosim robustness: interrupted; partial results in {out}", file=sys.stderr)
+    return int(s["exit_code"])
+
+
+def print_summary(s: dict) -> None:
+    def mm(x: float | None) -> str:
+        return "-" if x is None else f"{x:.3f}"
+
+    inp = s["inputs"]
+    lines = [
+        f"plant {inp['plant']}: nominal twin + {inp['n_twins']} perturbed twins (seed "
+        f"{inp['seed']}), {s['runs']['done']} of {s['runs']['total']} runs"
+    ]
+    for ps, p in s["params"].items():
+        nominal = p["nominal"]
+        nom = mm(nominal["mean_mm"]) if nominal and nominal["status"] == "ok" else "failed"
+        e = p["mean_error_mm"]
+        lines.append(
+            f"{ps:>7}: nominal {nom} mm; perturbed mean error median {mm(e['median'])}, "
+            f"worst {mm(e['worst'])} mm, max {mm(p['max_error_mm']['worst'])} mm; "
+            f"{p['diverged']} diverged, {p['failed']} failed of {p['runs']}"
+        )
+    imp = s["improvement"]
+    if imp["nominal"] is not None and imp["kept"]["median"] is not None:
+        lines.append(
+            f"improvement: {100 * imp['nominal']:.0f}% on the nominal twin; kept on the "
+            f"perturbed twins: median {100 * imp['kept']['median']:.0f}%, worst "
+            f"{100 * imp['kept']['worst']:.0f}%; tuned better on {imp['tuned_better']} of "
+            f"{imp['compared']}"
+        )
+    lines.append(f"results: {s['out']}/report.md")
+    print("\n".join(lines))
