@@ -433,3 +433,23 @@ def test_cost_with_the_maximum_and_the_cpu_time_term():
     assert m["S"] == m["solve_cpu_ms"] and 0.05 < m["S"] < 5.0  # a 0.3 ms solve, on CPU
     with pytest.raises(InputError, match="unknown time term 'wall'"):
         TwinProblem(task=RunConfig(), time_term="wall").check(("ideal",))
+
+
+def test_preset_paper_is_the_papers_settings(tmp_path, capsys):
+    from tuning import StudyStore
+
+    rc = main(["tune", "--preset", "paper", "--workers", "2", "--study", str(tmp_path / "x")])
+    assert rc == 2 and not (tmp_path / "x").exists()
+    assert (
+        "--workers 2 contradicts --preset paper (--workers 1); drop one" in capsys.readouterr().err
+    )
+    study = tmp_path / "paper"
+    args = ["tune", "--preset", "paper", "--init", "2", "--iterations", "0", "--stop-time",
+            "0.2", "--study", str(study), "--quiet", "--mpc-latency", "0"]  # fmt: skip
+    assert main(args) == 0
+    s = StudyStore.open(study).settings()
+    assert (s["method"], s["nuts_warmup"], s["nuts_samples"], s["nuts_thinning"]) == (
+        "saasbo", 1024, 1024, 16,
+    )  # fmt: skip
+    assert s["fidelity"] == "ideal" and s["workers"] == 1 and s["problem"]["cost"] == "mpc"
+    assert (s["n_init"], s["iterations"]) == (2, 0)

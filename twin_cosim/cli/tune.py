@@ -73,6 +73,13 @@ def add_tune_command(sub: argparse._SubParsersAction) -> None:
         help="continue this study with its stored settings",
     )
     p.add_argument(
+        "--preset",
+        choices=sorted(PRESETS),
+        default=None,
+        help="paper: the paper's settings in one flag (saasbo, NUTS 1024 / 1024 / 16, the "
+        "sum of MPC costs as L, the ideal twin, one worker, 100 + 200 trials)",
+    )
+    p.add_argument(
         "--method",
         choices=METHODS,
         default=None,
@@ -226,12 +233,42 @@ def _on_off(text: str) -> bool:
     return text == "on"
 
 
+# --preset paper: the paper's own settings (SAASBO by NUTS with 1024 warm-up steps, 1024
+# samples, thinning 16; the literal L, the sum of the MPC's costs; the ideal twin; one
+# worker, 100 LHS + 200 BO trials). Reproduces the paper's method, not its numbers.
+PRESETS = {
+    "paper": {
+        "settings": {
+            "method": "saasbo", "nuts_warmup": 1024, "nuts_samples": 1024,
+            "nuts_thinning": 16, "fidelity": "ideal", "workers": 1,
+        },
+        "cost": "mpc",
+        # the budget: the paper's unless --init / --iterations say otherwise
+        "defaults": {"n_init": 100, "iterations": 200},
+    },
+}  # fmt: skip
+
+
 def _given_settings(a: argparse.Namespace) -> dict:
-    return {
+    given = {
         field: getattr(a, flag)
         for flag, field in SETTING_FLAGS.items()
         if getattr(a, flag) is not None
     }
+    preset = getattr(a, "preset", None)
+    if preset is None:
+        return given
+    p = PRESETS[preset]
+    wanted = {**p["settings"], "cost": p["cost"]}
+    for name, value in wanted.items():
+        have = a.cost if name == "cost" else given.get(name)
+        if have is not None and have != value:
+            flag = "--cost" if name == "cost" else FLAGS.get(name, name)
+            raise InputError(
+                f"{flag} {have} contradicts --preset {preset} ({flag} {value}); drop one"
+            )
+    a.cost = p["cost"]
+    return {**p["defaults"], **given, **p["settings"]}
 
 
 def cmd_tune(a: argparse.Namespace) -> int:

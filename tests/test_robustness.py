@@ -1,0 +1,302 @@
+"""``twin-cosim robustness`` and ``tuning.robustness``: the perturbed twins' sampler, the
+runs on them, the summary, bad input, Ctrl-C."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from controller.closed_loop import simulate
+from controller.run_config import RunConfig, check_delay_period
+from tuning.robustness import (
+    DEFAULT_RANGES,
+    FACTORS,
+    LOG_UNIFORM,
+    Ranges,
+    load_ranges,
+    perturbed_twins,
+)
+from twin.friction import FrictionParams
+from twin.outcome import InputError
+from twin.twin_config import PayloadParams, TwinConfig, load_twin_config
+from twin_cosim.cli import main
+
+BASE = TwinConfig(friction=FrictionParams(), delay=0.004)  # the realistic twin
+QUICK = ["--plant", "pinocchio", "--stop-time", "0.5", "--workers", "1", "--quiet"]
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _unit(name, value, ranges=DEFAULT_RANGES):
+    lo, hi = getattr(ranges, name)
+    if name in LOG_UNIFORM:
+        return np.log(value / lo) / np.log(hi / lo)
+    return (value - lo) / (hi - lo)
+
+
+def test_the_sampler_spans_the_box_one_twin_per_stratum_and_is_reproducible():
+    n = 16
+    twins = perturbed_twins(BASE, n, seed=3)
+    assert [t.name for t in twins] == [f"twin_{i:02d}" for i in range(1, n + 1)]
+    for name in ("payload_kg", "friction_scale", "armature_scale"):
+        lo, hi = getattr(DEFAULT_RANGES, name)
+        values = np.array([t.factors[name] for t in twins])
+        assert np.all((values >= lo) & (values <= hi)), name
+        # A Latin hypercube: exactly one twin in each of the n strata of the factor
+        # (log strata for the scales), so the draws span the whole range.
+        strata = np.floor(_unit(name, values) * n).astype(int)
+        assert sorted(strata) == list(range(n)), name
+    again = perturbed_twins(BASE, n, seed=3)
+    assert [t.factors for t in again] == [t.factors for t in twins]
+    assert [t.twin for t in again] == [t.twin for t in twins]
+    other = perturbed_twins(BASE, n, seed=4)
+    assert other[0].factors["payload_kg"] != twins[0].factors["payload_kg"]
+    # The scales are log-uniform: as many twins below x1 as above it.
+    below = sum(t.factors["friction_scale"] < 1.0 for t in twins)
+    assert below == n // 2
+
+
+def test_the_delay_is_on_the_2ms_grid_and_each_period_count_equally_likely():
+    twins = perturbed_twins(BASE, 40, seed=0)
+    delays = [t.factors["delay_s"] for t in twins]
+    for d, t in zip(delays, twins):
+        check_delay_period(d)  # raises off the grid
+        assert t.twin.delay == d
+    ms = [round(d * 1e3, 9) for d in delays]
+    assert {x: ms.count(x) for x in set(ms)} == {2.0: 10, 4.0: 10, 6.0: 10, 8.0: 10}
+    fixed = perturbed_twins(BASE, 3, seed=0, ranges=Ranges(delay_s=(0.006, 0.006)))
+    assert [t.factors["delay_s"] for t in fixed] == [0.006] * 3
+
+
+def test_a_perturbed_twin_is_the_base_twin_with_the_factors_applied():
+    base_mass = pin.computeTotalMass(RunConfig().robot_description().build().model)
+    base = TwinConfig(
+        friction=FrictionParams(), delay=0.004, payload=PayloadParams(1.0, (0.0, 0.0, 0.05))
+    )
+    for t in perturbed_twins(base, 4, seed=1):
+        f = t.factors
+        config = t.run_config(RunConfig(), params=None)
+        model = config.robot_description().build().model
+        # The payload is the twin's: the model the plant and the MPC share carries it.
+        assert pin.computeTotalMass(model) == pytest.approx(base_mass + f["payload_kg"], abs=1e-12)
+        assert t.payload_mass == f["payload_kg"] and t.twin.payload.com == (0.0, 0.0, 0.05)
+        assert config.payload_mass == 0.0
+        np.testing.assert_allclose(model.armature, np.full(6, 0.1 * f["armature_scale"]))
+        s = f["friction_scale"]
+        np.testing.assert_allclose(t.twin.friction.viscous, np.array(BASE.friction.viscous) * s)
+        np.testing.assert_allclose(t.twin.friction.coulomb, np.array(BASE.friction.coulomb) * s)
+        assert t.twin.friction.viscous_scale == BASE.friction.viscous_scale
+        assert t.twin.delay == f["delay_s"] and t.twin.noise is None
+        # The twin file reads back as the same twin (the run it reproduces).
+        assert TwinConfig.from_dict(_toml(t.twin.to_toml())) == t.twin
+    with pytest.raises(InputError, match="leave the task's payload at 0"):
+        t.run_config(RunConfig(payload_mass=2.0))
+
+
+def _toml(text):
+    import tomllib
+
+    return tomllib.loads(text)
+
+
+def test_what_cannot_be_drawn_is_refused():
+    with pytest.raises(InputError, match="no friction to scale"):
+        perturbed_twins(TwinConfig(delay=0.004), 2, seed=0)
+    fixed = Ranges(friction_scale=(1.0, 1.0))
+    assert perturbed_twins(TwinConfig(), 2, seed=0, ranges=fixed)[0].twin.friction is None
+    with pytest.raises(InputError, match="at least 1"):
+        perturbed_twins(BASE, 0, seed=0)
+    with pytest.raises(InputError, match="beyond the twin's bound"):
+        perturbed_twins(BASE, 2, seed=0, ranges=Ranges(armature_scale=(1.0, 200.0)))
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("payload = [0, 5]\n", "unknown key 'payload'; the keys are payload_kg, friction_scale"),
+        ("delay_s = [0.002, 0.005]\n", "delay_s: delay 0.005 s is not a whole number of 2 ms"),
+        ("friction_scale = [2.0, 0.5]\n", "friction_scale is inverted"),
+        ("armature_scale = [0.0, 2.0]\n", "armature_scale must be scale factors > 0"),
+        ("payload_kg = 5\n", "payload_kg must be [low, high], got 5"),
+    ],
+)
+def test_a_ranges_file_is_checked_strictly(tmp_path, text, message):
+    path = tmp_path / "ranges.toml"
+    path.write_text(text)
+    with pytest.raises(InputError, match=message.replace("[", r"\[")):
+        load_ranges(path)
+    path.write_text("payload_kg = [1.0, 2.0]\n")
+    assert load_ranges(path) == Ranges(payload_kg=(1.0, 2.0))
+
+
+def _cli(args, capsys):
+    rc = main(["robustness", *args])
+    cap = capsys.readouterr()
+    return rc, cap.out, cap.err
+
+
+@pytest.fixture(scope="module")
+def twin_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("twin") / "twin.toml"
+    path.write_text(BASE.to_toml())
+    return path
+
+
+def test_end_to_end_on_a_tiny_budget(tmp_path, capsys, twin_file):
+    params = tmp_path / "best_params.toml"
+    params.write_text("w_pos = 3e5\nKd = 2.0\n")
+    out = tmp_path / "rob"
+    rc, stdout, _ = _cli(
+        ["--params", str(params), "--twin", str(twin_file), "--twins", "2", "--out", str(out)]
+        + QUICK,
+        capsys,
+    )
+    assert rc == 0, stdout
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "complete" and s["runs"] == {"done": 6, "total": 6}
+    runs = [json.loads(x) for x in (out / "runs.jsonl").read_text().splitlines()]
+    assert sorted((r["twin"], r["params"]) for r in runs) == sorted(
+        (t, p) for t in ("nominal", "twin_01", "twin_02") for p in ("default", "tuned")
+    )
+    by = {(r["twin"], r["params"]): r for r in runs}
+    for ps in ("default", "tuned"):
+        mine = [by[(t, ps)] for t in ("twin_01", "twin_02")]
+        p = s["params"][ps]
+        assert p["runs"] == 2
+        assert p["diverged"] == sum(r["status"] == "diverged" for r in mine)
+        assert p["failed"] == sum(r["status"] != "ok" for r in mine)
+        ok = [r["mean_mm"] for r in mine if r["status"] == "ok"]
+        assert p["mean_error_mm"]["worst"] == pytest.approx(max(ok), rel=1e-15)
+        assert p["mean_error_mm"]["median"] == pytest.approx(np.median(ok), rel=1e-15)
+    # The default parameters on the nominal twin are a plain run of the same task.
+    plain = simulate(
+        RunConfig(plant="pinocchio", stop_time=0.5, twin=load_twin_config(twin_file)),
+        progress=False,
+    ).summary["tracking_error_mm"]
+    nominal = s["params"]["default"]["nominal"]
+    assert nominal["status"] == "ok"
+    assert abs(nominal["mean_mm"] - plain["mean"]) < 1e-9
+    assert abs(nominal["max_mm"] - plain["max"]) < 1e-9
+    gain = 1.0 - by[("nominal", "tuned")]["mean_mm"] / by[("nominal", "default")]["mean_mm"]
+    assert s["improvement"]["nominal"] == pytest.approx(gain, rel=1e-12)
+    assert gain > 0.05  # the stiffer gains track better on the nominal twin
+    # A perturbed twin's file reproduces its run.
+    twin = load_twin_config(out / "twins" / "twin_02.toml")
+    again = simulate(
+        RunConfig(plant="pinocchio", stop_time=0.5, twin=twin), progress=False
+    ).summary
+    assert again["status"] == by[("twin_02", "default")]["status"]
+    assert again["tracking_error_mm"]["mean"] == pytest.approx(
+        by[("twin_02", "default")]["mean_mm"], abs=1e-9
+    )
+    assert twin.payload.mass > 0 and twin.delay in (0.002, 0.004, 0.006, 0.008)
+    record = json.loads((out / "robustness.json").read_text())
+    assert record["params_file_text"] == params.read_text() and record["seed"] == 0
+    assert [t["name"] for t in record["twins"]] == ["nominal", "twin_01", "twin_02"]
+    assert set(record["twins"][1]["factors"]) == set(FACTORS)
+    assert record["params"]["tuned"]["w_pos"] == 3e5 and "crocoddyl" in record["versions"]
+    assert (out / "tuned_params.toml").read_text() == params.read_text()
+    report = (out / "report.md").read_text()
+    assert "| default | " in report and "| twin_02 | " in report
+    assert (out / "robustness.png").stat().st_size > 10_000
+    assert "results:" in stdout and not list(tmp_path.glob("*.partial-*"))
+
+
+def test_divergences_are_counted_per_parameter_set(tmp_path, capsys, twin_file):
+    params = tmp_path / "wild.toml"
+    params.write_text("Kd = 400.0\n")  # far past what a 2 ms loop can damp stably
+    out = tmp_path / "rob"
+    rc, stdout, _ = _cli(
+        ["--params", str(params), "--twin", str(twin_file), "--twins", "2", "--out", str(out)]
+        + QUICK,
+        capsys,
+    )
+    assert rc == 0  # diverged runs are results, not a failure of the command
+    s = json.loads((out / "summary.json").read_text())
+    assert s["params"]["tuned"]["diverged"] == s["params"]["tuned"]["failed"] == 2
+    assert s["params"]["tuned"]["nominal"]["status"] == "diverged"
+    assert s["params"]["default"]["diverged"] == s["params"]["default"]["failed"] == 0
+    assert s["params"]["tuned"]["mean_error_mm"]["median"] is None
+    imp = s["improvement"]
+    assert imp["nominal"] is None and imp["compared"] == 0 and imp["only_tuned_failed"] == 2
+    assert "**diverged** at" in (out / "report.md").read_text()
+    assert "2 diverged, 2 failed of 2" in stdout
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--params", "missing.toml"], "params file 'missing.toml' not found; give the"),
+        (["--twins", "0"], "--twins must be between 1 and 10000, got 0"),
+        (["--workers", "0"], "--workers must be at least 1, got 0"),
+        (["--seed", "-1"], "--seed must be a non-negative integer"),
+        (["--payload", "2"], "--payload: the payload is one of the perturbations"),
+        (["--delay", "0.003"], "--delay: delay 0.003 s is not a whole number"),
+        (["--ranges", "RANGES"], "unknown key 'mass'; the keys are payload_kg"),
+        (["--twin", "NOFRICTION"], "the base twin has no friction to scale"),
+    ],
+)
+def test_bad_input_exits_2_with_one_line_and_writes_nothing(tmp_path, capsys, args, message):
+    params = tmp_path / "p.toml"
+    params.write_text("w_pos = 3e5\n")
+    ranges = tmp_path / "ranges.toml"
+    ranges.write_text("mass = [0, 1]\n")
+    nofriction = tmp_path / "nf.toml"
+    nofriction.write_text("[delay]\nseconds = 0.004\n")
+    args = [
+        {"RANGES": str(ranges), "NOFRICTION": str(nofriction)}.get(x, x)
+        for x in (["--params", str(params), *args] if args[0] != "--params" else args)
+    ]
+    before = sorted(tmp_path.iterdir())
+    out = tmp_path / "out"
+    rc, stdout, err = _cli([*args, "--out", str(out), *QUICK], capsys)
+    assert rc == 2
+    assert err.count("\n") == 1 and err.startswith("twin-cosim robustness: error: ")
+    assert message in err
+    assert sorted(tmp_path.iterdir()) == before and not stdout
+
+
+def test_an_earlier_result_is_replaced_only_with_overwrite(tmp_path, capsys):
+    out = tmp_path / "rob"
+    out.mkdir()
+    (out / "robustness.json").write_text("{}\n")
+    params = tmp_path / "p.toml"
+    params.write_text("w_pos = 3e5\n")
+    rc, _, err = _cli(["--params", str(params), "--out", str(out), *QUICK], capsys)
+    assert rc == 2 and "holds an earlier result; pass --overwrite" in err
+    assert [p.name for p in out.iterdir()] == ["robustness.json"]
+
+
+@pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130)])
+def test_ctrl_c_keeps_the_finished_runs_in_a_whole_folder(tmp_path, twin_file, sig, code):
+    params = tmp_path / "p.toml"
+    params.write_text("w_pos = 3e5\n")
+    out = tmp_path / "rob"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "twin_cosim", "robustness", "--params", str(params),
+         "--twin", str(twin_file), "--plant", "pinocchio", "--twins", "20",
+         "--stop-time", "3", "--workers", "1", "--quiet", "--out", str(out)],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    log = tmp_path / f"rob.partial-{proc.pid}" / "runs.jsonl"
+    deadline = time.monotonic() + 40
+    while not (log.exists() and log.read_text().count("\n") >= 1):
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.05)
+    os.kill(proc.pid, sig)
+    stdout, stderr = proc.communicate(timeout=30)
+    assert proc.returncode == code, stderr
+    assert "interrupted; partial results in" in stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "interrupted" and s["exit_code"] == code
+    assert 1 <= s["runs"]["done"] < s["runs"]["total"] == 42
+    lines = (out / "runs.jsonl").read_text().splitlines()
+    assert len(lines) == s["runs"]["done"] and all(json.loads(x)["status"] for x in lines)
+    assert (out / "report.md").exists() and (out / "robustness.png").exists()
+    assert not list(tmp_path.glob("rob.partial-*"))
