@@ -7,13 +7,14 @@ stays where it is. After each step the state goes to every RTDE client at its
 recipe's frequency (``twin.rtde.server``; ur_rtde's ``RTDEReceiveInterface`` asks for
 500 Hz on an e-Series).
 
-The loop is one thread: before each 2 ms deadline it waits in the server's
-``poll`` (the sockets' selector) until ~1 ms before it (``spin``), then spins on the
-monotonic clock, steps the plant and publishes. Every socket is non-blocking, so a
-client can cost CPU time but never block the loop; ``ServeStats`` measures how late
-each step started (``lateness``) and how long step + publish took (``work``). A loop
-more than ``RESYNC_S`` behind (a stopped process, an overloaded machine) starts again
-from now instead of running a burst; those are counted in ``resyncs``.
+The loop is one thread: before each 2 ms deadline it waits in the server's ``poll`` (the
+sockets' selector) until ~1 ms before it (``spin``; with no client connected, until the
+deadline itself), then spins on the monotonic clock, steps the plant and publishes.
+Every socket is non-blocking, so a client can cost CPU time but never block the loop;
+``ServeStats`` measures how late each step started (``lateness``) and how long step +
+publish took (``work``). A loop more than ``RESYNC_S`` behind (a stopped process, an
+overloaded machine) starts again from now instead of running a burst; those are counted
+in ``resyncs``.
 
 What the RTDE fields carry (the rest: ``fields.zero_value``, zeros):
 
@@ -402,7 +403,9 @@ def _loop(twin, outputs, server, stats, duration, stop, spin, script=None) -> No
                 break
             if stop is not None and stop.is_set():
                 break
-            wait = deadline - now - spin
+            # With no client connected nobody sees the timing: sleep to the deadline
+            # instead of spinning the last ``spin`` seconds (idle CPU ~46% -> a few %).
+            wait = deadline - now - (spin if server.clients else 0.0)
             if wait > 0:
                 server.poll(wait)
                 continue
