@@ -148,15 +148,16 @@ def twin_file(tmp_path_factory):
     return path
 
 
+def _tiny(params, twin_file, out):
+    return ["--params", str(params), "--twin", str(twin_file), "--twins", "2", "--out", str(out),
+            "--mpc-latency", "0"]  # fmt: skip
+
+
 def test_end_to_end_on_a_tiny_budget(tmp_path, capsys, twin_file):
     params = tmp_path / "best_params.toml"
     params.write_text("w_pos = 3e5\nKd = 2.0\n")
     out = tmp_path / "rob"
-    rc, stdout, _ = _cli(
-        ["--params", str(params), "--twin", str(twin_file), "--twins", "2", "--out", str(out)]
-        + QUICK,
-        capsys,
-    )
+    rc, stdout, _ = _cli([*_tiny(params, twin_file, out), *QUICK], capsys)
     assert rc == 0, stdout
     s = json.loads((out / "summary.json").read_text())
     assert s["status"] == "complete" and s["runs"] == {"done": 6, "total": 6}
@@ -188,9 +189,7 @@ def test_end_to_end_on_a_tiny_budget(tmp_path, capsys, twin_file):
     assert gain > 0.05  # the stiffer gains track better on the nominal twin
     # A perturbed twin's file reproduces its run.
     twin = load_twin_config(out / "twins" / "twin_02.toml")
-    again = simulate(
-        RunConfig(plant="pinocchio", stop_time=0.5, twin=twin), progress=False
-    ).summary
+    again = simulate(RunConfig(plant="pinocchio", stop_time=0.5, twin=twin), progress=False).summary
     assert again["status"] == by[("twin_02", "default")]["status"]
     assert again["tracking_error_mm"]["mean"] == pytest.approx(
         by[("twin_02", "default")]["mean_mm"], abs=1e-9
@@ -210,15 +209,14 @@ def test_end_to_end_on_a_tiny_budget(tmp_path, capsys, twin_file):
 
 def test_divergences_are_counted_per_parameter_set(tmp_path, capsys, twin_file):
     params = tmp_path / "wild.toml"
-    params.write_text("Kd = 400.0\n")  # far past what a 2 ms loop can damp stably
+    params.write_text("Kd = 2000.0\n")  # far past what a 2 ms loop can damp stably
     out = tmp_path / "rob"
     rc, stdout, _ = _cli(
-        ["--params", str(params), "--twin", str(twin_file), "--twins", "2", "--out", str(out)]
-        + QUICK,
-        capsys,
+        [*_tiny(params, twin_file, out), *QUICK, "--mpc-latency", "measured"], capsys
     )
     assert rc == 0  # diverged runs are results, not a failure of the command
     s = json.loads((out / "summary.json").read_text())
+    assert 1e-5 < s["inputs"]["mpc_latency"] < 0.05  # measured here, as tune does
     assert s["params"]["tuned"]["diverged"] == s["params"]["tuned"]["failed"] == 2
     assert s["params"]["tuned"]["nominal"]["status"] == "diverged"
     assert s["params"]["default"]["diverged"] == s["params"]["default"]["failed"] == 0
@@ -255,7 +253,7 @@ def test_bad_input_exits_2_with_one_line_and_writes_nothing(tmp_path, capsys, ar
     ]
     before = sorted(tmp_path.iterdir())
     out = tmp_path / "out"
-    rc, stdout, err = _cli([*args, "--out", str(out), *QUICK], capsys)
+    rc, stdout, err = _cli([*QUICK, *args, "--out", str(out)], capsys)
     assert rc == 2
     assert err.count("\n") == 1 and err.startswith("twin-cosim robustness: error: ")
     assert message in err
@@ -273,7 +271,7 @@ def test_an_earlier_result_is_replaced_only_with_overwrite(tmp_path, capsys):
     assert [p.name for p in out.iterdir()] == ["robustness.json"]
 
 
-@pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130)])
+@pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_ctrl_c_keeps_the_finished_runs_in_a_whole_folder(tmp_path, twin_file, sig, code):
     params = tmp_path / "p.toml"
     params.write_text("w_pos = 3e5\n")
@@ -290,7 +288,7 @@ def test_ctrl_c_keeps_the_finished_runs_in_a_whole_folder(tmp_path, twin_file, s
         assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
         time.sleep(0.05)
     os.kill(proc.pid, sig)
-    stdout, stderr = proc.communicate(timeout=30)
+    _, stderr = proc.communicate(timeout=30)
     assert proc.returncode == code, stderr
     assert "interrupted; partial results in" in stderr
     s = json.loads((out / "summary.json").read_text())

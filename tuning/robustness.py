@@ -44,6 +44,7 @@ import contextlib
 import json
 import math
 import multiprocessing as mp
+import numbers
 import os
 import signal
 import sys
@@ -223,14 +224,14 @@ def perturbed_twins(
     twin's bound."""
     from tuning.space import latin_hypercube
 
-    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+    if isinstance(n, bool) or not isinstance(n, numbers.Integral) or n < 1:
         raise InputError(f"the number of perturbed twins must be at least 1, got {n!r}")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
         raise InputError(f"the seed must be a non-negative integer, got {seed!r}")
     if base.friction is None and ranges.friction_scale != (1.0, 1.0):
         raise InputError(
             "the base twin has no friction to scale (friction_scale); give a twin with a "
-            "[friction] table, or fix friction_scale = [1.0, 1.0] in the ranges"
+            "[friction] table (or --friction), or fix friction_scale = [1.0, 1.0] in the ranges"
         )
     armature = base.armature if base.armature is not None else Ur10eDescription().armature
     if max(armature) * ranges.armature_scale[1] > MAX_ARMATURE:
@@ -239,6 +240,7 @@ def perturbed_twins(
             f"{max(armature):g} kg m^2 beyond the twin's bound of {MAX_ARMATURE:g} kg m^2; "
             "lower the range's upper end"
         )
+    n, seed = int(n), int(seed)
     u = latin_hypercube(n, len(FACTORS), seed)
     twins = []
     width = max(2, len(str(n)))
@@ -367,11 +369,12 @@ def _run_all(
                         result = _failed(f"{type(e).__name__}: {one_line(e)}")
                     job = jobs[i]
                     record = {"twin": job.twin, "params": job.params, **result}
-                    with deferred_signals():  # a line is written whole
+                    # Written whole, and recorded here exactly when it is in the file.
+                    with deferred_signals():
                         log.write(json.dumps(record) + "\n")
                         log.flush()
                         os.fsync(log.fileno())
-                    records.append(record)
+                        records.append(record)
                     if bar is not None:
                         failed = sum(r["status"] != "ok" for r in records)
                         bar.set_postfix_str(f"{failed} failed", refresh=False)
@@ -561,6 +564,11 @@ def report_markdown(summary: dict) -> str:
             f"Share of the nominal improvement kept: median {_pct(k['median'])}, "
             f"worst {_pct(k['worst'])}. "
         )
+    elif imp["nominal"] is not None and imp["nominal"] <= 0:
+        lines[-1] += (
+            "Share of the nominal improvement kept: none to keep (the tuned parameters "
+            "are not better than the defaults on the nominal twin). "
+        )
     lines[-1] += (
         f"Failed with the tuned parameters only: {imp['only_tuned_failed']}; "
         f"with the defaults only: {imp['only_default_failed']}."
@@ -725,6 +733,7 @@ def run_robustness(
         "ranges": ranges.to_dict(),
         "plant": task.plant,
         "task": _task_text(task),
+        "mpc_latency": task.mpc_latency,
         "workers": workers,
     }
     staging = folder.open()

@@ -63,6 +63,13 @@ def add_robustness_command(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--overwrite", action="store_true", help="replace an earlier robustness check there"
     )
+    p.add_argument(
+        "--mpc-latency",
+        default="measured",
+        metavar="measured|SECONDS",
+        help="the MPC's computation latency in every run, as in tune (measured: on this "
+        "machine; give the study's, study.json's task.mpc_latency, to compare like with like)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_robustness)
 
@@ -76,9 +83,12 @@ def default_out(params: Path) -> Path:
 
 
 def cmd_robustness(a: argparse.Namespace) -> int:
+    from dataclasses import replace
+
     from controller.run_config import REALISTIC_TWIN, RunConfig
     from tuning.robustness import DEFAULT_RANGES, load_ranges, run_robustness
     from twin.fmu_build import DEFAULT_OUTPUT
+    from twin_cosim.cli.run import resolve_mpc_latency
 
     check_seed(a.seed)
     if not 1 <= a.twins <= MAX_TWINS:
@@ -99,6 +109,8 @@ def cmd_robustness(a: argparse.Namespace) -> int:
     ranges = load_ranges(a.ranges) if a.ranges is not None else DEFAULT_RANGES
     out = a.out if a.out is not None else default_out(a.params)
     task = RunConfig(**given, seed=a.seed)
+    # said in the summary: a bad input after it must leave stdout empty
+    task = replace(task, mpc_latency=resolve_mpc_latency(task, a.mpc_latency, say=None))
     s = run_robustness(
         a.params,
         task,
@@ -135,12 +147,16 @@ def print_summary(s: dict) -> None:
             f"{p['diverged']} diverged, {p['failed']} failed of {p['runs']}"
         )
     imp = s["improvement"]
-    if imp["nominal"] is not None and imp["kept"]["median"] is not None:
-        lines.append(
-            f"improvement: {100 * imp['nominal']:.0f}% on the nominal twin; kept on the "
-            f"perturbed twins: median {100 * imp['kept']['median']:.0f}%, worst "
-            f"{100 * imp['kept']['worst']:.0f}%; tuned better on {imp['tuned_better']} of "
-            f"{imp['compared']}"
-        )
+    if imp["nominal"] is not None:
+        line = f"improvement (1 - tuned / default): {100 * imp['nominal']:.0f}% on the nominal twin"
+        if imp["kept"]["median"] is not None:
+            line += (
+                f"; kept on the perturbed twins: median {100 * imp['kept']['median']:.0f}%, "
+                f"worst {100 * imp['kept']['worst']:.0f}%"
+            )
+        lines.append(f"{line}; tuned better on {imp['tuned_better']} of {imp['compared']}")
+    latency = s["inputs"].get("mpc_latency")
+    if latency is not None:
+        lines.append(f"MPC latency in every run: {latency * 1e3:.3f} ms")
     lines.append(f"results: {s['out']}/report.md")
     print("\n".join(lines))

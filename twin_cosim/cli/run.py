@@ -114,9 +114,9 @@ def with_mpc_latency(config, text: str):
     return replace(config, mpc_latency=resolve_mpc_latency(config, text))
 
 
-def resolve_mpc_latency(config, text: str) -> float:
+def resolve_mpc_latency(config, text: str, say=print) -> float:
     """``--mpc-latency``'s seconds: a number, or 'measured' (the median of 100 solves of
-    ``config``'s MPC on this machine, said on stdout)."""
+    ``config``'s MPC on this machine, said with ``say`` unless it is None)."""
     import math
 
     from controller.closed_loop import measure_mpc_latency
@@ -125,9 +125,9 @@ def resolve_mpc_latency(config, text: str) -> float:
     if text.strip().lower() == "measured":
         validate(config)  # a bad task is reported as such, not as a failed measurement
         latency = measure_mpc_latency(config)
-        print(
-            f"MPC latency measured on this machine: {latency * 1e3:.3f} ms (median of 100 solves)"
-        )
+        if say is not None:
+            ms = latency * 1e3
+            say(f"MPC latency measured on this machine: {ms:.3f} ms (median of 100 solves)")
         return latency
     try:
         latency = float(text)
