@@ -453,3 +453,34 @@ def test_preset_paper_is_the_papers_settings(tmp_path, capsys):
     )  # fmt: skip
     assert s["fidelity"] == "ideal" and s["workers"] == 1 and s["problem"]["cost"] == "mpc"
     assert (s["n_init"], s["iterations"]) == (2, 0)
+
+
+def test_robust_trials_run_on_the_perturbed_twins(tmp_path):
+    """tune --robust N: a trial's metrics are the mean over N perturbed twins (the ones
+    `robustness` draws from the same seed), the worst with --robust-stat worst."""
+    from controller.closed_loop import simulate
+    from controller.run_config import RunConfig
+    from tuning.objective import Fidelity, TwinProblem
+    from tuning.robustness import perturbed_twins
+    from twin.friction import FrictionParams
+    from twin.twin_config import TwinConfig
+
+    twin = TwinConfig(friction=FrictionParams(), delay=0.004)
+    fid = (Fidelity("high", "pinocchio", twin),)
+    task = RunConfig(stop_time=0.2)
+    mean = TwinProblem(task=task, fidelities=fid, robust=2, robust_seed=5)
+    worst = TwinProblem(task=task, fidelities=fid, robust=2, robust_seed=5, robust_stat="worst")
+    mean.check()
+    x = mean.reference_x()
+    m, w = mean.evaluate(x, "high"), worst.evaluate(x, "high")
+    each = [
+        simulate(t.run_config(mean.config(mean.space.params(x), "high")), progress=False)
+        for t in perturbed_twins(twin, 2, 5)
+    ]
+    errors = [r.summary["tracking_error_mm"]["mean"] for r in each]
+    assert m["status"] == "ok" and m["robust_error_mean_mm"] == pytest.approx(errors, rel=1e-12)
+    assert m["error_mean_mm"] == pytest.approx(np.mean(errors), rel=1e-12)
+    assert w["error_mean_mm"] == pytest.approx(max(errors), rel=1e-12)
+    assert abs(errors[0] - errors[1]) > 1e-3  # the twins differ
+    with pytest.raises(InputError, match="--robust draws the payload"):
+        TwinProblem(task=RunConfig(payload_mass=1.0), fidelities=fid, robust=2).check()

@@ -51,6 +51,7 @@ from twin.twin_config import TwinConfig
 FAILED_J = 10.0
 COSTS = ("tracking", "mpc", "tracking-max")
 TIME_TERMS = ("iterations", "cpu")
+ROBUST_STATS = ("mean", "worst")
 
 
 def objective(metrics: dict, reference: dict, alpha: float) -> float:
@@ -126,6 +127,13 @@ class TwinProblem:
     cost: str = "tracking"
     mpc_threads: int = 1
     time_term: str = "iterations"
+    # tune --robust N: every trial runs on N perturbed twins around the fidelity's twin
+    # (``tuning.robustness.perturbed_twins``, drawn once from ``robust_seed``), and its
+    # metrics are their mean (``robust_stat="mean"``) or their worst; one divergence
+    # fails the trial. 0: the fidelity's twin alone.
+    robust: int = 0
+    robust_seed: int = 0
+    robust_stat: str = "mean"
 
     @property
     def dim(self) -> int:
@@ -157,6 +165,21 @@ class TwinProblem:
                 raise InputError(f"fidelity {f.name!r}: {e}") from None
         if self.cost not in COSTS:
             raise InputError(f"unknown cost {self.cost!r}; choose one of {', '.join(COSTS)}")
+        if self.robust:
+            from tuning.robustness import perturbed_twins
+
+            if self.robust_stat not in ROBUST_STATS:
+                raise InputError(
+                    f"unknown robust statistic {self.robust_stat!r}; choose one of "
+                    f"{', '.join(ROBUST_STATS)}"
+                )
+            if self.task.payload_mass:
+                raise InputError(
+                    "--robust draws the payload (0-5 kg) for each twin; leave --payload out"
+                )
+            for f in self.fidelities:  # InputError for what cannot be drawn
+                if names is None or f.name in names:
+                    perturbed_twins(f.twin, self.robust, self.robust_seed)
         if self.time_term not in TIME_TERMS:
             raise InputError(
                 f"unknown time term {self.time_term!r}; choose one of {', '.join(TIME_TERMS)}"
@@ -184,7 +207,34 @@ class TwinProblem:
         return simulate(self.config(params, fidelity), out_dir=None, progress=False)
 
     def evaluate(self, x: np.ndarray, fidelity: str) -> dict:
-        s = self.simulate(self.space.params(x), fidelity).summary
+        if self.robust:
+            return self._evaluate_robust(x, fidelity)
+        return self._metrics(self.simulate(self.space.params(x), fidelity).summary)
+
+    def _evaluate_robust(self, x: np.ndarray, fidelity: str) -> dict:
+        from controller.closed_loop import simulate
+        from tuning.robustness import perturbed_twins
+
+        config = self.config(self.space.params(x), fidelity)
+        twins = perturbed_twins(self.fidelity(fidelity).twin, self.robust, self.robust_seed)
+        runs = []
+        for t in twins:
+            result = simulate(t.run_config(config), out_dir=None, progress=False)
+            runs.append(self._metrics(result.summary))
+            if runs[-1]["status"] != "ok":
+                failed = dict(runs[-1])
+                failed["reason"] = f"on perturbed twin {t.name} {t.factors}: {failed['reason']}"
+                return failed  # one plausible robot on which it diverges is enough
+        pick = np.mean if self.robust_stat == "mean" else np.max
+        out = dict(runs[0])
+        for key, value in runs[0].items():
+            if isinstance(value, float) and key not in ("simulated_time",):
+                out[key] = float(pick([r[key] for r in runs]))
+        out["error_max_mm"] = float(np.max([r["error_max_mm"] for r in runs]))
+        out["robust_error_mean_mm"] = [r["error_mean_mm"] for r in runs]
+        return out
+
+    def _metrics(self, s: dict) -> dict:
         ise = s["tracking_ise"] if s["tracking_ise"] is not None else math.inf
         cpu = s["mpc"].get("solve_cpu_ms_mean")
         metrics = {
@@ -220,6 +270,7 @@ class TwinProblem:
             "fidelities": [f.to_dict() for f in self.fidelities],
             "cost": self.cost,
             "time_term": self.time_term,
+            "robust": {"twins": self.robust, "seed": self.robust_seed, "stat": self.robust_stat},
         }
 
 
@@ -282,6 +333,9 @@ def problem_from_description(desc: dict) -> TwinProblem | SyntheticProblem:
         fidelities=tuple(Fidelity.from_dict(f) for f in desc["fidelities"]),
         cost=desc["cost"],
         time_term=desc.get("time_term", "iterations"),  # older studies: iterations
+        robust=desc.get("robust", {}).get("twins", 0),
+        robust_seed=desc.get("robust", {}).get("seed", 0),
+        robust_stat=desc.get("robust", {}).get("stat", "mean"),
     )
 
 

@@ -122,6 +122,22 @@ def add_tune_command(sub: argparse._SubParsersAction) -> None:
         "error half each (tracking-max), or the paper's sum of MPC costs (mpc)",
     )
     p.add_argument(
+        "--robust",
+        type=int,
+        default=None,
+        metavar="N",
+        help="optimise for the robot you may have: every trial on N perturbed twins "
+        "(payload 0-5 kg, friction and armature x0.5-x2, delay 2-8 ms; drawn once from "
+        "--seed, as `robustness` draws them), J from their mean (--robust-stat); one "
+        "divergence fails the trial; N times the cost (default 0: the nominal twin)",
+    )
+    p.add_argument(
+        "--robust-stat",
+        choices=("mean", "worst"),
+        default=None,
+        help="--robust: the perturbed twins' mean metrics (default) or their worst",
+    )
+    p.add_argument(
         "--time-term",
         choices=("iterations", "cpu"),
         default=None,
@@ -334,7 +350,8 @@ def new_problem(a: argparse.Namespace, seed: int):
     if a.problem == "synthetic":
         _refuse_with_synthetic(a)
         return SyntheticProblem(delay=0.05)
-    return with_flags(TwinProblem(task=RunConfig(seed=seed)), a)
+    # --robust's twins are drawn from the study's seed
+    return with_flags(TwinProblem(task=RunConfig(seed=seed), robust_seed=seed), a)
 
 
 def with_flags(problem, a: argparse.Namespace):
@@ -360,6 +377,14 @@ def with_flags(problem, a: argparse.Namespace):
         changes["cost"] = a.cost
     if a.time_term is not None:
         changes["time_term"] = a.time_term
+    if a.robust is not None:
+        if a.robust < 0:
+            raise InputError(f"--robust must be >= 0 perturbed twins, got {a.robust}; e.g. 4")
+        changes["robust"] = a.robust
+    if a.robust_stat is not None:
+        if not (a.robust or problem.robust):
+            raise InputError("--robust-stat acts only with --robust N; drop it or give N")
+        changes["robust_stat"] = a.robust_stat
     return replace(problem, **changes)
 
 
@@ -374,8 +399,9 @@ def _task_fields(a: argparse.Namespace) -> dict:
 
 def _refuse_with_synthetic(a: argparse.Namespace) -> None:
     given = [f"--{k}" for k in ("bounds", "cost") if getattr(a, k) is not None]
-    if getattr(a, "time_term", None) is not None:
-        given.append("--time-term")
+    for flag in ("time_term", "robust", "robust_stat"):
+        if getattr(a, flag, None) is not None:
+            given.append("--" + flag.replace("_", "-"))
     if getattr(a, "mpc_latency", None) is not None:
         given.append("--mpc-latency")
     given += [TASK_FLAGS.get(k, f"--{k.replace('_', '-')}") for k in _task_fields(a)]
