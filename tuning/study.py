@@ -128,6 +128,11 @@ class StudySettings:
             raise _bad("method", f"one of {', '.join(METHODS)}", self.method)
         if self.fidelity not in FIDELITY_POLICIES:
             raise _bad("fidelity", f"one of {', '.join(FIDELITY_POLICIES)}", self.fidelity)
+        if self.method == "ax-saasbo" and len(FIDELITY_POLICIES[self.fidelity]) > 1:
+            raise _bad(
+                "fidelity", "one fidelity with --method ax-saasbo (high, low or ideal)",
+                self.fidelity,
+            )  # fmt: skip
         if not isinstance(self.propose_ahead, bool):
             raise _bad("propose_ahead", "on or off", self.propose_ahead)
         for name in FLAGS:
@@ -317,6 +322,8 @@ class Study:
         return X, (y - y.mean()) / std
 
     def _propose(self, fidelity: str) -> np.ndarray:
+        if self.s.method == "ax-saasbo":
+            return self._propose_ax(fidelity)
         import torch
 
         X, y = self.training_data()
@@ -334,6 +341,18 @@ class Study:
         fixed = {X.shape[1] - 1: fix_val} if two else None
         x = propose(self.surrogate.model, best_f, X.shape[1], p, fixed, seed=self.s.seed + n)
         return x[: self.problem.dim].numpy()
+
+    def _propose_ax(self, fidelity: str) -> np.ndarray:
+        """Ax's SAASBO on the trials at this fidelity (one fidelity: the settings check)."""
+        done = [t for t in self.trials if t["fidelity"] == fidelity]
+        X = np.array([t["x"] for t in done])
+        J = np.array([min(max(t["J"], 1e-12), FAILED_J) for t in done])
+        pending = [t["x"] for t in self.running.values() if t["fidelity"] == fidelity]
+        n = len(self.trials)
+        t0 = time.perf_counter()
+        x = self.surrogate.propose(X, J, np.array(pending) if pending else None, self.s.seed + n)
+        self.fit_seconds.append((n, time.perf_counter() - t0, True))
+        return np.asarray(x, dtype=float)
 
     # -- the loop -----------------------------------------------------------------------
     def run(self, progress: bool = True) -> dict:

@@ -188,7 +188,9 @@ class SaasMap(_MarginalLikelihoodGP):
         return np.median(ls.reshape(-1, ls.shape[-1]), axis=0)
 
 
-METHODS = ("saasbo", "saasbo-map", "vanilla")
+# ax-saasbo: Ax's own SAASBO generation strategy proposes (tuning.ax_strategy); no
+# surrogate of ours.
+METHODS = ("saasbo", "saasbo-map", "vanilla", "ax-saasbo")
 
 
 def make_surrogate(
@@ -200,4 +202,30 @@ def make_surrogate(
         return SaasNuts(warmup=warmup, samples=samples, thinning=thinning, refit_every=refit_every)
     if method == "saasbo-map":
         return SaasMap(refit_every=refit_every)
+    if method == "ax-saasbo":
+        return AxProposer(warmup=warmup, samples=samples, thinning=thinning)
     raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+
+
+class AxProposer:
+    """``ax-saasbo``: not a surrogate of ours but Ax's SAASBO generation strategy, asked
+    afresh at each proposal with every trial of the current fidelity attached
+    (``tuning.ax_strategy.ax_propose``: the same design, budget, objective and store as
+    the other methods). Ax's GP is not exposed: no lengthscales."""
+
+    model = None
+
+    def __init__(self, warmup: int, samples: int, thinning: int) -> None:
+        self.warmup, self.samples, self.thinning = warmup, samples, thinning
+        self.last_info: dict | None = None
+
+    def lengthscales(self):
+        return None
+
+    def propose(self, X, J, pending, seed: int):
+        from tuning.ax_strategy import ax_propose
+
+        x, self.last_info = ax_propose(
+            X, J, pending, seed, self.warmup, self.samples, self.thinning, "saasbo"
+        )
+        return x

@@ -33,9 +33,9 @@ TASK_FLAGS = {  # RunConfig field -> its flag, where the names differ
 TWIN_FIELDS = ("plant", "twin")  # task_fields keys that describe the twin, not the task
 # Settings that act only with one value of another setting: field -> (setting, value).
 APPLIES_ONLY_WITH = {
-    "nuts_warmup": ("method", "saasbo"),
-    "nuts_samples": ("method", "saasbo"),
-    "nuts_thinning": ("method", "saasbo"),
+    "nuts_warmup": ("method", ("saasbo", "ax-saasbo")),
+    "nuts_samples": ("method", ("saasbo", "ax-saasbo")),
+    "nuts_thinning": ("method", ("saasbo", "ax-saasbo")),
     "promote_after": ("fidelity", "low-high"),
     "promote_top": ("fidelity", "low-high"),
     "high_share": ("fidelity", "low-high"),
@@ -83,8 +83,8 @@ def add_tune_command(sub: argparse._SubParsersAction) -> None:
         "--method",
         choices=METHODS,
         default=None,
-        help=f"surrogate: SAAS GP by NUTS, MAP-SAAS ensemble, or a standard GP "
-        f"(default {d.method})",
+        help=f"surrogate: SAAS GP by NUTS, MAP-SAAS ensemble, a standard GP, or Ax's own "
+        f"SAASBO generation strategy (ax-saasbo; one fidelity) (default {d.method})",
     )
     p.add_argument(
         "--init", type=int, default=None, help=f"Latin-hypercube trials (default {d.n_init})"
@@ -335,9 +335,10 @@ def _with_latency(problem, text: str):
 
 def _refuse_inapplicable(given: dict, settings: dict) -> None:
     for name, (other, value) in APPLIES_ONLY_WITH.items():
-        if name in given and settings[other] != value:
+        values = value if isinstance(value, tuple) else (value,)
+        if name in given and settings[other] not in values:
             raise InputError(
-                f"{FLAGS[name]} acts only with {FLAGS[other]} {value} "
+                f"{FLAGS[name]} acts only with {FLAGS[other]} {' or '.join(values)} "
                 f"(this study: {settings[other]}); drop it"
             )
 
