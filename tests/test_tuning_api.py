@@ -150,18 +150,25 @@ def _problem_of(*argv):
 
 
 def test_twin_flags_set_every_fidelity_and_study_json_records_it():
-    default = _problem_of().describe()
-    plants = [f["plant"] for f in default["fidelities"]]
-    assert plants[0] == "pinocchio" and plants[1].endswith("fmus/ur10e.fmu")
-    assert default["fidelities"][1]["twin"]["delay"] == {"seconds": 0.004}
-    assert "plant" not in default["task"] and "twin" not in default["task"]
+    default = {f["name"]: f for f in _problem_of().describe()["fidelities"]}
+    # low and high: the same realistic twin, low over the first third of the task
+    for name in ("low", "high"):
+        assert default[name]["plant"].endswith("fmus/ur10e.fmu")
+        assert default[name]["twin"]["delay"] == {"seconds": 0.004}
+        assert "friction" in default[name]["twin"]
+    assert default["low"]["task_fraction"] == pytest.approx(1 / 3)
+    assert default["high"]["task_fraction"] == 1.0
+    assert default["ideal"]["plant"] == "pinocchio" and default["ideal"]["twin"] == {}
     desc = _problem_of("--delay", "0.006", "--noise", "--duration", "12").describe()
-    assert desc["task"]["duration"] == 12.0
-    for f in desc["fidelities"]:
+    assert desc["task"]["duration"] == 12.0 and "plant" not in desc["task"]
+    given = {f["name"]: f for f in desc["fidelities"]}
+    for name in ("low", "high"):  # the twin the flags describe, at both
+        f = given[name]
         assert f["plant"] == "pinocchio" and f["twin"]["delay"] == {"seconds": 0.006}
         assert "noise" in f["twin"] and "friction" not in f["twin"]
+    assert given["ideal"]["twin"] == {}  # ideal stays ideal
     fmu = _problem_of("--plant", "fmus/ur10e.fmu").describe()
-    assert [(f["plant"], f["twin"]) for f in fmu["fidelities"]] == [("fmus/ur10e.fmu", {})] * 2
+    assert [(f["plant"], f["twin"]) for f in fmu["fidelities"][:2]] == [("fmus/ur10e.fmu", {})] * 2
 
 
 @pytest.mark.parametrize("kind", ["file", "readonly", "toolong", "dir-for-file"])
