@@ -35,6 +35,7 @@ cannot be read (a table or value missing or mistyped)
 the trial ran on a twin without friction or without delay     overrides
 (an ideal-twin optimum is the stiffest controller, which
 diverges on the robot: bench/README.md)
+the trial ran part of the task only (``task_fraction`` < 1)   overrides
 the task differs in a field that matters (``TASK_FIELDS``)    overrides
 the parameter values differ from the trial's (edited)         overrides
 the twin run did not end ok (diverged, failed)                never
@@ -161,6 +162,12 @@ def _problems(
                 f"{trial} ran on a twin without {' or '.join(missing)}: an ideal-twin "
                 "result does not transfer to the robot"
             )
+    fraction = prov.get("task_fraction", 1.0)
+    if is_number(fraction) and float(fraction) < 1.0:
+        soft.append(
+            f"{trial} ran the first {float(fraction):.0%} of the task only: how it does "
+            "over the whole task is not known (tune with --fidelity low-high or high)"
+        )
 
     recorded = prov.get("task")
     if not isinstance(recorded, dict):

@@ -94,18 +94,18 @@ def test_the_child_probe_survives_the_crash(truncated_fmu, tmp_path):
 
 
 def test_the_one_fmu_check_is_used_by_every_command(truncated_fmu, tmp_path):
-    """check_plant_spec (run), _check_high_fidelity (tune) and FmuPlant all refuse it,
+    """check_plant_spec (run), _check_fidelity_fmus (tune) and FmuPlant all refuse it,
     each naming what the file was for."""
-    from twin_cosim.cli.tune import _check_high_fidelity
+    from twin_cosim.cli.tune import _check_fidelity_fmus
 
     with pytest.raises(FmuError, match=r"^plant FMU '.*bad\.fmu': its binary .* truncated"):
         check_plant_spec(str(truncated_fmu))
     problem = SimpleNamespace(fidelity=lambda name: SimpleNamespace(plant=str(truncated_fmu)))
     with pytest.raises(FmuError, match=r"^high-fidelity FMU '.*bad\.fmu': its binary .* trunc"):
-        _check_high_fidelity(problem)
+        _check_fidelity_fmus(problem, ("high",))
     missing = SimpleNamespace(fidelity=lambda name: SimpleNamespace(plant="none.fmu"))
-    with pytest.raises(FmuError, match=r"'none\.fmu' not found; .* or tune with --fidelity low"):
-        _check_high_fidelity(missing)
+    with pytest.raises(FmuError, match=r"^low-fidelity FMU 'none\.fmu' not found; .* --plant"):
+        _check_fidelity_fmus(missing, ("low", "high"))
     with pytest.raises(FmuError, match=r"^FMU '.*bad\.fmu': its binary .* truncated"):
         FmuPlant(truncated_fmu, Q_START)
 

@@ -229,12 +229,23 @@ def test_gate_refuses_values_edited_after_the_study(high, tmp_path):
     assert len(check_provenance(edited, prov2, RunConfig(), force=True, params=p2)) == 1
 
 
-def test_a_low_fidelity_study_is_refused_unless_forced(tmp_path):
+def test_an_ideal_twin_study_is_refused_unless_forced(tmp_path):
+    tiny_study(tmp_path / "ideal", "ideal")
+    path = tmp_path / "ideal" / "best_params.toml"
+    params, prov = load_params_with_provenance(path)
+    assert prov["fidelity"] == "ideal" and prov["twin"] == {} and prov["plant"] == "pinocchio"
+    with pytest.raises(InputError, match="an ideal-twin result does not transfer"):
+        check_provenance(path, prov, RunConfig(), force=False, params=params)
+    assert len(check_provenance(path, prov, RunConfig(), force=True, params=params)) == 1
+
+
+def test_a_low_fidelity_study_ran_part_of_the_task_and_is_refused_unless_forced(tmp_path):
     tiny_study(tmp_path / "low", "low")
     path = tmp_path / "low" / "best_params.toml"
     params, prov = load_params_with_provenance(path)
-    assert prov["fidelity"] == "low" and prov["twin"] == {} and prov["plant"] == "pinocchio"
-    with pytest.raises(InputError, match="an ideal-twin result does not transfer"):
+    assert prov["fidelity"] == "low" and "friction" in prov["twin"]  # the realistic twin
+    assert prov["task_fraction"] == pytest.approx(1 / 3)
+    with pytest.raises(InputError, match="ran the first 33% of the task only"):
         check_provenance(path, prov, RunConfig(), force=False, params=params)
     assert len(check_provenance(path, prov, RunConfig(), force=True, params=params)) == 1
 

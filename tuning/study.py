@@ -513,6 +513,7 @@ class Study:
                 "trial": trial["index"],
                 "fidelity": fidelity["name"],
                 "plant": fidelity["plant"],
+                "task_fraction": fidelity["task_fraction"],
                 "J": trial["J"],
                 "written": datetime.now(UTC).isoformat(timespec="seconds"),
                 "theta": params.theta().tolist(),
