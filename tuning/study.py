@@ -99,7 +99,10 @@ def _bad(name: str, text: str, value: object) -> InputError:
 class StudySettings:
     method: str = "saasbo-map"
     n_init: int = 100
-    iterations: int = 200
+    # 80 BO trials (40 at most at low, then at high): on seeds 0-4 as good as the
+    # paper's 200 (worst seed 74% against 72%, median 80% both; bench/README.md) at a
+    # third of the time. --preset paper keeps 200.
+    iterations: int = 80
     patience: int = 100
     alpha: float = 0.8
     seed: int = 0
