@@ -163,12 +163,7 @@ class TwinOutputs:
         """``target``: the controller's reference (q, v, a) while it tracks one; else the
         targets are the actual state (the arm held where it is)."""
         m, d = self.model, self.data
-        pin.forwardKinematics(m, d, q, v)
-        pin.updateFramePlacement(m, d, self.tool_id)
-        tool = d.oMf[self.tool_id]
-        pose = (*tool.translation, *pin.log3(tool.rotation))
-        twist = pin.getFrameVelocity(m, d, self.tool_id, pin.LOCAL_WORLD_ALIGNED)
-        speed = (*twist.linear, *twist.angular)
+        tool, pose, speed = self._tcp(q, v)
         elbow = d.oMi[ELBOW_JOINT]
         elbow_v = pin.getVelocity(m, d, ELBOW_JOINT, pin.LOCAL_WORLD_ALIGNED).linear
         pin.centerOfMass(m, d, q, v)
@@ -181,22 +176,25 @@ class TwinOutputs:
         else:
             s["target_qdd"] = (0.0,) * 6
         s["target_moment"] = s["actual_current_as_torque"] = tuple(tau.tolist())
-        s["actual_TCP_pose"] = s["target_TCP_pose"] = tuple(map(float, pose))
-        s["actual_TCP_speed"] = s["target_TCP_speed"] = tuple(map(float, speed))
+        s["actual_TCP_pose"] = s["target_TCP_pose"] = pose
+        s["actual_TCP_speed"] = s["target_TCP_speed"] = speed
         s["actual_tool_accelerometer"] = tuple((tool.rotation.T @ -self.g).tolist())
         s["elbow_position"] = tuple(elbow.translation.tolist())
         s["elbow_velocity"] = tuple(elbow_v.tolist())
         s["actual_momentum"] = float(self.mass * np.linalg.norm(d.vcom[0]))
         if target is not None:  # the TCP where the reference has it
-            pin.forwardKinematics(m, d, target[0], target[1])
-            pin.updateFramePlacement(m, d, self.tool_id)
-            tool = d.oMf[self.tool_id]
-            s["target_TCP_pose"] = (
-                *map(float, tool.translation),
-                *map(float, pin.log3(tool.rotation)),
-            )
-            twist = pin.getFrameVelocity(m, d, self.tool_id, pin.LOCAL_WORLD_ALIGNED)
-            s["target_TCP_speed"] = (*map(float, twist.linear), *map(float, twist.angular))
+            _, s["target_TCP_pose"], s["target_TCP_speed"] = self._tcp(target[0], target[1])
+
+    def _tcp(self, q: np.ndarray, v: np.ndarray) -> tuple:
+        """tool0 at (q, v): its placement, pose (x, y, z, rotation vector) and twist
+        (v, omega, base-aligned); leaves the data's kinematics at (q, v)."""
+        m, d = self.model, self.data
+        pin.forwardKinematics(m, d, q, v)
+        pin.updateFramePlacement(m, d, self.tool_id)
+        tool = d.oMf[self.tool_id]
+        pose = (*map(float, tool.translation), *map(float, pin.log3(tool.rotation)))
+        twist = pin.getFrameVelocity(m, d, self.tool_id, pin.LOCAL_WORLD_ALIGNED)
+        return tool, pose, (*map(float, twist.linear), *map(float, twist.angular))
 
 
 class ServedTwin:

@@ -21,7 +21,7 @@ import selectors
 import socket
 from collections.abc import Callable
 
-from twin.rtde.server import listening_socket, send_pending
+from twin.rtde.server import flush, listening_socket
 
 MAX_LINE = 4096
 MAX_SCRIPT = 4 * 1024 * 1024
@@ -84,14 +84,8 @@ class TcpPort:
             self._flush(c)
 
     def _flush(self, c: _Conn) -> None:
-        if not send_pending(c.sock, c.outbuf):
+        if not flush(self.sel, c, lambda m, c=c: self._ready(c, m)):
             self._drop(c)
-            return
-        want = bool(c.outbuf)
-        if want != c.writing:
-            events = selectors.EVENT_READ | (selectors.EVENT_WRITE if want else 0)
-            self.sel.modify(c.sock, events, lambda m, c=c: self._ready(c, m))
-            c.writing = want
 
     def _drop(self, c: _Conn) -> None:
         if self.conns.pop(c.sock.fileno(), None) is not None:

@@ -93,6 +93,20 @@ def send_pending(sock: socket.socket, outbuf: bytearray) -> bool:
     return True
 
 
+def flush(sel: selectors.BaseSelector, conn, data: object) -> bool:
+    """Send what ``conn.sock`` takes of ``conn.outbuf`` now, and have ``sel`` watch the
+    socket for writability (registered with ``data``) only while some is left; False when
+    the connection is gone. ``conn``: anything with ``sock``, ``outbuf``, ``writing``."""
+    if not send_pending(conn.sock, conn.outbuf):
+        return False
+    want = bool(conn.outbuf)
+    if want != conn.writing:
+        events = selectors.EVENT_READ | (selectors.EVENT_WRITE if want else 0)
+        sel.modify(conn.sock, events, data)
+        conn.writing = want
+    return True
+
+
 class RtdeServer:
     """``state``: the output fields' current values by name (every name in
     ``OUTPUT_FIELDS``; the owner updates it before each ``publish``)."""
@@ -220,14 +234,8 @@ class RtdeServer:
             self._flush(c)
 
     def _flush(self, c: _Client) -> None:
-        if not send_pending(c.sock, c.outbuf):
+        if not flush(self.sel, c, c):
             self._drop(c)
-            return
-        want = bool(c.outbuf)
-        if want != c.writing:
-            events = selectors.EVENT_READ | (selectors.EVENT_WRITE if want else 0)
-            self.sel.modify(c.sock, events, c)
-            c.writing = want
 
     def _reply(self, c: _Client, command: int, payload: bytes) -> None:
         c.outbuf += p.package(command, payload)
