@@ -3,13 +3,19 @@
 # other, each resumable (rerun this script to go on after a stop).
 #   bash bench/run_seed_studies.sh [SEEDS...]   (default 0 1 2 3 4)
 #   ITERATIONS=80 OUT=bench/results/issue12-budget80 bash bench/run_seed_studies.sh
-# (ITERATIONS: the BO budget, default tune's; OUT: where the studies go, default
+#   METHOD=vanilla ITERATIONS=200 OUT=bench/results/paper-comparison/vanilla \
+#     bash bench/run_seed_studies.sh 0 1 2
+# (ITERATIONS: the BO budget, default tune's; METHOD, INIT, FIDELITY: tune's --method,
+# --init, --fidelity, default tune's; OUT: where the studies go, default
 # bench/results/issue12-seeds). Then: .venv/bin/python bench/seed_table.py OUT/seed*
 set -uo pipefail
 cd "$(dirname "$0")/.."
 out=${OUT:-bench/results/issue12-seeds}
 budget=()
 [ -n "${ITERATIONS:-}" ] && budget=(--iterations "$ITERATIONS")
+[ -n "${INIT:-}" ] && budget+=(--init "$INIT")
+[ -n "${METHOD:-}" ] && budget+=(--method "$METHOD")
+[ -n "${FIDELITY:-}" ] && budget+=(--fidelity "$FIDELITY")
 seeds=("$@")
 [ ${#seeds[@]} -eq 0 ] && seeds=(0 1 2 3 4)
 for s in "${seeds[@]}"; do

@@ -23,6 +23,9 @@ dashboard_client = pytest.importorskip("dashboard_client")
 
 PORTS = (29999, 30003, 30004)
 Q0 = [0.3, -1.2, 1.4, -1.5, -1.5, 0.2]
+# What the twin must have said on its side, added by the tests that make it say it (so that
+# any subset of the tests, in any order, checks only what it caused).
+SAID: list[str] = ["the control client's RTDE connection closed"]  # the fixture's disconnect
 
 
 @pytest.fixture(scope="module")
@@ -38,13 +41,8 @@ def server():
         proc.kill()
         raise
     assert proc.returncode == 0, err
-    # what the twin said on its side
-    assert "control program stopped: stopScript" in out
-    assert "PROTECTIVE STOP" in out
-    assert "moveL) is not emulated by the twin" in out
-    assert "RTDE watchdog" in out
-    assert "the control client's RTDE connection closed" in out
-    assert "was received: the twin does not interpret URScript, it is not run" in out
+    for text in SAID:
+        assert text in out
 
 
 @pytest.fixture(scope="module")
@@ -140,6 +138,7 @@ def test_move_j_and_unsupported_commands(clients):
     assert 0.2 < took < 1.5  # 0.1 rad at 1 rad/s, 4 rad/s^2
     np.testing.assert_allclose(r.getActualQ(), target, atol=2e-3, rtol=0)
     # moveL is not emulated: the twin stops the program, and the client sees it fail
+    SAID.append("moveL) is not emulated by the twin")
     assert not c.moveL(r.getActualTCPPose(), 0.1, 0.5)
     assert not c.isProgramRunning()
     assert _restart(c)
@@ -149,6 +148,7 @@ def test_stop_script(clients):
     c, r = clients
     if not c.isProgramRunning():
         assert _restart(c)
+    SAID.append("control program stopped: stopScript")
     c.stopScript()
     assert not c.isProgramRunning()
     assert r.getRuntimeState() == 1
@@ -168,6 +168,7 @@ def test_speed_stop_and_watchdog(clients, server):
     np.testing.assert_allclose(r.getActualQd(), np.zeros(6), atol=0.02)
     assert c.isProgramRunning()
     # a watchdog at 20 Hz that is kicked, then not: the program stops
+    SAID.append("RTDE watchdog")
     assert c.setWatchdog(20.0)
     for _ in range(10):
         c.kickWatchdog()
@@ -192,6 +193,7 @@ def _unlock(r) -> None:
 
 def test_a_joint_over_its_speed_limit_is_a_protective_stop(clients):
     """As the UR safety system does: 1 N m on the light wrist passes 180 deg/s in ~0.35 s."""
+    SAID.append("PROTECTIVE STOP")
     c, r = clients
     if not c.isProgramRunning():
         assert _restart(c)
@@ -214,6 +216,7 @@ def test_a_joint_over_its_speed_limit_is_a_protective_stop(clients):
 
 
 def test_torque_beyond_the_limit_is_a_protective_stop(clients):
+    SAID.append("PROTECTIVE STOP")
     c, r = clients
     if not c.isProgramRunning():
         assert _restart(c)
@@ -308,18 +311,34 @@ def test_getters_are_the_twins_model(clients):
     if not c.isProgramRunning():
         assert _restart(c)
     c.stopJ(20.0)
-    time.sleep(0.3)  # held: q moves by micro-radians between the calls (the hold's PD)
+    time.sleep(0.3)
     from twin.model import Ur10eDescription
 
+    # held, q still settles into the hold's PD under gravity by micro-radians: each model
+    # getter must be the model at one of the states the twin streamed meanwhile
     robot = Ur10eDescription().build()
     m, d = robot.model, robot.create_data()
-    q = np.array(r.getActualQ())
-    M = pin.crba(m, d, q)
-    M = np.triu(M) + np.triu(M, 1).T
-    np.testing.assert_allclose(_twice(c.getMassMatrix).reshape(6, 6).T, M, atol=1e-5)
-    pin.computeJointJacobians(m, d, q)
-    J = pin.getFrameJacobian(m, d, robot.tool_id, pin.LOCAL_WORLD_ALIGNED)
-    np.testing.assert_allclose(_twice(c.getJacobian).reshape(6, 6).T, J, atol=1e-5)
+    rec = Recorder(["timestamp", "actual_q"])
+    rec.start()
+    time.sleep(0.05)
+    M = _twice(c.getMassMatrix).reshape(6, 6).T
+    Jac = _twice(c.getJacobian).reshape(6, 6).T
+    time.sleep(0.05)
+    qs = [np.array(x["actual_q"]) for x in rec.stop()]
+
+    def closest(model_at) -> float:
+        return min(np.abs(model_at(q)).max() for q in qs)
+
+    def mass_error(q):
+        Mq = pin.crba(m, d, q)
+        return M - (np.triu(Mq) + np.triu(Mq, 1).T)
+
+    def jacobian_error(q):
+        pin.computeJointJacobians(m, d, q)
+        return Jac - pin.getFrameJacobian(m, d, robot.tool_id, pin.LOCAL_WORLD_ALIGNED)
+
+    assert closest(mass_error) < 1e-9
+    assert closest(jacobian_error) < 1e-9
     assert _twice(c.getStepTime)[()] == pytest.approx(0.002, abs=1e-12)
     np.testing.assert_allclose(_twice(c.getTargetWaypoint), r.getTargetTCPPose(), atol=1e-5)
     # held: no external torque, no Coriolis
@@ -387,6 +406,7 @@ def test_bad_clients_on_every_port_leave_the_twin_serving(clients, server):
     rec = Recorder(["timestamp", "input_int_register_40"])
     rec.start()
     # garbage on the dashboard and the script port: answered / reported, nothing run
+    SAID.append("was received: the twin does not interpret URScript, it is not run")
     for port, junk in (
         (29999, b"\x00\xffbogus\nstop now\n" + os.urandom(3000)),
         (30003, os.urandom(5000)),

@@ -149,6 +149,7 @@ def test_nuts_saas_and_vanilla_share_the_design(tmp_path):
         tmp_path,
         "nuts",
         method="saasbo",
+        n_init=19,  # the first fit on 20 points: from there a hold of 2 is allowed
         iterations=3,
         nuts_warmup=32,
         nuts_samples=32,
@@ -157,13 +158,13 @@ def test_nuts_saas_and_vanilla_share_the_design(tmp_path):
         workers=1,
         propose_ahead=False,
     )
-    run_study(tmp_path, "van", method="vanilla", iterations=3)
+    run_study(tmp_path, "van", method="vanilla", n_init=19, iterations=3)
     design = lambda folder: {  # noqa: E731
         t["key"]: t["x"]
         for t in StudyStore.open(tmp_path / folder).trials()
         if t["kind"] == "design"
     }
-    assert design("nuts") == design("van") and len(design("van")) == 16
+    assert design("nuts") == design("van") and len(design("van")) == 19
     fits = nuts["fit_seconds"]
     # One worker: one fit per BO trial, NUTS on the 1st and 3rd only (refit every 2).
     assert [f[2] for f in fits] == [True, False, True]
@@ -385,9 +386,61 @@ def test_short_real_study_and_report(tmp_path, capsys):
     capsys.readouterr()
     assert main(["report", str(study), "--out", str(tmp_path / "rep")]) == 0
     md = (tmp_path / "rep" / "report.md").read_text()
-    assert "| default | high | " in md and "saasbo-map (seed 0) | high" in md
+    assert "| default | high | " in md and "saasbo-map, 4+2, low-high (seed 0) | high" in md
     for png in ("best_cost.png", "importance.png", "tracking_error.png"):
         assert (tmp_path / "rep" / png).stat().st_size > 1000
+
+
+def test_a_study_at_the_cheap_fidelity_reports_its_best_over_the_whole_task(tmp_path, capsys):
+    study = tmp_path / "low"
+    args = ["tune", "--fidelity", "low", "--init", "3", "--iterations", "1", "--workers",
+            "2", "--stop-time", "1.5", "--mpc-latency", "0", "--study", str(study),
+            "--quiet"]  # fmt: skip
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    result = json.loads((study / "result.json").read_text())
+    full = result["full_task"]
+    assert result["best_fidelity"] == "low" and full["fidelity"] == "low"
+    assert result["reference"]["metrics"]["simulated_time"] == pytest.approx(0.5, abs=0.002)
+    # the defaults over the whole 1.5 s on the same twin, as `run` gives them
+    high_twin = ["--plant", "fmus/ur10e.fmu", "--friction", "--delay", "0.004"]
+    run_args = ["run", "--stop-time", "1.5", "--mpc-latency", "0", *high_twin]
+    assert main([*run_args, "--out", str(tmp_path / "default"), "--quiet"]) == 0
+    summary = json.loads((tmp_path / "default" / "summary.json").read_text())
+    assert full["default"]["error_mean_mm"] == pytest.approx(
+        summary["tracking_error_mm"]["mean"], rel=1e-6
+    )
+    assert full["default"]["error_mean_mm"] != pytest.approx(
+        result["reference"]["metrics"]["error_mean_mm"], rel=1e-3
+    )  # not the first third's
+    assert "over the whole task (the study ran its first part): tracking " in out
+    assert f"(default {full['default']['error_mean_mm']:.2f} mm avg" in out
+
+
+def test_report_compares_methods_over_seeds(tmp_path):
+    from tuning.report import make_report, trials_to_fraction
+
+    # best so far 1, 0.6, 0.6, 0.2, 0.19 at trials 0, 3, 5, 8, 9: the final gain is 0.81,
+    # 95% of it (0.7695) is first reached at trial 8
+    idx, best = np.array([0, 3, 5, 8, 9]), np.array([1.0, 0.6, 0.6, 0.2, 0.19])
+    assert trials_to_fraction(idx, best) == 8
+    assert trials_to_fraction(idx, best, 0.4) == 3
+    assert trials_to_fraction(np.array([0]), np.array([1.0])) is None  # no improvement
+    results = {}
+    for seed in (1, 2):
+        _, results[seed] = run_study(tmp_path, f"s{seed}", seed=seed, n_init=8, iterations=4)
+    _, results[3] = run_study(tmp_path, "v", seed=1, n_init=8, iterations=4, method="vanilla")
+    folders = [tmp_path / "s1", tmp_path / "s2", tmp_path / "v"]
+    md = make_report(folders, tmp_path / "rep", runs=False).read_text()
+    rows = [line for line in md.splitlines() if line.startswith("| saasbo-map, 8+4, low |")]
+    assert len(rows) == 1  # one row for the method over its two seeds
+    cells = [c.strip() for c in rows[0].split("|")[1:-1]]
+    assert cells[1] == "1,2"
+    J = [results[1]["best"]["J"], results[2]["best"]["J"]]
+    assert cells[3] == f"{max(J):.4f}"  # the worst seed
+    assert cells[2].startswith(f"{np.mean(J):.4f} +- {np.std(J, ddof=1):.4f}")
+    assert "| vanilla, 8+4, low | 1 |" in md  # a method with one seed has its row too
+    assert (tmp_path / "rep" / "methods.png").stat().st_size > 1000
 
 
 @pytest.mark.parametrize("method", ["vanilla", "saasbo-map"])
@@ -411,8 +464,29 @@ def test_refit_schedule_holds_hyperparameters_between_fits(method):
     post = s.model.posterior(X[21:22]).mean.detach().numpy().reshape(-1)
     assert abs(post.mean() - float(y[21])) < 1e-2  # the GP interpolates the new point
     s.fit(X[:23], y[:23])
+    assert s.last.full_fit  # 2 = 20 // 10 fits since the full one on 20 points
     s.fit(X, y)
-    assert s.last.full_fit
+    assert not s.last.full_fit
+
+
+def test_refit_schedule_refits_more_often_while_the_data_is_small():
+    from tuning.surrogates import full_fit_due
+
+    def fulls(n0: int, calls: int, k: int = 10) -> list[int]:
+        """Which of ``calls`` fits, one more point each from n0, are full ones."""
+        fitted_on, held, out = None, 0, []
+        for n in range(n0, n0 + calls):
+            if full_fit_due(fitted_on, held, k):
+                fitted_on, held = n, 0
+                out.append(n)
+            else:
+                held += 1
+        return out
+
+    assert fulls(10, 10) == list(range(10, 20))  # below 20 points: every fit
+    assert fulls(20, 10) == [20, 22, 24, 26, 28]
+    assert fulls(100, 30) == [100, 110, 120]  # the studies' size: every 10th, as before
+    assert fulls(300, 21, k=5) == [300, 305, 310, 315, 320]  # refit_every caps it
 
 
 def test_cost_with_the_maximum_and_the_cpu_time_term():

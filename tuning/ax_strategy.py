@@ -61,7 +61,7 @@ def _as_points(a: Any, name: str, d: int | None) -> np.ndarray:
 
 
 def _check(
-    X: Any, J: Any, pending: Any, generator: str, nuts: tuple[int, int, int]
+    X: Any, J: Any, pending: Any, generator: str, nuts: tuple[int, int, int], log: bool = True
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     if generator not in GENERATORS:
         raise ValueError(f"generator must be one of {', '.join(GENERATORS)}, got {generator!r}")
@@ -79,7 +79,7 @@ def _check(
         raise ValueError(f"Ax needs at least 2 completed trials to fit a model, got {n}")
     if not np.all(np.isfinite(J)):
         raise ValueError("J has non-finite values (NaN or inf); failed trials carry J = 10")
-    if np.any(J <= 0):
+    if log and np.any(J <= 0):
         raise ValueError(f"J must be > 0 (Ax models log J), got min {J.min():g}")
     P = np.zeros((0, d)) if pending is None else _as_points(pending, "pending", d)
     warmup, samples, thinning = nuts
@@ -162,7 +162,12 @@ def saasbo_strategy(
 
 
 def build_client(
-    X: np.ndarray, J: np.ndarray, pending: np.ndarray, seed: int, generation_strategy=None
+    X: np.ndarray,
+    J: np.ndarray,
+    pending: np.ndarray,
+    seed: int,
+    generation_strategy=None,
+    log_objective: bool = True,
 ):
     """A fresh ``Client`` holding the experiment x0..x{d-1} in [0, 1], minimising
     ``log_J``, with X / J attached as COMPLETED trials and ``pending`` as RUNNING trials
@@ -170,8 +175,9 @@ def build_client(
     (``Client.configure_generation_strategy``, method "fast") with no initialisation
     (``initialization_budget=0``, ``initialize_with_center=False``): the dispatcher
     (ax/api/utils/generation_strategy_dispatch.py, ``choose_generation_strategy``) then
-    builds only its "MBM" node, because our LHS design is the initialisation. Returns
-    (client, seconds spent attaching)."""
+    builds only its "MBM" node, because our LHS design is the initialisation.
+    ``log_objective=False``: the metric is J itself (any sign; the synthetic benchmark's
+    raw function values). Returns (client, seconds spent attaching)."""
     from ax.api import Client, RangeParameterConfig
 
     with _quiet_ax():
@@ -185,7 +191,8 @@ def build_client(
             ],
             name="twin_cosim_ax",
         )
-        client.configure_optimization(objective=f"-{METRIC}")
+        metric = METRIC if log_objective else "J"
+        client.configure_optimization(objective=f"-{metric}")
         if generation_strategy is None:
             client.configure_generation_strategy(
                 method="fast", initialization_budget=0, initialize_with_center=False
@@ -195,7 +202,8 @@ def build_client(
         t0 = time.perf_counter()
         for x, j in zip(X, J):
             index = client.attach_trial({k: float(v) for k, v in zip(names, x)})
-            client.complete_trial(index, raw_data={METRIC: math.log(float(j))})
+            value = math.log(float(j)) if log_objective else float(j)
+            client.complete_trial(index, raw_data={metric: value})
         for x in pending:
             client.attach_trial({k: float(v) for k, v in zip(names, x)})  # RUNNING, no data
         return client, time.perf_counter() - t0
@@ -212,6 +220,7 @@ def ax_propose(
     generator: str = "saasbo",
     *,
     acq_optimizer_kwargs: dict | None = None,
+    log_objective: bool = True,
 ) -> tuple[np.ndarray, dict]:
     """The next point in the unit cube [0,1]^d proposed by Ax: completed trials X (n, d) with
     objective values J (n,), to be MINIMISED (J > 0; failed trials carry J = 10), and the
@@ -245,6 +254,9 @@ def ax_propose(
     (multi-threaded BLAS and XLA reductions), which can change the NUTS chain and the
     L-BFGS-B path, so reproducibility is per environment, not bit-for-bit portable.
 
+    ``log_objective=False`` (keyword only): Ax models J itself, any sign (the synthetic
+    benchmark, bench/bench_synthetic.py, gives every method the raw function values).
+
     ``acq_optimizer_kwargs`` (keyword only, default None = Ax's defaults: num_restarts 20,
     raw_samples 1024, ax/generators/torch/botorch_modular/optimizer_defaults.py) is passed
     as Ax's ``model_gen_options["optimizer_kwargs"]`` to BoTorch's ``optimize_acqf``; only
@@ -257,7 +269,7 @@ def ax_propose(
     NUTS settings.
     """
     nuts = (int(nuts_warmup), int(nuts_samples), int(nuts_thinning))
-    X, J, P = _check(X, J, pending, generator, nuts)
+    X, J, P = _check(X, J, pending, generator, nuts, log_objective)
     t_start = time.perf_counter()
     with _quiet_ax():
         import ax
@@ -268,7 +280,7 @@ def ax_propose(
             if generator == "saasbo"
             else None
         )
-        client, attach_s = build_client(X, J, P, seed, strategy)
+        client, attach_s = build_client(X, J, P, seed, strategy, log_objective)
         if generator == "default" and acq_optimizer_kwargs:
             for node in client._generation_strategy.nodes_by_name.values():  # one "MBM" node
                 for spec in node.generator_specs:

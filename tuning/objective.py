@@ -187,24 +187,27 @@ class TwinProblem:
         if not self.space.contains(self.task.params.theta()):
             raise InputError("the default parameters lie outside the bounds; widen them")
 
-    def config(self, params, fidelity: str):
-        """The RunConfig of these parameters at this fidelity."""
+    def config(self, params, fidelity: str, full_task: bool = False):
+        """The RunConfig of these parameters at this fidelity (``full_task``: its twin
+        over the whole task, whatever part of it the fidelity runs)."""
         f = self.fidelity(fidelity)
         stop = self.task.stop_time if self.task.stop_time is not None else self.task.duration
+        part = f.task_fraction < 1.0 and not full_task
         return replace(
             self.task,
             params=params,
             plant=f.plant,
             twin=f.twin,
-            stop_time=stop * f.task_fraction if f.task_fraction < 1.0 else self.task.stop_time,
+            stop_time=stop * f.task_fraction if part else self.task.stop_time,
             mpc=replace(self.task.mpc, nthreads=self.mpc_threads),
         )
 
-    def simulate(self, params, fidelity: str):
+    def simulate(self, params, fidelity: str, full_task: bool = False):
         """Run these parameters (MpcParams) at this fidelity: a RunResult."""
         from controller.closed_loop import simulate
 
-        return simulate(self.config(params, fidelity), out_dir=None, progress=False)
+        config = self.config(params, fidelity, full_task)
+        return simulate(config, out_dir=None, progress=False)
 
     def evaluate(self, x: np.ndarray, fidelity: str) -> dict:
         if self.robust:

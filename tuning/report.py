@@ -7,6 +7,10 @@
 - ``tracking_error.png``: tracking error over time, default against each study's best,
   re-simulated at the best's fidelity (twin studies) by ``TwinProblem.simulate``, the
   same code that ran the trials;
+- ``methods.png`` and a "Methods" table, when a method ran on several seeds: the best
+  J so far at the final fidelity against trial number, the median over seeds and a band
+  from the best to the worst seed per method; mean, spread and worst seed of best J,
+  both errors, the trials to reach 95% of the final improvement and the wall time;
 - ``report.md``: the paper's Table III for these studies — average +- std and maximum
   tracking error, default against tuned, with the improvement.
 """
@@ -54,7 +58,33 @@ def best_so_far(trials: list[dict], fidelity: str) -> tuple[np.ndarray, np.ndarr
 
 def _label(study: dict) -> str:
     s = study["settings"]
-    return f"{s['method']} (seed {s['seed']})"
+    return f"{method_label(s)} (seed {s['seed']})"
+
+
+def method_label(settings: dict) -> str:
+    """The method with what distinguishes its runs (NUTS settings for the fully Bayesian
+    ones, the budget, the fidelities): the group a study's seed belongs to."""
+    m = settings["method"]
+    if m in ("saasbo", "ax-saasbo"):
+        nuts = (settings[k] for k in ("nuts_warmup", "nuts_samples", "nuts_thinning"))
+        m += " NUTS " + "/".join(map(str, nuts))
+    return f"{m}, {settings['n_init']}+{settings['iterations']}, {settings['fidelity']}"
+
+
+def final_fidelity(study: dict) -> str:
+    """The fidelity the study's best is reported at (the last one it ran)."""
+    res = study["result"] or {}
+    return res.get("best_fidelity") or study["trials"][-1]["fidelity"]
+
+
+def trials_to_fraction(idx: np.ndarray, best: np.ndarray, fraction: float = 0.95) -> int | None:
+    """The first trial at which the best J so far holds ``fraction`` of the final
+    improvement over the defaults (J = 1); None if there is none."""
+    gain = 1.0 - float(best[-1]) if len(best) else 0.0
+    if gain <= 0.0:
+        return None
+    reached = np.nonzero(1.0 - best >= fraction * gain - 1e-12)[0]
+    return int(idx[reached[0]])
 
 
 def save_figure(fig, path: Path) -> None:
@@ -91,6 +121,10 @@ def make_report(folders: list[str | Path], out: str | Path, runs: bool = True) -
     fig.tight_layout()
     save_figure(fig, out / "best_cost.png")
 
+    groups = _method_groups(studies)
+    if any(len(g) > 1 for g in groups.values()):
+        _plot_methods(groups, out / "methods.png")
+
     with_ls = [st for st in studies if st["result"] and st["result"].get("lengthscales")]
     if with_ls:
         fig, ax = plt.subplots(figsize=(8, 3.6))
@@ -120,6 +154,8 @@ def make_report(folders: list[str | Path], out: str | Path, runs: bool = True) -
         )
     text = "# Tuning report\n\n" + "\n".join(lines) + "\n"
     text += "\n![best cost](best_cost.png)\n"
+    if any(len(g) > 1 for g in groups.values()):
+        text += "\n## Methods\n\n" + methods_table(groups) + "\n![methods](methods.png)\n"
     if with_ls:
         text += "\n![importance](importance.png)\n"
     if runs and any(st["settings"]["problem"]["kind"] == "twin" for st in studies):
@@ -131,6 +167,100 @@ def make_report(folders: list[str | Path], out: str | Path, runs: bool = True) -
 
 def _fmt(x) -> str:
     return "-" if x is None else f"{x:.2f}"
+
+
+def _method_groups(studies: list[dict]) -> dict[str, list[dict]]:
+    groups: dict[str, list[dict]] = {}
+    for st in studies:
+        groups.setdefault(method_label(st["settings"]), []).append(st)
+    return groups
+
+
+def _spread(values: list[float], digits: int = 3) -> str:
+    v = [x for x in values if x is not None]
+    if not v:
+        return "-"
+    sd = f" +- {np.std(v, ddof=1):.{digits}f}" if len(v) > 1 else ""
+    return f"{np.mean(v):.{digits}f}{sd}"
+
+
+def method_rows(groups: dict[str, list[dict]]) -> list[dict]:
+    """Per method, over its studies (seeds): best J, both errors of each best (at the
+    final fidelity), trials to 95% of the final improvement, wall time."""
+    rows = []
+    for name, sts in groups.items():
+        J, mean, mx, to95, wall = [], [], [], [], []
+        for st in sts:
+            best = (st["result"] or {}).get("best")
+            i, b = best_so_far(st["trials"], final_fidelity(st))
+            J.append(float(b[-1]) if len(b) else None)
+            m = (best or {}).get("metrics", {})
+            mean.append(m.get("error_mean_mm"))
+            mx.append(m.get("error_max_mm"))
+            to95.append(trials_to_fraction(i, b))
+            w = ((st["result"] or {}).get("timing") or {}).get("wall_s")
+            wall.append(None if w is None else w / 60.0)
+        rows.append(
+            {
+                "method": name,
+                "seeds": sorted(st["settings"]["seed"] for st in sts),
+                "J": J,
+                "error_mean_mm": mean,
+                "error_max_mm": mx,
+                "to95": to95,
+                "wall_min": wall,
+            }
+        )
+    return rows
+
+
+def methods_table(groups: dict[str, list[dict]]) -> str:
+    lines = [
+        "| method | seeds | best J mean +- sd | worst J | avg error mm | max error mm "
+        "| trials to 95% median (worst) | wall min |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in method_rows(groups):
+        J = [j for j in r["J"] if j is not None]
+        t95 = [t for t in r["to95"] if t is not None]
+        t95_text = f"{int(np.median(t95))} ({max(t95)})" if t95 else "-"
+        lines.append(
+            f"| {r['method']} | {','.join(map(str, r['seeds']))} | {_spread(J, 4)} | "
+            f"{max(J):.4f} | {_spread(r['error_mean_mm'])} | {_spread(r['error_max_mm'])} | "
+            f"{t95_text} | {_spread(r['wall_min'], 1)} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _plot_methods(groups: dict[str, list[dict]], path: Path) -> None:
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for name, sts in groups.items():
+        n = max(st["trials"][-1]["index"] for st in sts) + 1
+        grid = np.arange(n)
+        curves, starts = [], []
+        for st in sts:
+            i, b = best_so_far(st["trials"], final_fidelity(st))
+            k = np.searchsorted(i, grid, side="right") - 1  # the step function on the grid
+            # before its first trial at the final fidelity a study's best there is the
+            # default, J = 1 by definition
+            curves.append(np.where(k >= 0, b[np.maximum(k, 0)], 1.0))
+            starts.append(i[0])
+        c = np.array(curves)
+        ok = grid >= min(starts)
+        med = np.median(c[:, ok], axis=0)
+        (line,) = ax.step(grid[ok], med, where="post", label=f"{name} ({len(sts)} seeds)")
+        ax.fill_between(
+            grid[ok], c[:, ok].min(axis=0), c[:, ok].max(axis=0),
+            step="post", alpha=0.2, color=line.get_color(),
+        )  # fmt: skip
+    ax.set_xlabel("trial")
+    ax.set_ylabel("best J so far, final fidelity (default = 1)")
+    ax.set_yscale("log")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    ax.set_title("median over seeds; band: best to worst seed", fontsize=9)
+    fig.tight_layout()
+    save_figure(fig, path)
 
 
 def _table_rows(studies: list[dict]) -> list[dict]:

@@ -483,8 +483,10 @@ class Study:
             "timing": self.timing,
             "lengthscales": None if ls is None else ls.tolist(),
         }
-        self.store.write_json("result.json", summary)
         space = getattr(self.problem, "space", None)
+        if best is not None and space is not None and self._part_of_the_task(final):
+            summary["full_task"] = self._full_task_check(space.params(np.array(best["x"])), final)
+        self.store.write_json("result.json", summary)
         if best is not None and space is not None:
             params = space.params(np.array(best["x"]))
             params.save(self.store.folder / "best_params.toml", self.provenance(best, params))
@@ -527,13 +529,37 @@ class Study:
             }
         )
 
-    def _saturation_rerun(self, params, fidelity: str) -> dict:
+    def _part_of_the_task(self, fidelity: str) -> bool:
+        return self.problem.fidelity(fidelity).task_fraction < 1.0
+
+    def _full_task_check(self, params, fidelity: str) -> dict:
+        """The best and the defaults re-run on the same twin over the whole task, when the
+        study's final fidelity ran only part of it (``--fidelity low``): the errors a
+        user would see, not those of the first third."""
+        out = {"fidelity": fidelity, "task_fraction": 1.0}
+        for name, p in (("default", self.problem.task.params), ("best", params)):
+            s = self._rerun(p, fidelity, full_task=True)
+            e = s.get("tracking_error_mm") or {}
+            out[name] = {
+                "status": s["status"],
+                "reason": s.get("reason"),
+                **{f"error_{k}_mm": e.get(k) for k in ("mean", "std", "max")},
+            }
+        return out
+
+    def _rerun(self, params, fidelity: str, full_task: bool = False) -> dict:
+        """One run's summary; a run that raises is a failed run, as in run_trial; Ctrl-C
+        and SIGTERM stop the finish (no file rather than a wrong one)."""
         try:
-            s = self.problem.simulate(params, fidelity).summary
-        except Exception as e:  # a run that raises is a failed run, as in run_trial
+            s = self.problem.simulate(params, fidelity, full_task).summary
+        except Exception as e:
             s = {"status": "error", "reason": f"{type(e).__name__}: {e}".splitlines()[0]}
-        if s["status"] == "interrupted":  # Ctrl-C / SIGTERM: no file rather than a wrong one
+        if s["status"] == "interrupted":
             raise Terminated() if s.get("exit_code") == ExitCode.TERMINATED else KeyboardInterrupt()
+        return s
+
+    def _saturation_rerun(self, params, fidelity: str) -> dict:
+        s = self._rerun(params, fidelity)
         out = {"saturated_fraction": s.get("saturated_fraction"), "saturated_from": "rerun"}
         if s["status"] != "ok":
             out.update(

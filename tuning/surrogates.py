@@ -14,7 +14,9 @@ the twin is near-deterministic) and a Matern-5/2 kernel.
   shrinkage values, ensembled; tens of times cheaper than NUTS.
 
 ``refit_every`` k applies to every method: hyperparameters are inferred on every k-th fit
-and held, with the GP conditioned on the new data, in between.
+and held, with the GP conditioned on the new data, in between -- and more often while the
+data is small (``full_fit_due``): hyperparameters fitted on 10 points and held for the
+next 10 cost the 12-D benchmark most of its progress (bench/bench_synthetic.py).
 """
 
 from __future__ import annotations
@@ -54,6 +56,20 @@ def _yvar(y):
     return torch.full_like(y, NOISE)
 
 
+def full_fit_due(fitted_on: int | None, held_since: int, refit_every: int) -> bool:
+    """Whether the next fit infers the hyperparameters again: always on the first;
+    otherwise once ``held_since`` + 1 fits have passed since the last full one, where
+    the allowance is ``refit_every`` at most and a tenth of the points the hyperparameters
+    were fitted on (at least 1). From 100 points on that is ``refit_every`` (10: the
+    study's default, sized for 200-300 points where a MAP-SAAS fit takes seconds); below,
+    fits are sub-second and the held hyperparameters are too uncertain to keep long.
+    Measured on Hartmann-6 in 12-D (10 + 30, 3 seeds): every fit a full one, mean regret
+    0.10; every 10th, 1.55 (bench/README.md)."""
+    if fitted_on is None:
+        return True
+    return held_since + 1 >= min(refit_every, max(1, fitted_on // 10))
+
+
 @dataclass
 class FitInfo:
     seconds: float = 0.0
@@ -73,6 +89,7 @@ class _MarginalLikelihoodGP:
         self.last = FitInfo()
         self._state: dict | None = None
         self._since = 0
+        self._fitted_on: int | None = None
 
     def _build(self, X, y):
         raise NotImplementedError
@@ -85,12 +102,13 @@ class _MarginalLikelihoodGP:
         t0 = time.perf_counter()
         torch.manual_seed(seed)
         model = self._build(X, y)
-        full = self._state is None or self._since + 1 >= self.refit_every
+        full = full_fit_due(self._fitted_on, self._since, self.refit_every)
         if full:
             fit_gpytorch_mll(ExactMarginalLogLikelihood(model.likelihood, model))
             # The fixed noise is per data point: everything else carries over.
             self._state = {k: v for k, v in model.state_dict().items() if "noise" not in k}
             self._since = 0
+            self._fitted_on = X.shape[-2]
         else:
             model.load_state_dict(self._state, strict=False)
             self._since += 1
@@ -132,6 +150,7 @@ class SaasNuts:
     last: FitInfo = field(default_factory=FitInfo)
     _samples: dict | None = None
     _fits_since_nuts: int = 0
+    _fitted_on: int | None = None
 
     def fit(self, X, y, seed: int = 0):
         import jax
@@ -140,7 +159,7 @@ class SaasNuts:
 
         t0 = time.perf_counter()
         model = SaasFullyBayesianSingleTaskGP(X, y, train_Yvar=_yvar(y))
-        full = self._samples is None or self._fits_since_nuts + 1 >= self.refit_every
+        full = full_fit_due(self._fitted_on, self._fits_since_nuts, self.refit_every)
         if full:
             model.train()
             mcmc = MCMC(
@@ -153,6 +172,7 @@ class SaasNuts:
             s = model.pyro_model.postprocess_mcmc_samples(mcmc_samples=mcmc.get_samples())
             self._samples = {k: v[:: self.thinning] for k, v in s.items()}
             self._fits_since_nuts = 0
+            self._fitted_on = X.shape[-2]
         else:
             self._fits_since_nuts += 1
         model.load_mcmc_samples(self._samples)

@@ -422,6 +422,15 @@ def _check_fidelity_fmus(problem, names: tuple[str, ...]) -> None:
             require_fmu(plant, f"{name}-fidelity FMU", f"{BUILD_HINT}, or give --plant")
 
 
+def _errors(full: dict) -> str:
+    def one(m: dict) -> str:
+        if m["status"] != "ok":
+            return f"{m['status']} ({m['reason']})"
+        return f"{m['error_mean_mm']:.2f} mm avg / {m['error_max_mm']:.2f} mm max"
+
+    return f"tracking {one(full['best'])} (default {one(full['default'])})"
+
+
 def _print_result(result: dict, folder: Path) -> None:
     best = result.get("best")
     print(
@@ -438,6 +447,9 @@ def _print_result(result: dict, folder: Path) -> None:
                 f" (default {ref['error_mean_mm']:.2f} / {ref['error_max_mm']:.2f})"
             )
         print(line)
+        full = result.get("full_task")
+        if full:
+            print("over the whole task (the study ran its first part): " + _errors(full))
         if (folder / "best_params.toml").exists():
             print(f"parameters: {folder / 'best_params.toml'}")
     tm = result.get("timing")
