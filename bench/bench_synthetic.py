@@ -19,9 +19,9 @@ permutation of 0..11, its first k), the same for every method and seed.
 Every method gets the same Latin-hypercube design (``tuning.space.latin_hypercube``, seed
 s) and then proposes one point at a time, sequentially, minimising the raw function value:
 
-- ``saasbo-map`` (this project's default method) and ``vanilla``: ``tuning.surrogates`` +
+- ``saasbo-map``, ``gp`` and ``vanilla``: ``tuning.surrogates`` +
   ``tuning.acquisition.propose`` on the standardised negated values, as ``Study`` feeds
-  them (``--refit-every``, the study's default 10);
+  them (``--refit-every``, the study's default ``auto``);
 - ``ax-default``: Ax's default generation strategy for this experiment
   (``tuning.ax_strategy.ax_propose(generator="default")``: ``Client.
   configure_generation_strategy(method="fast")`` without its own initialisation);
@@ -57,7 +57,7 @@ FUNCTIONS = {
     "hartmann6": ("Hartmann", {"dim": 6}, 6, -3.32237),
     "levy4": ("Levy", {"dim": 4}, 4, 0.0),
 }
-METHODS = ("saasbo-map", "vanilla", "ax-default", "ax-saasbo")
+METHODS = ("saasbo-map", "gp", "vanilla", "ax-default", "ax-saasbo")
 
 
 class EmbeddedFunction:
@@ -79,7 +79,7 @@ class EmbeddedFunction:
         return float(self.f.evaluate_true(torch.tensor(z).unsqueeze(0))[0])
 
 
-def our_proposer(method: str, refit_every: int):
+def our_proposer(method: str, refit_every: int | str):
     """The tuner's proposal as ``Study._propose`` makes it, on standardised -f."""
     import torch
 
@@ -173,6 +173,10 @@ def table(out: Path) -> None:
             )
 
 
+def _refit(text: str) -> int | str:
+    return text if text == "auto" else int(text)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--functions", nargs="+", default=["branin2", "hartmann6"],
@@ -182,7 +186,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     ap.add_argument("--init", type=int, default=10)
     ap.add_argument("--iterations", type=int, default=30)
-    ap.add_argument("--refit-every", type=int, default=10)
+    ap.add_argument("--refit-every", type=_refit, default="auto", help="auto (the default) or K")
     ap.add_argument("--nuts", nargs=3, type=int, default=[256, 128, 16],
                     metavar=("WARMUP", "SAMPLES", "THINNING"))  # fmt: skip
     ap.add_argument("--threads", type=int, default=1, help="torch threads (all methods)")

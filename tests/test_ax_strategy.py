@@ -79,6 +79,21 @@ def test_default_strategy_skips_initialisation(design):
     assert np.min(np.abs(X - x).max(axis=1)) > 1e-6
 
 
+def test_raw_objective_values_of_any_sign(design):
+    """log_objective=False (the synthetic benchmark): Ax models J itself, so values <= 0
+    are fine, and Ax, minimising, proposes near the design's best point in the active
+    dimensions x4, x8 (the benchmark's Hartmann-6 optimum is -3.32)."""
+    X, J = design
+    x, info = ax_propose(X, J - 10.0, None, SEED, generator="default", log_objective=False)
+    assert info["node"] == "MBM" and x.shape == (D,)
+    best = X[np.argmin(J)]
+    worst = X[np.argmax(J)]
+    near = lambda a: np.abs(x[[4, 8]] - a[[4, 8]]).max()  # noqa: E731
+    assert near(best) < near(worst)
+    with pytest.raises(ValueError, match="J must be > 0"):
+        ax_propose(X, J - 10.0, None, SEED, generator="default")
+
+
 @pytest.mark.parametrize(
     ("X", "J", "pending", "kw", "message"),
     [

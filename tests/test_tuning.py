@@ -144,12 +144,20 @@ def test_saas_surrogates_find_the_two_active_dimensions(method):
     assert ls[order[2]] > 3 * ls[order[1]]  # the inactive ones are clearly longer
 
 
+def test_dimension_scaled_gp_finds_the_optimum(tmp_path):
+    _, result = run_study(tmp_path, "gp", method="gp", iterations=14, workers=1)
+    # as the SAAS test above: L = 1 at x_4 = 0.2, x_8 = 0.7, the reference's 3.6
+    assert result["best"]["J"] < 0.8 / 3.6 * 1.25 + 0.2
+    assert result["best"]["x"][4] == pytest.approx(0.2, abs=0.1)
+    assert result["best"]["x"][8] == pytest.approx(0.7, abs=0.1)
+    assert len(result["lengthscales"]) == 12  # the report's importance plot has them
+
+
 def test_nuts_saas_and_vanilla_share_the_design(tmp_path):
     _, nuts = run_study(
         tmp_path,
         "nuts",
         method="saasbo",
-        n_init=19,  # the first fit on 20 points: from there a hold of 2 is allowed
         iterations=3,
         nuts_warmup=32,
         nuts_samples=32,
@@ -158,13 +166,13 @@ def test_nuts_saas_and_vanilla_share_the_design(tmp_path):
         workers=1,
         propose_ahead=False,
     )
-    run_study(tmp_path, "van", method="vanilla", n_init=19, iterations=3)
+    run_study(tmp_path, "van", method="vanilla", iterations=3)
     design = lambda folder: {  # noqa: E731
         t["key"]: t["x"]
         for t in StudyStore.open(tmp_path / folder).trials()
         if t["kind"] == "design"
     }
-    assert design("nuts") == design("van") and len(design("van")) == 19
+    assert design("nuts") == design("van") and len(design("van")) == 16
     fits = nuts["fit_seconds"]
     # One worker: one fit per BO trial, NUTS on the 1st and 3rd only (refit every 2).
     assert [f[2] for f in fits] == [True, False, True]
@@ -386,7 +394,7 @@ def test_short_real_study_and_report(tmp_path, capsys):
     capsys.readouterr()
     assert main(["report", str(study), "--out", str(tmp_path / "rep")]) == 0
     md = (tmp_path / "rep" / "report.md").read_text()
-    assert "| default | high | " in md and "saasbo-map, 4+2, low-high (seed 0) | high" in md
+    assert "| default | high | " in md and "gp, 4+2, low-high (seed 0) | high" in md
     for png in ("best_cost.png", "importance.png", "tracking_error.png"):
         assert (tmp_path / "rep" / png).stat().st_size > 1000
 
@@ -418,7 +426,7 @@ def test_a_study_at_the_cheap_fidelity_reports_its_best_over_the_whole_task(tmp_
 
 
 def test_report_compares_methods_over_seeds(tmp_path):
-    from tuning.report import make_report, trials_to_fraction
+    from tuning.report import busy_seconds, make_report, trials_to_fraction
 
     # best so far 1, 0.6, 0.6, 0.2, 0.19 at trials 0, 3, 5, 8, 9: the final gain is 0.81,
     # 95% of it (0.7695) is first reached at trial 8
@@ -426,13 +434,16 @@ def test_report_compares_methods_over_seeds(tmp_path):
     assert trials_to_fraction(idx, best) == 8
     assert trials_to_fraction(idx, best, 0.4) == 3
     assert trials_to_fraction(np.array([0]), np.array([1.0])) is None  # no improvement
+    # wall time over sittings: overlapping trials once, the pause between sittings not
+    spans = [(0.0, 2.0), (1.0, 3.0), (1.5, 2.5), (10.0, 11.0)]
+    assert busy_seconds([{"started": a, "finished": b} for a, b in spans]) == 4.0
     results = {}
     for seed in (1, 2):
         _, results[seed] = run_study(tmp_path, f"s{seed}", seed=seed, n_init=8, iterations=4)
     _, results[3] = run_study(tmp_path, "v", seed=1, n_init=8, iterations=4, method="vanilla")
     folders = [tmp_path / "s1", tmp_path / "s2", tmp_path / "v"]
     md = make_report(folders, tmp_path / "rep", runs=False).read_text()
-    rows = [line for line in md.splitlines() if line.startswith("| saasbo-map, 8+4, low |")]
+    rows = [line for line in md.splitlines() if line.startswith("| gp, 8+4, low |")]
     assert len(rows) == 1  # one row for the method over its two seeds
     cells = [c.strip() for c in rows[0].split("|")[1:-1]]
     assert cells[1] == "1,2"
@@ -464,15 +475,14 @@ def test_refit_schedule_holds_hyperparameters_between_fits(method):
     post = s.model.posterior(X[21:22]).mean.detach().numpy().reshape(-1)
     assert abs(post.mean() - float(y[21])) < 1e-2  # the GP interpolates the new point
     s.fit(X[:23], y[:23])
-    assert s.last.full_fit  # 2 = 20 // 10 fits since the full one on 20 points
     s.fit(X, y)
-    assert not s.last.full_fit
+    assert s.last.full_fit
 
 
-def test_refit_schedule_refits_more_often_while_the_data_is_small():
+def test_auto_refit_schedule_refits_every_fit_below_100_points():
     from tuning.surrogates import full_fit_due
 
-    def fulls(n0: int, calls: int, k: int = 10) -> list[int]:
+    def fulls(n0: int, calls: int, k: int | str = "auto") -> list[int]:
         """Which of ``calls`` fits, one more point each from n0, are full ones."""
         fitted_on, held, out = None, 0, []
         for n in range(n0, n0 + calls):
@@ -483,10 +493,12 @@ def test_refit_schedule_refits_more_often_while_the_data_is_small():
                 held += 1
         return out
 
-    assert fulls(10, 10) == list(range(10, 20))  # below 20 points: every fit
-    assert fulls(20, 10) == [20, 22, 24, 26, 28]
-    assert fulls(100, 30) == [100, 110, 120]  # the studies' size: every 10th, as before
-    assert fulls(300, 21, k=5) == [300, 305, 310, 315, 320]  # refit_every caps it
+    assert fulls(10, 30) == list(range(10, 40))  # every fit below 100 points
+    assert fulls(95, 20) == [95, 96, 97, 98, 99, 100, 110]  # every 10th from there
+    assert fulls(10, 30, k=10) == [10, 20, 30]  # an explicit K is every K-th at any size
+    assert StudySettings().refit_every == "auto"
+    with pytest.raises(InputError, match=r"refit_every \(--refit-every\) must be 'auto' or an"):
+        StudySettings(refit_every="sometimes")
 
 
 def test_cost_with_the_maximum_and_the_cpu_time_term():

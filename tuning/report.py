@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 from pathlib import Path
 
 import matplotlib
@@ -185,8 +186,10 @@ def _spread(values: list[float], digits: int = 3) -> str:
 
 
 def method_rows(groups: dict[str, list[dict]]) -> list[dict]:
-    """Per method, over its studies (seeds): best J, both errors of each best (at the
-    final fidelity), trials to 95% of the final improvement, wall time."""
+    """Per method, over its studies (seeds): best J (at the final fidelity), both errors of
+    each best over the whole task (the final fidelity's, or the re-run's of a study that
+    ended on part of it), trials to 95% of the final improvement, wall time
+    (``busy_seconds``)."""
     rows = []
     for name, sts in groups.items():
         J, mean, mx, to95, wall = [], [], [], [], []
@@ -194,12 +197,14 @@ def method_rows(groups: dict[str, list[dict]]) -> list[dict]:
             best = (st["result"] or {}).get("best")
             i, b = best_so_far(st["trials"], final_fidelity(st))
             J.append(float(b[-1]) if len(b) else None)
-            m = (best or {}).get("metrics", {})
+            # a study that ended on part of the task re-ran its best over all of it
+            m = ((st["result"] or {}).get("full_task") or {}).get("best") or (best or {}).get(
+                "metrics", {}
+            )
             mean.append(m.get("error_mean_mm"))
             mx.append(m.get("error_max_mm"))
             to95.append(trials_to_fraction(i, b))
-            w = ((st["result"] or {}).get("timing") or {}).get("wall_s")
-            wall.append(None if w is None else w / 60.0)
+            wall.append(busy_seconds(st["trials"]) / 60.0)
         rows.append(
             {
                 "method": name,
@@ -214,9 +219,22 @@ def method_rows(groups: dict[str, list[dict]]) -> list[dict]:
     return rows
 
 
+def busy_seconds(trials: list[dict]) -> float:
+    """The wall time during which at least one trial ran: a study's wall time over all
+    its sittings, without the pauses between them (result.json's timing covers the last
+    sitting only)."""
+    spans = sorted((t["started"], t["finished"]) for t in trials if "finished" in t)
+    total, end = 0.0, -math.inf
+    for a, b in spans:
+        if b > end:
+            total += b - max(a, end)
+            end = b
+    return total
+
+
 def methods_table(groups: dict[str, list[dict]]) -> str:
     lines = [
-        "| method | seeds | best J mean +- sd | worst J | avg error mm | max error mm "
+        "| method | seeds | best J mean +- sd | worst J | avg error mm (whole task) | max error mm "
         "| trials to 95% median (worst) | wall min |",
         "|---|---|---|---|---|---|---|---|",
     ]

@@ -41,7 +41,7 @@ from tuning.executors import parse_executor
 from tuning.objective import FAILED_J, objective
 from tuning.space import latin_hypercube
 from tuning.store import StudyStore
-from tuning.surrogates import METHODS, make_surrogate, torch_threads
+from tuning.surrogates import AUTO_REFIT, METHODS, make_surrogate, torch_threads
 from twin.component import StopSimulation
 from twin.outcome import ExitCode, InputError, Terminated
 
@@ -97,7 +97,10 @@ def _bad(name: str, text: str, value: object) -> InputError:
 
 @dataclass(frozen=True)
 class StudySettings:
-    method: str = "saasbo-map"
+    # BoTorch's standard GP with dimension-scaled priors: on the twin as good as MAP-SAAS
+    # on seeds 0-4 at 100 + 80, and on 12-D synthetic functions better than Ax's default
+    # strategy where MAP-SAAS was not (bench/README.md, "The tuner apart from the twin").
+    method: str = "gp"
     n_init: int = 100
     # 80 BO trials (40 at most at low, then at high): on seeds 0-4 as good as the
     # paper's 200 (worst seed 74% against 72%, median 80% both; bench/README.md) at a
@@ -113,11 +116,13 @@ class StudySettings:
     nuts_warmup: int = 256
     nuts_samples: int = 128
     nuts_thinning: int = 16
-    # Hyperparameters inferred on every 10th fit, held (the GP conditioned on the new data)
-    # in between: at 200-300 points a MAP-SAAS fit takes 4 s, longer than the 2.5 s
-    # between two trials' ends with two workers, while a conditioned fit takes 5 ms
-    # (bench/README.md, "Where a study's time goes").
-    refit_every: int = 10
+    # "auto": hyperparameters inferred on every fit below 100 points, on every 10th from
+    # there, held (the GP conditioned on the new data) in between: at 200-300 points a
+    # MAP-SAAS fit takes 4 s, longer than the 2.5 s between two trials' ends with two
+    # workers, while a conditioned fit takes 5 ms (bench/README.md, "Where a study's time
+    # goes"); below 100 points a fit is sub-second and held hyperparameters cost progress
+    # (tuning.surrogates.full_fit_due). An integer k: every k-th fit, at any size.
+    refit_every: int | str = AUTO_REFIT
     # Prepare the next BO proposal while every worker is busy, so that a worker that
     # frees up starts at once (the proposal then misses the trial that just finished,
     # which it held as pending). False: propose when a worker is free, from every result.
@@ -136,6 +141,9 @@ class StudySettings:
                 "fidelity", "one fidelity with --method ax-saasbo (high, low or ideal)",
                 self.fidelity,
             )  # fmt: skip
+        r = self.refit_every
+        if r != AUTO_REFIT and (not isinstance(r, int) or isinstance(r, bool) or r < 1):
+            raise _bad("refit_every", f"{AUTO_REFIT!r} or an integer >= 1", r)
         if not isinstance(self.propose_ahead, bool):
             raise _bad("propose_ahead", "on or off", self.propose_ahead)
         for name in FLAGS:

@@ -1,10 +1,14 @@
 """Surrogate models, one class per way of fitting a GP to (X in [0,1]^d, y).
 
 All take y already standardised and use a fixed noise variance of 1e-6 (the paper's:
-the twin is near-deterministic) and a Matern-5/2 kernel.
+the twin is near-deterministic).
 
 - ``VanillaGP``: BoTorch ``SingleTaskGP``, ARD Matern-5/2 with Gamma priors, fitted by
   maximum marginal likelihood — the paper's baseline.
+- ``DimensionScaledGP`` (``gp``): BoTorch's ``SingleTaskGP`` with its own defaults since
+  BoTorch 0.12: an ARD RBF kernel whose log-normal lengthscale prior grows with sqrt(d)
+  (Hvarfner, Hellsten & Nardi 2024, "Vanilla Bayesian optimization performs great in
+  high dimensions") — the GP of Ax's default strategy. MAP fit, as cheap as vanilla.
 - ``SaasNuts``: ``SaasFullyBayesianSingleTaskGP`` sampled with NUTS (NumPyro on JAX),
   the paper's SAASBO (its settings: 1024 warm-up, 1024 samples, thinning 16). With
   ``refit_every`` k > 1 NUTS runs on every k-th fit only; in between, the last posterior
@@ -14,9 +18,9 @@ the twin is near-deterministic) and a Matern-5/2 kernel.
   shrinkage values, ensembled; tens of times cheaper than NUTS.
 
 ``refit_every`` k applies to every method: hyperparameters are inferred on every k-th fit
-and held, with the GP conditioned on the new data, in between -- and more often while the
-data is small (``full_fit_due``): hyperparameters fitted on 10 points and held for the
-next 10 cost the 12-D benchmark most of its progress (bench/bench_synthetic.py).
+and held, with the GP conditioned on the new data, in between; ``"auto"`` (the default)
+infers them on every fit below 100 points and on every 10th from there
+(``full_fit_due``).
 """
 
 from __future__ import annotations
@@ -56,18 +60,24 @@ def _yvar(y):
     return torch.full_like(y, NOISE)
 
 
-def full_fit_due(fitted_on: int | None, held_since: int, refit_every: int) -> bool:
+AUTO_REFIT = "auto"
+AUTO_FROM, AUTO_EVERY = 100, 10
+
+
+def full_fit_due(fitted_on: int | None, held_since: int, refit_every: int | str) -> bool:
     """Whether the next fit infers the hyperparameters again: always on the first;
-    otherwise once ``held_since`` + 1 fits have passed since the last full one, where
-    the allowance is ``refit_every`` at most and a tenth of the points the hyperparameters
-    were fitted on (at least 1). From 100 points on that is ``refit_every`` (10: the
-    study's default, sized for 200-300 points where a MAP-SAAS fit takes seconds); below,
-    fits are sub-second and the held hyperparameters are too uncertain to keep long.
-    Measured on Hartmann-6 in 12-D (10 + 30, 3 seeds): every fit a full one, mean regret
-    0.10; every 10th, 1.55 (bench/README.md)."""
+    with ``refit_every`` k once k - 1 fits in a row have held them; with ``"auto"``
+    (the study's default) every fit below 100 points, then every 10th. MAP fits take under
+    a second below 100 points, and hyperparameters inferred from 10 points and held for
+    10 trials are poor: on Hartmann-6 in 12-D (10 + 30 trials) every-10th refits left a
+    mean regret of 1.55 against 0.10 with every fit (bench/README.md). From 100 points a
+    MAP-SAAS fit takes seconds, longer than the interval between two trials' ends (``Study``
+    docs), and "auto" is every 10th, as the tuned twin studies ran."""
     if fitted_on is None:
         return True
-    return held_since + 1 >= min(refit_every, max(1, fitted_on // 10))
+    if refit_every == AUTO_REFIT:
+        return fitted_on < AUTO_FROM or held_since + 1 >= AUTO_EVERY
+    return held_since + 1 >= refit_every
 
 
 @dataclass
@@ -83,7 +93,7 @@ class _MarginalLikelihoodGP:
 
     name = "mll"
 
-    def __init__(self, refit_every: int = 1) -> None:
+    def __init__(self, refit_every: int | str = 1) -> None:
         self.refit_every = refit_every
         self.model = None
         self.last = FitInfo()
@@ -139,12 +149,26 @@ class VanillaGP(_MarginalLikelihoodGP):
         return self.model.covar_module.base_kernel.lengthscale.detach().numpy().reshape(-1)
 
 
+class DimensionScaledGP(_MarginalLikelihoodGP):
+    name = "gp"
+
+    def _build(self, X, y):
+        from botorch.models import SingleTaskGP
+
+        return SingleTaskGP(X, y, train_Yvar=_yvar(y), outcome_transform=None)
+
+    def lengthscales(self) -> np.ndarray | None:
+        if self.model is None:
+            return None
+        return self.model.covar_module.lengthscale.detach().numpy().reshape(-1)
+
+
 @dataclass
 class SaasNuts:
     warmup: int = 256
     samples: int = 128
     thinning: int = 16
-    refit_every: int = 1
+    refit_every: int | str = 1
     name: str = "saasbo"
     model: object = None
     last: FitInfo = field(default_factory=FitInfo)
@@ -190,7 +214,7 @@ class SaasNuts:
 class SaasMap(_MarginalLikelihoodGP):
     name = "saasbo-map"
 
-    def __init__(self, num_taus: int = 4, refit_every: int = 1) -> None:
+    def __init__(self, num_taus: int = 4, refit_every: int | str = 1) -> None:
         super().__init__(refit_every)
         self.num_taus = num_taus
 
@@ -210,14 +234,20 @@ class SaasMap(_MarginalLikelihoodGP):
 
 # ax-saasbo: Ax's own SAASBO generation strategy proposes (tuning.ax_strategy); no
 # surrogate of ours.
-METHODS = ("saasbo", "saasbo-map", "vanilla", "ax-saasbo")
+METHODS = ("saasbo", "saasbo-map", "vanilla", "gp", "ax-saasbo")
 
 
 def make_surrogate(
-    method: str, warmup: int = 256, samples: int = 128, thinning: int = 16, refit_every: int = 1
+    method: str,
+    warmup: int = 256,
+    samples: int = 128,
+    thinning: int = 16,
+    refit_every: int | str = 1,
 ):
     if method == "vanilla":
         return VanillaGP(refit_every=refit_every)
+    if method == "gp":
+        return DimensionScaledGP(refit_every=refit_every)
     if method == "saasbo":
         return SaasNuts(warmup=warmup, samples=samples, thinning=thinning, refit_every=refit_every)
     if method == "saasbo-map":

@@ -83,8 +83,10 @@ def add_tune_command(sub: argparse._SubParsersAction) -> None:
         "--method",
         choices=METHODS,
         default=None,
-        help=f"surrogate: SAAS GP by NUTS, MAP-SAAS ensemble, a standard GP, or Ax's own "
-        f"SAASBO generation strategy (ax-saasbo; one fidelity) (default {d.method})",
+        help="surrogate: SAAS GP by NUTS (saasbo), MAP-SAAS ensemble (saasbo-map), the "
+        "paper's standard GP (vanilla), BoTorch's standard GP with dimension-scaled priors "
+        "(gp), or Ax's own SAASBO generation strategy (ax-saasbo; one fidelity) "
+        f"(default {d.method})",
     )
     p.add_argument(
         "--init", type=int, default=None, help=f"Latin-hypercube trials (default {d.n_init})"
@@ -194,11 +196,13 @@ def add_tune_command(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--refit-every",
-        type=int,
+        type=_refit,
         default=None,
-        help="infer the GP hyperparameters on every k-th fit only (NUTS samples or MAP "
-        "values), holding them in between while the GP takes the new data "
-        f"(default {d.refit_every}; 1: every fit, as the paper)",
+        metavar="auto|K",
+        help="infer the GP hyperparameters on every K-th fit only (NUTS samples or MAP "
+        "values), holding them in between while the GP takes the new data; auto: every "
+        f"fit below 100 points, every 10th from there (default {d.refit_every}; 1: every "
+        "fit, as the paper)",
     )
     p.add_argument(
         "--propose-ahead",
@@ -241,6 +245,15 @@ def add_tune_command(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_tune)
+
+
+def _refit(text: str) -> int | str:
+    if text == "auto":
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected auto or an integer, got {text!r}") from None
 
 
 def _on_off(text: str) -> bool:
