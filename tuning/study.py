@@ -559,7 +559,8 @@ class Study:
         """One run's summary; a run that raises is a failed run, as in run_trial; Ctrl-C
         and SIGTERM stop the finish (no file rather than a wrong one)."""
         try:
-            s = self.problem.simulate(params, fidelity, full_task).summary
+            kw = {"full_task": True} if full_task else {}
+            s = self.problem.simulate(params, fidelity, **kw).summary
         except Exception as e:
             s = {"status": "error", "reason": f"{type(e).__name__}: {e}".splitlines()[0]}
         if s["status"] == "interrupted":
