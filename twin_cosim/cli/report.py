@@ -13,7 +13,10 @@ def add_report_command(sub: argparse._SubParsersAction) -> None:
         "report",
         help="plots and the paper's table from one or more studies",
         description="Plots (best cost, methods compared, parameter importance, tracking "
-        "error default against tuned) and a table of average / maximum tracking error.",
+        "error default against tuned) and a table of average / maximum tracking error; "
+        "given several seeds of a method, one band and one table row per method (best J "
+        "mean, spread and worst seed, both errors, trials to 95% of the final "
+        "improvement, wall time).",
     )
     r.add_argument("studies", type=Path, nargs="+", help="study folders")
     r.add_argument(
