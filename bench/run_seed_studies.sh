@@ -6,7 +6,7 @@
 #   METHOD=vanilla ITERATIONS=200 OUT=bench/results/paper-comparison/vanilla \
 #     bash bench/run_seed_studies.sh 0 1 2
 # (ITERATIONS: the BO budget, default tune's; METHOD, INIT, FIDELITY: tune's --method,
-# --init, --fidelity, default tune's; OUT: where the studies go, default
+# --init, --fidelity, default tune's; EXTRA: other tune flags; OUT: where the studies go, default
 # bench/results/issue12-seeds). Then: .venv/bin/python bench/seed_table.py OUT/seed*
 set -uo pipefail
 cd "$(dirname "$0")/.."
@@ -16,6 +16,8 @@ budget=()
 [ -n "${INIT:-}" ] && budget+=(--init "$INIT")
 [ -n "${METHOD:-}" ] && budget+=(--method "$METHOD")
 [ -n "${FIDELITY:-}" ] && budget+=(--fidelity "$FIDELITY")
+# EXTRA: more tune flags, split on spaces (e.g. "--nuts-warmup 1024 --nuts-samples 1024")
+[ -n "${EXTRA:-}" ] && read -r -a extra <<< "$EXTRA" && budget+=("${extra[@]}")
 seeds=("$@")
 [ ${#seeds[@]} -eq 0 ] && seeds=(0 1 2 3 4)
 for s in "${seeds[@]}"; do
