@@ -71,6 +71,15 @@ def _offline(tau, n):
     return np.array(qs), np.array(vs)
 
 
+def _program_stops(c, within: float = 1.0) -> bool:
+    """The control client sees the program stopped within ``within`` s: its state comes
+    from its own RTDE stream, a few cycles after the receive client's."""
+    deadline = time.monotonic() + within
+    while c.isProgramRunning() and time.monotonic() < deadline:
+        time.sleep(0.005)
+    return not c.isProgramRunning()
+
+
 def _restart(c) -> bool:
     """Upload the control script again; like a robot, the twin starts it a moment later
     (``reuploadScript`` does not wait for it)."""
@@ -140,7 +149,7 @@ def test_move_j_and_unsupported_commands(clients):
     # moveL is not emulated: the twin stops the program, and the client sees it fail
     SAID.append("moveL) is not emulated by the twin")
     assert not c.moveL(r.getActualTCPPose(), 0.1, 0.5)
-    assert not c.isProgramRunning()
+    assert _program_stops(c)
     assert _restart(c)
 
 
@@ -150,7 +159,7 @@ def test_stop_script(clients):
         assert _restart(c)
     SAID.append("control program stopped: stopScript")
     c.stopScript()
-    assert not c.isProgramRunning()
+    assert _program_stops(c)
     assert r.getRuntimeState() == 1
     assert _restart(c)
 
@@ -175,7 +184,7 @@ def test_speed_stop_and_watchdog(clients, server):
         time.sleep(0.02)
     assert c.isProgramRunning()
     time.sleep(0.2)
-    assert not c.isProgramRunning()
+    assert _program_stops(c)
     assert not c.directTorque([0.0] * 6)  # clears the command register
     assert _restart(c)
 
@@ -205,7 +214,7 @@ def test_a_joint_over_its_speed_limit_is_a_protective_stop(clients):
     deadline = time.monotonic() + 1.0
     while not r.isProtectiveStopped() and time.monotonic() < deadline:
         time.sleep(0.01)
-    assert r.isProtectiveStopped() and not c.isProgramRunning()
+    assert r.isProtectiveStopped() and _program_stops(c)
     deadline = time.monotonic() + 3.0  # it decelerates, then holds
     while np.abs(r.getActualQd()).max() > 0.01 and time.monotonic() < deadline:
         time.sleep(0.02)
@@ -229,7 +238,7 @@ def test_torque_beyond_the_limit_is_a_protective_stop(clients):
         time.sleep(0.01)
     assert r.isProtectiveStopped()
     assert r.getSafetyMode() == 3
-    assert not c.isProgramRunning()
+    assert _program_stops(c)
     time.sleep(0.5)
     np.testing.assert_allclose(r.getActualQd(), np.zeros(6), atol=0.02)
     d = dashboard_client.DashboardClient("127.0.0.1")
