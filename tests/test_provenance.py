@@ -301,7 +301,7 @@ def test_yaml_null_provenance_is_refused(tmp_path):
 class _Diverges:
     """A problem whose re-run diverges (the saturation cannot be trusted)."""
 
-    def simulate(self, params, fidelity):
+    def simulate(self, params, fidelity, full_task=False):
         from types import SimpleNamespace
 
         reason = "joint 3 beyond its limit"

@@ -123,7 +123,8 @@ def make_report(folders: list[str | Path], out: str | Path, runs: bool = True) -
     save_figure(fig, out / "best_cost.png")
 
     groups = _method_groups(studies)
-    if any(len(g) > 1 for g in groups.values()):
+    compare = any(len(g) > 1 for g in groups.values())  # a method on several seeds
+    if compare:
         _plot_methods(groups, out / "methods.png")
 
     with_ls = [st for st in studies if st["result"] and st["result"].get("lengthscales")]
@@ -155,7 +156,7 @@ def make_report(folders: list[str | Path], out: str | Path, runs: bool = True) -
         )
     text = "# Tuning report\n\n" + "\n".join(lines) + "\n"
     text += "\n![best cost](best_cost.png)\n"
-    if any(len(g) > 1 for g in groups.values()):
+    if compare:
         text += "\n## Methods\n\n" + methods_table(groups) + "\n![methods](methods.png)\n"
     if with_ls:
         text += "\n![importance](importance.png)\n"
@@ -194,13 +195,12 @@ def method_rows(groups: dict[str, list[dict]]) -> list[dict]:
     for name, sts in groups.items():
         J, mean, mx, to95, wall = [], [], [], [], []
         for st in sts:
-            best = (st["result"] or {}).get("best")
+            res = st["result"] or {}
             i, b = best_so_far(st["trials"], final_fidelity(st))
             J.append(float(b[-1]) if len(b) else None)
             # a study that ended on part of the task re-ran its best over all of it
-            m = ((st["result"] or {}).get("full_task") or {}).get("best") or (best or {}).get(
-                "metrics", {}
-            )
+            full = (res.get("full_task") or {}).get("best")
+            m = full or (res.get("best") or {}).get("metrics", {})
             mean.append(m.get("error_mean_mm"))
             mx.append(m.get("error_max_mm"))
             to95.append(trials_to_fraction(i, b))

@@ -492,11 +492,11 @@ class Study:
             "lengthscales": None if ls is None else ls.tolist(),
         }
         space = getattr(self.problem, "space", None)
-        if best is not None and space is not None and self._part_of_the_task(final):
-            summary["full_task"] = self._full_task_check(space.params(np.array(best["x"])), final)
+        params = None if best is None or space is None else space.params(np.array(best["x"]))
+        if params is not None and self._part_of_the_task(final):
+            summary["full_task"] = self._full_task_check(params, final)
         self.store.write_json("result.json", summary)
-        if best is not None and space is not None:
-            params = space.params(np.array(best["x"]))
+        if params is not None:
             params.save(self.store.folder / "best_params.toml", self.provenance(best, params))
         return summary
 
@@ -559,8 +559,7 @@ class Study:
         """One run's summary; a run that raises is a failed run, as in run_trial; Ctrl-C
         and SIGTERM stop the finish (no file rather than a wrong one)."""
         try:
-            kw = {"full_task": True} if full_task else {}
-            s = self.problem.simulate(params, fidelity, **kw).summary
+            s = self.problem.simulate(params, fidelity, full_task).summary
         except Exception as e:
             s = {"status": "error", "reason": f"{type(e).__name__}: {e}".splitlines()[0]}
         if s["status"] == "interrupted":

@@ -69,8 +69,9 @@ def full_fit_due(fitted_on: int | None, held_since: int, refit_every: int | str)
     with ``refit_every`` k once k - 1 fits in a row have held them; with ``"auto"``
     (the study's default) every fit below 100 points, then every 10th. MAP fits take under
     a second below 100 points, and hyperparameters inferred from 10 points and held for
-    10 trials are poor: on Hartmann-6 in 12-D (10 + 30 trials) every-10th refits left a
-    mean regret of 1.55 against 0.10 with every fit (bench/README.md). From 100 points a
+    10 trials are poor: on Hartmann-6 in 12-D (10 + 30 trials, 5 seeds) MAP-SAAS with
+    every-10th refits left a mean regret of 1.44 against 0.67 with every fit
+    (bench/README.md, "The tuner apart from the twin"). From 100 points a
     MAP-SAAS fit takes seconds, longer than the interval between two trials' ends (``Study``
     docs), and "auto" is every 10th, as the tuned twin studies ran."""
     if fitted_on is None:

@@ -17,7 +17,7 @@ import os
 from pathlib import Path
 
 from tuning.study import FIDELITY_POLICIES, FLAGS, StudySettings
-from tuning.surrogates import METHODS
+from tuning.surrogates import AUTO_EVERY, AUTO_FROM, AUTO_REFIT, METHODS
 from twin.outcome import InputError
 from twin_cosim.cli.task_args import add_task_arguments, task_fields
 
@@ -200,9 +200,9 @@ def add_tune_command(sub: argparse._SubParsersAction) -> None:
         default=None,
         metavar="auto|K",
         help="infer the GP hyperparameters on every K-th fit only (NUTS samples or MAP "
-        "values), holding them in between while the GP takes the new data; auto: every "
-        f"fit below 100 points, every 10th from there (default {d.refit_every}; 1: every "
-        "fit, as the paper)",
+        f"values), holding them in between while the GP takes the new data; {AUTO_REFIT}: "
+        f"every fit below {AUTO_FROM} points, every {AUTO_EVERY}th from there (default "
+        f"{d.refit_every}; 1: every fit, as the paper)",
     )
     p.add_argument(
         "--propose-ahead",
@@ -248,7 +248,7 @@ def add_tune_command(sub: argparse._SubParsersAction) -> None:
 
 
 def _refit(text: str) -> int | str:
-    if text == "auto":
+    if text == AUTO_REFIT:
         return text
     try:
         return int(text)
