@@ -241,6 +241,12 @@ def test_store_torn_last_line_and_corruption(tmp_path):
     store.trials_path.write_text('{"key": "a"}\nnot json\n{"key": "b"}\n')
     with pytest.raises(StudyError, match=r"corrupt: trials\.jsonl line 2"):
         StudyStore.open(tmp_path / "s")
+    store.trials_path.write_bytes(b"\x00\xff\x13")  # a binary file, not a torn line
+    with pytest.raises(StudyError, match=r"corrupt: trials\.jsonl is not UTF-8 text"):
+        StudyStore.open(tmp_path / "s")
+    store.settings_path.write_bytes(b"\x00\xff")
+    with pytest.raises(StudyError, match=r"corrupt: study\.json"):
+        StudyStore.open(tmp_path / "s")
     with pytest.raises(StudyError, match="not found"):
         StudyStore.open(tmp_path / "nope")
     with pytest.raises(StudyError, match="already exists"):
@@ -452,6 +458,11 @@ def test_report_compares_methods_over_seeds(tmp_path):
     assert cells[2].startswith(f"{np.mean(J):.4f} +- {np.std(J, ddof=1):.4f}")
     assert "| vanilla, 8+4, low | 1 |" in md  # a method with one seed has its row too
     assert (tmp_path / "rep" / "methods.png").stat().st_size > 1000
+    # a study with no trials yet: refused before anything is written
+    StudyStore.create(tmp_path / "empty", {"method": "gp", "seed": 3})
+    with pytest.raises(StudyError, match="has no trials yet: run or resume it"):
+        make_report([tmp_path / "s1", tmp_path / "empty"], tmp_path / "rep2", runs=False)
+    assert not (tmp_path / "rep2").exists()
 
 
 @pytest.mark.parametrize("method", ["vanilla", "saasbo-map"])

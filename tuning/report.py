@@ -30,7 +30,7 @@ import numpy as np
 
 from tuning.objective import problem_from_description
 from tuning.space import NAMES
-from tuning.store import StudyStore
+from tuning.store import StudyError, StudyStore
 from twin.outputs import check_output_file, write_atomic
 
 
@@ -106,6 +106,9 @@ def check_report_folder(out: str | Path) -> Path:
 
 def make_report(folders: list[str | Path], out: str | Path, runs: bool = True) -> Path:
     studies = [load_study(f) for f in folders]
+    for st in studies:  # before any file is written
+        if not st["trials"]:
+            raise StudyError(f"study {str(st['folder'])!r} has no trials yet: run or resume it")
     out = check_report_folder(out)
 
     fig, ax = plt.subplots(figsize=(7, 4))

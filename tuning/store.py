@@ -96,7 +96,7 @@ class StudyStore:
             raise StudyError(f"study {str(folder)!r} has no study.json: not a study folder")
         try:
             json.loads(store.settings_path.read_text())
-        except json.JSONDecodeError as e:
+        except ValueError as e:  # not JSON, or not UTF-8 text
             raise StudyError(f"study {str(folder)!r} is corrupt: study.json: {e}") from None
         store.trials()  # raises on corruption
         return store
@@ -124,7 +124,12 @@ class StudyStore:
     def trials(self) -> list[dict]:
         if not self.trials_path.exists():
             return []
-        raw = self.trials_path.read_text()
+        try:
+            raw = self.trials_path.read_text()
+        except UnicodeDecodeError:
+            raise StudyError(
+                f"study {str(self.folder)!r} is corrupt: trials.jsonl is not UTF-8 text"
+            ) from None
         lines = raw.split("\n")
         out = []
         for i, line in enumerate(lines):
