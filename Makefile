@@ -13,7 +13,10 @@ setup: $(VENV)/.installed
 $(VENV)/.installed: pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade "pip==26.3"
-	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[test]"
+	@# ~3.5 GB in the venv; no wheel cache beside it. A full disk is the usual failure here.
+	$(BIN)/python -m pip install --quiet --no-cache-dir -c constraints.txt -e ".[test]" \
+		|| { echo "make setup: pip failed; free space (the venv needs ~3.5 GB):" >&2; \
+		     df -h . "$${TMPDIR:-/tmp}" >&2; exit 1; }
 	$(BIN)/python -m pip check
 	touch $@
 

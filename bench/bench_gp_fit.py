@@ -6,7 +6,8 @@
 
 Data: Latin-hypercube points of the synthetic problem (two active dimensions), y =
 -log J standardised, as the study feeds them. Prints the median fit time per method
-and size, and the ratio to NUTS where both ran; NUTS is timed once per size (it is the
+(``gp``, the default; ``vanilla``; ``saasbo-map``) and size, and the ratio to NUTS
+(against MAP-SAAS) where both ran; NUTS is timed once per size (it is the
 slow one; NOTES.md's figures for larger n come from the same call).
 
 ``--schedule``: what one BO trial costs the study's main process with MAP-SAAS, by
@@ -113,11 +114,14 @@ def main() -> None:
         f"fit time [s], median of {a.repeats} (NUTS: one fit, {a.nuts_warmup} warm-up / "
         f"{a.nuts_samples} samples, thinning 16)"
     )
-    print(f"{'n':>5} {'vanilla':>9} {'saasbo-map':>11} {'saasbo (NUTS)':>14} {'NUTS / MAP':>11}")
+    print(
+        f"{'n':>5} {'gp':>7} {'vanilla':>9} {'saasbo-map':>11} {'saasbo (NUTS)':>14} "
+        f"{'NUTS / MAP':>11}"
+    )
     for n in sorted(set(a.sizes) | set(a.nuts_sizes)):
         X, y = data(n)
         row = {}
-        for method in ("vanilla", "saasbo-map"):
+        for method in ("gp", "vanilla", "saasbo-map"):
             times = []
             for r in range(a.repeats):
                 s = make_surrogate(method)
@@ -132,7 +136,7 @@ def main() -> None:
             row["saasbo"] = time.perf_counter() - t0
         nuts = row.get("saasbo")
         print(
-            f"{n:>5} {row['vanilla']:>9.2f} {row['saasbo-map']:>11.2f} "
+            f"{n:>5} {row['gp']:>7.2f} {row['vanilla']:>9.2f} {row['saasbo-map']:>11.2f} "
             f"{nuts if nuts is not None else float('nan'):>14.1f} "
             f"{(nuts / row['saasbo-map']) if nuts else float('nan'):>11.0f}"
         )

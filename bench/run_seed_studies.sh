@@ -6,8 +6,8 @@
 #   METHOD=vanilla ITERATIONS=200 OUT=bench/results/paper-comparison/vanilla \
 #     bash bench/run_seed_studies.sh 0 1 2
 # (ITERATIONS: the BO budget, default tune's; METHOD, INIT, FIDELITY: tune's --method,
-# --init, --fidelity, default tune's; EXTRA: other tune flags; OUT: where the studies go, default
-# bench/results/issue12-seeds). Then: .venv/bin/python bench/seed_table.py OUT/seed*
+# --init, --fidelity, default tune's; EXTRA: other tune flags; WORKERS: --workers, default 2;
+# OUT: where the studies go, default bench/results/issue12-seeds). Then: .venv/bin/python bench/seed_table.py OUT/seed*
 set -uo pipefail
 cd "$(dirname "$0")/.."
 out=${OUT:-bench/results/issue12-seeds}
@@ -26,7 +26,7 @@ for s in "${seeds[@]}"; do
   if [ -f "$dir/study.json" ]; then
     .venv/bin/twin-cosim tune --resume "$dir" --quiet
   else
-    .venv/bin/twin-cosim tune --seed "$s" --workers 2 "${budget[@]}" --study "$dir" --quiet
+    .venv/bin/twin-cosim tune --seed "$s" --workers "${WORKERS:-2}" "${budget[@]}" --study "$dir" --quiet
   fi
   echo "seed $s: exit $?"
 done

@@ -581,3 +581,31 @@ def test_robust_trials_run_on_the_perturbed_twins(tmp_path):
     assert abs(errors[0] - errors[1]) > 1e-3  # the twins differ
     with pytest.raises(InputError, match="--robust draws the payload"):
         TwinProblem(task=RunConfig(payload_mass=1.0), fidelities=fid, robust=2).check()
+
+
+def test_nuts_fits_do_not_accumulate_compiled_programs():
+    # Each NUTS fit compiles a new JAX program (~200 MB kept per fit without the
+    # release; a long Ax SAASBO process died of it). Two more fits must not grow the
+    # process by more than the allocator's slack (~400 MB without it).
+    import torch
+
+    from tuning.surrogates import SaasNuts
+
+    def rss_mb() -> float:
+        with open("/proc/self/status") as f:
+            return next(int(line.split()[1]) for line in f if line.startswith("VmRSS")) / 1024
+
+    rng = np.random.default_rng(0)
+
+    def fit(n: int) -> None:
+        X = torch.tensor(rng.random((n, 12)))
+        y = torch.tensor(rng.standard_normal((n, 1)))
+        SaasNuts(warmup=4, samples=4, thinning=2).fit(X, y)
+
+    fit(8)  # JAX, NumPyro and BoTorch loaded, the allocator warm
+    before = rss_mb()
+    for n in (9, 10):
+        fit(n)
+    grown = rss_mb() - before
+    assert grown < 150, f"{grown:.0f} MB kept by two NUTS fits"
+

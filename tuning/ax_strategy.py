@@ -41,6 +41,8 @@ from typing import Any
 
 import numpy as np
 
+from tuning.surrogates import release_jax_programs
+
 METRIC = "log_J"
 GENERATORS = ("saasbo", "default")
 
@@ -288,6 +290,7 @@ def ax_propose(
         t_gen = time.perf_counter()
         trials = client.get_next_trials(max_trials=1)
         ask_s = time.perf_counter() - t_gen
+        release_jax_programs()  # Ax's NUTS compiles anew each call, as ours does
     if len(trials) != 1:
         raise RuntimeError(f"Ax returned {len(trials)} trials, expected 1")
     index, params = next(iter(trials.items()))

@@ -54,6 +54,18 @@ def torch_threads(workers_here: int) -> Iterator[int]:
         torch.set_num_threads(before)
 
 
+def release_jax_programs() -> None:
+    """Drop JAX's compiled programs after a NUTS run. NumPyro traces the SAAS model with
+    the training data as constants of a new function each fit, so nothing compiled is
+    ever reused, and JAX keeps it all: ~200 MB a fit, which took one long process of Ax
+    SAASBO proposals to an LLVM "Cannot allocate memory" after ~70 (bench/README.md).
+    Clearing them left the fit time as it was (measured, 16 fits)."""
+    import sys
+
+    if "jax" in sys.modules:
+        sys.modules["jax"].clear_caches()
+
+
 def _yvar(y):
     import torch
 
@@ -195,6 +207,7 @@ class SaasNuts:
             )
             mcmc.run(jax.random.PRNGKey(seed))
             s = model.pyro_model.postprocess_mcmc_samples(mcmc_samples=mcmc.get_samples())
+            release_jax_programs()
             self._samples = {k: v[:: self.thinning] for k, v in s.items()}
             self._fits_since_nuts = 0
             self._fitted_on = X.shape[-2]
