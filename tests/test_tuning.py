@@ -608,4 +608,3 @@ def test_nuts_fits_do_not_accumulate_compiled_programs():
         fit(n)
     grown = rss_mb() - before
     assert grown < 150, f"{grown:.0f} MB kept by two NUTS fits"
-
