@@ -13,7 +13,7 @@ setup: $(VENV)/.installed
 $(VENV)/.installed: pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade "pip==26.3"
-	@# ~3.5 GB in the venv; no wheel cache beside it. A full disk is the usual failure here.
+	@# ~3.5 GB in the venv, no wheel cache beside it; a full disk failed CI's install once.
 	$(BIN)/python -m pip install --quiet --no-cache-dir -c constraints.txt -e ".[test]" \
 		|| { echo "make setup: pip failed; free space (the venv needs ~3.5 GB):" >&2; \
 		     df -h . "$${TMPDIR:-/tmp}" >&2; exit 1; }

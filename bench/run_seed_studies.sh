@@ -7,7 +7,8 @@
 #     bash bench/run_seed_studies.sh 0 1 2
 # (ITERATIONS: the BO budget, default tune's; METHOD, INIT, FIDELITY: tune's --method,
 # --init, --fidelity, default tune's; EXTRA: other tune flags; WORKERS: --workers, default 2;
-# OUT: where the studies go, default bench/results/issue12-seeds). Then: .venv/bin/python bench/seed_table.py OUT/seed*
+# OUT: where the studies go, default bench/results/issue12-seeds).
+# Then: .venv/bin/python bench/seed_table.py OUT/seed*
 set -uo pipefail
 cd "$(dirname "$0")/.."
 out=${OUT:-bench/results/issue12-seeds}
