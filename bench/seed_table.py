@@ -4,8 +4,9 @@
 
 Per study: the realistic twin's (the ``high`` fidelity's) average and maximum tracking
 error with the default parameters (the reference trial) and with the best trial, the
-improvement of each, J, trials, failures and wall time; then the worst and the median
-improvement over the studies. A study without result.json (not finished) is listed as
+improvement of each, J, trials, failures and wall time (the time trials ran, over all
+the study's sittings: result.json's timing covers the last sitting only); then the worst
+and the median improvement over the studies. A study without result.json (not finished) is listed as
 such from its stored trials.
 """
 
@@ -15,6 +16,9 @@ import json
 import statistics
 import sys
 from pathlib import Path
+
+from tuning.report import busy_seconds
+from tuning.store import StudyStore
 
 
 def _row(folder: Path) -> dict | None:
@@ -39,7 +43,7 @@ def _row(folder: Path) -> dict | None:
         "max_best": best["error_max_mm"],
         "trials": r["trials"],
         "failed": r["failed"],
-        "wall_min": (r.get("timing") or {}).get("wall_s", float("nan")) / 60,
+        "wall_min": busy_seconds(StudyStore(folder).trials()) / 60,
     }
     row["gain_mean"] = 1 - row["mean_best"] / row["mean_ref"]
     row["gain_max"] = 1 - row["max_best"] / row["max_ref"]

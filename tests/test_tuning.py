@@ -608,3 +608,50 @@ def test_nuts_fits_do_not_accumulate_compiled_programs():
         fit(n)
     grown = rss_mb() - before
     assert grown < 150, f"{grown:.0f} MB kept by two NUTS fits"
+
+
+def test_raw_points_are_evaluated_in_chunks_that_bound_memory_not_the_candidate(monkeypatch):
+    import math
+
+    import torch
+    from botorch.models.fully_bayesian import SaasFullyBayesianSingleTaskGP
+
+    import tuning.acquisition as acquisition
+
+    # The paper's 64 NUTS draws at n = 240: unchunked, 256 raw points peaked at 8.1 GB
+    # (bench/bench_propose_memory.py); chunks of 8 keep one chunk's covariances at 256 MB.
+    assert acquisition.init_batch_limit(64, 240, 256) == 8
+    assert 8 * 64 * 8 * 241**2 <= acquisition.CHUNK_BYTES < 8 * 64 * 9 * 241**2
+    assert acquisition.init_batch_limit(1, 300, 256) == 256  # one GP: never chunked
+    assert acquisition.init_batch_limit(64, 5000, 256) == 1
+    assert acquisition.init_batch_limit(8, 300, 256, pending=2) == 43
+
+    g = torch.Generator().manual_seed(0)
+    X = torch.rand(40, 12, generator=g, dtype=torch.double)
+    y = torch.randn(40, 1, generator=g, dtype=torch.double)
+    model = SaasFullyBayesianSingleTaskGP(X, y, train_Yvar=torch.full_like(y, 1e-4))
+    model.load_mcmc_samples(
+        {
+            "lengthscale": torch.rand(16, 12, generator=g, dtype=torch.double) + 0.5,
+            "outputscale": torch.ones(16, dtype=torch.double),
+            "mean": torch.zeros(16, dtype=torch.double),
+            "noise": torch.full((16,), 1e-4, dtype=torch.double),
+        }
+    )
+    model.eval()
+    import botorch.optim
+
+    seen = []
+    real = botorch.optim.optimize_acqf
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs["options"]["init_batch_limit"])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(botorch.optim, "optimize_acqf", spy)
+    monkeypatch.setattr(acquisition, "CHUNK_BYTES", 8 * 16 * 41**2 * 5)  # chunks of 5
+    chunked = acquisition.propose(model, float(y.max()), 12, seed=3, raw_samples=64)
+    monkeypatch.setattr(acquisition, "CHUNK_BYTES", math.inf)
+    whole = acquisition.propose(model, float(y.max()), 12, seed=3, raw_samples=64)
+    assert seen == [5, 64]
+    assert torch.equal(chunked, whole)
