@@ -269,7 +269,8 @@ def _plot_methods(groups: dict[str, list[dict]], path: Path) -> None:
         c = np.array(curves)
         ok = grid >= min(starts)
         med = np.median(c[:, ok], axis=0)
-        (line,) = ax.step(grid[ok], med, where="post", label=f"{name} ({len(sts)} seeds)")
+        seeds = f"{len(sts)} seed" + ("s" if len(sts) > 1 else "")
+        (line,) = ax.step(grid[ok], med, where="post", label=f"{name} ({seeds})")
         ax.fill_between(
             grid[ok], c[:, ok].min(axis=0), c[:, ok].max(axis=0),
             step="post", alpha=0.2, color=line.get_color(),
