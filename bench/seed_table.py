@@ -6,8 +6,8 @@ Per study: the realistic twin's (the ``high`` fidelity's) average and maximum tr
 error with the default parameters (the reference trial) and with the best trial, the
 improvement of each, J, trials, failures and wall time (the time trials ran, over all
 the study's sittings: result.json's timing covers the last sitting only); then the worst
-and the median improvement over the studies. A study without result.json (not finished) is listed as
-such from its stored trials.
+and the median improvement over the studies. A study without result.json (not finished)
+is listed as such from its stored trials.
 """
 
 from __future__ import annotations
