@@ -187,3 +187,18 @@ def test_mpc_latency_holds_the_previous_plan(tmp_path):
     assert main(["run", "--out", str(tmp_path / "plain"), "--stop-time", "0.5", "--quiet"]) == 0
     assert (tmp_path / "plain" / "timeseries.parquet").read_bytes() == runs["0"][0]
     assert runs["0.006"][0] != runs["0"][0]
+
+
+def test_help_states_each_default_once_and_never_none(capsys):
+    from twin_cosim.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    for name, parser in sub.choices.items():
+        text = " ".join(parser.format_help().split())  # argparse wraps at the terminal
+        assert "(default: None)" not in text and "(default: False)" not in text, name
+        assert "(default: [])" not in text, name
+        for chunk in text.split("  -")[1:]:  # one flag's help each
+            assert chunk.count("default") <= 1, (name, chunk)
+    run_help = " ".join(sub.choices["run"].format_help().split())
+    assert "--mpc-latency measured|SECONDS" in run_help
+    assert "MPC update rate [Hz] (default 250)" in run_help

@@ -432,7 +432,7 @@ def test_a_study_at_the_cheap_fidelity_reports_its_best_over_the_whole_task(tmp_
 
 
 def test_report_compares_methods_over_seeds(tmp_path):
-    from tuning.report import busy_seconds, make_report, trials_to_fraction
+    from tuning.report import busy_seconds, make_report, trial_seconds, trials_to_fraction
 
     # best so far 1, 0.6, 0.6, 0.2, 0.19 at trials 0, 3, 5, 8, 9: the final gain is 0.81,
     # 95% of it (0.7695) is first reached at trial 8
@@ -456,6 +456,12 @@ def test_report_compares_methods_over_seeds(tmp_path):
     J = [results[1]["best"]["J"], results[2]["best"]["J"]]
     assert cells[3] == f"{max(J):.4f}"  # the worst seed
     assert cells[2].startswith(f"{np.mean(J):.4f} +- {np.std(J, ddof=1):.4f}")
+    # the twin's time summed over workers beside the wall time (workers in their column)
+    core = [trial_seconds(StudyStore(f).trials()) / 60 for f in folders[:2]]
+    assert cells[-3] == "2"
+    assert cells[-1] == f"{np.mean(core):.1f} +- {np.std(core, ddof=1):.1f}"
+    timed = [{"metrics": {"wall": w}} for w in (2.0, 0.5)] + [{"status": "running"}]
+    assert trial_seconds(timed) == 2.5  # each trial's own time; one still running: none
     assert "| vanilla, 8+4, low | 1 |" in md  # a method with one seed has its row too
     assert (tmp_path / "rep" / "methods.png").stat().st_size > 1000
     # a study with no trials yet: refused before anything is written

@@ -193,10 +193,12 @@ def method_rows(groups: dict[str, list[dict]]) -> list[dict]:
     """Per method, over its studies (seeds): best J (at the final fidelity), both errors of
     each best over the whole task (the final fidelity's, or the re-run's of a study that
     ended on part of it), trials to 95% of the final improvement, wall time
-    (``busy_seconds``)."""
+    (``busy_seconds``) and the trials' own time summed over workers (``trial_seconds``):
+    the twin's cost, which does not depend on the number of workers, where the wall time
+    does."""
     rows = []
     for name, sts in groups.items():
-        J, mean, mx, to95, wall = [], [], [], [], []
+        J, mean, mx, to95, wall, core = [], [], [], [], [], []
         for st in sts:
             res = st["result"] or {}
             i, b = best_so_far(st["trials"], final_fidelity(st))
@@ -208,6 +210,7 @@ def method_rows(groups: dict[str, list[dict]]) -> list[dict]:
             mx.append(m.get("error_max_mm"))
             to95.append(trials_to_fraction(i, b))
             wall.append(busy_seconds(st["trials"]) / 60.0)
+            core.append(trial_seconds(st["trials"]) / 60.0)
         rows.append(
             {
                 "method": name,
@@ -217,6 +220,8 @@ def method_rows(groups: dict[str, list[dict]]) -> list[dict]:
                 "error_max_mm": mx,
                 "to95": to95,
                 "wall_min": wall,
+                "trial_core_min": core,
+                "workers": [st["settings"]["workers"] for st in sts],
             }
         )
     return rows
@@ -235,11 +240,19 @@ def busy_seconds(trials: list[dict]) -> float:
     return total
 
 
+def trial_seconds(trials: list[dict]) -> float:
+    """The time the twin took to simulate the trials, summed over workers (two workers
+    busy for a minute: two minutes; each trial's own ``wall``, not its span in the store,
+    which also holds the proposal made while it ran): the simulation's cost of a study,
+    apart from the surrogate's and from how many workers shared it."""
+    return sum(float(t["metrics"].get("wall") or 0.0) for t in trials if "metrics" in t)
+
+
 def methods_table(groups: dict[str, list[dict]]) -> str:
     lines = [
         "| method | seeds | best J mean +- sd | worst J | avg error mm (whole task) | max error mm "
-        "| trials to 95% median (worst) | wall min |",
-        "|---|---|---|---|---|---|---|---|",
+        "| trials to 95% median (worst) | workers | wall min | simulation core min |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in method_rows(groups):
         J = [j for j in r["J"] if j is not None]
@@ -248,7 +261,8 @@ def methods_table(groups: dict[str, list[dict]]) -> str:
         lines.append(
             f"| {r['method']} | {','.join(map(str, r['seeds']))} | {_spread(J, 4)} | "
             f"{max(J):.4f} | {_spread(r['error_mean_mm'])} | {_spread(r['error_max_mm'])} | "
-            f"{t95_text} | {_spread(r['wall_min'], 1)} |"
+            f"{t95_text} | {','.join(map(str, sorted(set(r['workers']))))} | "
+            f"{_spread(r['wall_min'], 1)} | {_spread(r['trial_core_min'], 1)} |"
         )
     return "\n".join(lines) + "\n"
 

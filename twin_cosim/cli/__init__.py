@@ -26,6 +26,18 @@ class OneLineParser(argparse.ArgumentParser):
         self.exit(ExitCode.BAD_INPUT, f"{self.prog}: error: {message} (see --help)\n")
 
 
+class DefaultsHelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """``(default: X)`` after a flag's help only where it says something: not for a flag
+    whose help already names its default, nor for None, False or [] (the flag's absence,
+    whose meaning the help states; argparse's own class prints ``(default: None)``)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        if "default" in text or action.default in (None, False, [], argparse.SUPPRESS):
+            return text
+        return super()._get_help_string(action)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from twin import __version__
     from twin_cosim.cli.deploy import add_deploy_command

@@ -8,6 +8,7 @@ from dataclasses import fields
 from pathlib import Path
 
 from twin.outcome import InputError
+from twin_cosim.cli import DefaultsHelpFormatter
 from twin_cosim.cli.task_args import add_task_arguments, task_fields
 
 
@@ -30,7 +31,7 @@ def add_deploy_command(sub: argparse._SubParsersAction) -> None:
             "why; everything kept); 2 bad input or a gate refused (nothing moved); 130 / "
             "143 Ctrl-C / SIGTERM (the robot stopped, everything kept)."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelpFormatter,
     )
     p.add_argument(
         "--params", type=Path, required=True, help="the parameter file (STUDY/best_params.toml)"

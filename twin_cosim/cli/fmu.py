@@ -12,6 +12,7 @@ import argparse
 import sys
 
 from twin.outcome import ExitCode
+from twin_cosim.cli import DefaultsHelpFormatter
 
 
 def _build(args: argparse.Namespace) -> int:
@@ -71,7 +72,7 @@ def add_fmu_commands(subparsers: argparse._SubParsersAction) -> argparse.Argumen
         help="generate the headers from the model, compile with gcc, pack the .fmu",
         description="Build the UR10e FMU. The default output is fmus/ur10e.fmu in a "
         "checkout, ~/.cache/twin-cosim/ur10e.fmu (XDG_CACHE_HOME) in an installed package.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelpFormatter,
     )
     b.add_argument("--output", default=str(DEFAULT_OUTPUT), help="FMU file to write")
     b.add_argument(

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from twin.outcome import InputError
+from twin_cosim.cli import DefaultsHelpFormatter
 from twin_cosim.cli.task_args import add_task_arguments, check_seed, task_fields
 
 MAX_TWINS = 10_000  # a typo guard: each twin is two runs
@@ -30,7 +31,7 @@ def add_robustness_command(sub: argparse._SubParsersAction) -> None:
             "ran (diverged runs are results: summary.json counts them); 2 bad input "
             "(nothing written); 130 / 143 Ctrl-C / SIGTERM (the runs that finished kept)."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelpFormatter,
     )
     p.add_argument(
         "--params", type=Path, required=True, help="the parameter file (STUDY/best_params.toml)"

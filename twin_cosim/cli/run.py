@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from twin.outcome import InputError
+from twin_cosim.cli import DefaultsHelpFormatter
 from twin_cosim.cli.task_args import add_task_arguments, run_config_from_args
 
 
@@ -23,7 +24,7 @@ def add_run_command(sub: argparse._SubParsersAction) -> None:
             "was interrupted); a folder holding an earlier run is replaced only with "
             "--overwrite."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelpFormatter,
     )
     add_task_arguments(p)
     p.add_argument(

@@ -6,6 +6,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from twin_cosim.cli import DefaultsHelpFormatter
+
 
 def add_serve_command(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -17,7 +19,7 @@ def add_serve_command(sub: argparse._SubParsersAction) -> None:
             "over Universal Robots' RTDE protocol (version 2), so that ur_rtde's "
             "RTDEReceiveInterface connects to it unchanged. Runs until Ctrl-C or SIGTERM."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelpFormatter,
     )
     p.add_argument(
         "--plant",

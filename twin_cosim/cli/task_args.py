@@ -130,7 +130,7 @@ def add_task_arguments(p: argparse.ArgumentParser, defaults: bool = True) -> Non
         type=float,
         default=d(0.0),
         help="alternate the tool orientation at the vertices of a square or hexagon by "
-        f"+-TILT degrees (|TILT| < {MAX_TILT_DEG:g})",
+        f"+-TILT degrees (|TILT| < {MAX_TILT_DEG:g}; default 0)",
     )
     p.add_argument(
         "--duration",
@@ -153,9 +153,11 @@ def add_task_arguments(p: argparse.ArgumentParser, defaults: bool = True) -> Non
         dest="plan_mode",
         default=d("interpolate"),
         choices=("interpolate", "hold"),
-        help="how the feedback reads the plan between MPC updates",
+        help="how the feedback reads the plan between MPC updates (default interpolate)",
     )
-    p.add_argument("--payload", type=float, default=d(0.0), help="payload mass on tool0 [kg]")
+    p.add_argument(
+        "--payload", type=float, default=d(0.0), help="payload mass on tool0 [kg] (default 0)"
+    )
     p.add_argument(
         "--twin",
         type=Path,
