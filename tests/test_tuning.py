@@ -661,3 +661,20 @@ def test_raw_points_are_evaluated_in_chunks_that_bound_memory_not_the_candidate(
     whole = acquisition.propose(model, float(y.max()), 12, seed=3, raw_samples=64)
     assert seen == [5, 64]
     assert torch.equal(chunked, whole)
+
+
+def test_best_cost_plot_has_one_entry_per_study_and_takes_any_fidelity(tmp_path, monkeypatch):
+    import tuning.report as report
+
+    run_study(tmp_path, "ideal", fidelity="ideal", n_init=4, iterations=1)  # was a ValueError
+    run_study(tmp_path, "two", fidelity="low-high", n_init=6, iterations=4, promote_after=1)
+    legends = []
+    monkeypatch.setattr(report, "add_legend", lambda ax: legends.append(
+        ax.get_legend_handles_labels()[1]))  # fmt: skip
+    report.make_report([tmp_path / "ideal", tmp_path / "two"], tmp_path / "rep", runs=False)
+    fids = {t["fidelity"] for t in StudyStore(tmp_path / "two").trials()}
+    assert fids == {"low", "high"}  # two fidelities, still one entry
+    assert legends[0] == [
+        "gp, 4+1, ideal (seed 1) [ideal]",
+        "gp, 6+4, low-high (seed 1) [low/high]",
+    ]

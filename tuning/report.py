@@ -1,7 +1,7 @@
 """``twin-cosim report``: plots and a table from one or more studies.
 
-- ``best_cost.png``: best J so far against trial number, one line per study (methods
-  compared on the same axes);
+- ``best_cost.png``: best J so far against trial number, one colour per study, its
+  final fidelity solid and its cheap one dashed (methods compared on the same axes);
 - ``importance.png``: parameter importance, 1 / lengthscale of the study's last surrogate
   (SAAS: the dimensions its sparsity prior keeps);
 - ``tracking_error.png``: tracking error over time, default against each study's best,
@@ -88,10 +88,24 @@ def trials_to_fraction(idx: np.ndarray, best: np.ndarray, fraction: float = 0.95
     return int(idx[reached[0]])
 
 
+LEGEND_INSIDE = 8  # entries that fit inside a 7 x 4 in axes without hiding the curves
+
+
+def add_legend(ax) -> None:
+    """The legend inside the axes when it is short; beside them, in columns of up to 20
+    entries, when it is not (a report of 16 studies had its curves hidden behind theirs)."""
+    n = len(ax.get_legend_handles_labels()[1])
+    if n <= LEGEND_INSIDE:
+        ax.legend(fontsize=8)
+    else:
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), ncol=-(-n // 20))
+
+
 def save_figure(fig, path: Path) -> None:
-    """A PNG written whole (no temporary file left behind on failure)."""
+    """A PNG written whole (no temporary file left behind on failure), the legend
+    beside the axes included."""
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
     plt.close(fig)
     write_atomic(path, buf.getvalue(), "report file")
 
@@ -113,15 +127,25 @@ def make_report(folders: list[str | Path], out: str | Path, runs: bool = True) -
 
     fig, ax = plt.subplots(figsize=(7, 4))
     for st in studies:
-        fids = sorted({t["fidelity"] for t in st["trials"]}, key=["low", "high"].index)
+        # one colour and one legend entry per study; its cheap fidelity dashed. In the
+        # order the study ran them (any names: --fidelity ideal too)
+        fids = list(dict.fromkeys(t["fidelity"] for t in st["trials"]))
+        color, final = None, final_fidelity(st)
         for f in fids:
             i, b = best_so_far(st["trials"], f)
-            ax.step(i, b, where="post", label=f"{_label(st)} [{f}]")
+            (line,) = ax.step(
+                i, b, where="post", color=color, ls="-" if f == final else "--",
+                lw=1.2 if f == final else 0.8,
+                label=f"{_label(st)} [{'/'.join(fids)}]" if f == final else None,
+            )  # fmt: skip
+            color = line.get_color()
     ax.set_xlabel("trial")
     ax.set_ylabel("best J so far (default = 1)")
     ax.set_yscale("log")
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8)
+    if any(len({t["fidelity"] for t in st["trials"]}) > 1 for st in studies):
+        ax.set_title("solid: the final fidelity; dashed: the cheap one", fontsize=9)
+    add_legend(ax)
     fig.tight_layout()
     save_figure(fig, out / "best_cost.png")
 
@@ -142,7 +166,7 @@ def make_report(folders: list[str | Path], out: str | Path, runs: bool = True) -
         ax.set_xticks(np.arange(len(ls)) + 0.4 - width / 2, names, rotation=45, ha="right")
         ax.set_ylabel("importance (1 / lengthscale)")
         ax.set_yscale("log")
-        ax.legend(fontsize=8)
+        add_legend(ax)
         fig.tight_layout()
         save_figure(fig, out / "importance.png")
 
@@ -293,7 +317,7 @@ def _plot_methods(groups: dict[str, list[dict]], path: Path) -> None:
     ax.set_ylabel("best J so far, final fidelity (default = 1)")
     ax.set_yscale("log")
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8)
+    add_legend(ax)
     ax.set_title("median over seeds; band: best to worst seed", fontsize=9)
     fig.tight_layout()
     save_figure(fig, path)
@@ -352,6 +376,6 @@ def _plot_tracking(studies: list[dict], out: Path) -> None:
     ax.set_xlabel("t [s]")
     ax.set_ylabel("tracking error [mm]")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    add_legend(ax)
     fig.tight_layout()
     save_figure(fig, out / "tracking_error.png")
