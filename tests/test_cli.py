@@ -202,3 +202,6 @@ def test_help_states_each_default_once_and_never_none(capsys):
     run_help = " ".join(sub.choices["run"].format_help().split())
     assert "--mpc-latency measured|SECONDS" in run_help
     assert "MPC update rate [Hz] (default 250)" in run_help
+    # a default of 0 is a default (0 == False in Python): still printed
+    robustness_help = " ".join(sub.choices["robustness"].format_help().split())
+    assert "seed of the twins' Latin hypercube (default: 0)" in robustness_help

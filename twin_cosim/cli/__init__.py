@@ -33,7 +33,9 @@ class DefaultsHelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
 
     def _get_help_string(self, action: argparse.Action) -> str | None:
         text = action.help or ""
-        if "default" in text or action.default in (None, False, [], argparse.SUPPRESS):
+        d = action.default
+        # by identity: 0 and 0.0 compare equal to False, and a default of 0 says something
+        if "default" in text or d is None or d is False or d == [] or d is argparse.SUPPRESS:
             return text
         return super()._get_help_string(action)
 
