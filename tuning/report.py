@@ -126,10 +126,12 @@ def make_report(folders: list[str | Path], out: str | Path, runs: bool = True) -
     out = check_report_folder(out)
 
     fig, ax = plt.subplots(figsize=(7, 4))
+    several = False  # any study at more than one fidelity: the title says what dashes are
     for st in studies:
         # one colour and one legend entry per study; its cheap fidelity dashed. In the
         # order the study ran them (any names: --fidelity ideal too)
         fids = list(dict.fromkeys(t["fidelity"] for t in st["trials"]))
+        several = several or len(fids) > 1
         color, final = None, final_fidelity(st)
         for f in fids:
             i, b = best_so_far(st["trials"], f)
@@ -143,7 +145,7 @@ def make_report(folders: list[str | Path], out: str | Path, runs: bool = True) -
     ax.set_ylabel("best J so far (default = 1)")
     ax.set_yscale("log")
     ax.grid(alpha=0.3, which="both")
-    if any(len({t["fidelity"] for t in st["trials"]}) > 1 for st in studies):
+    if several:
         ax.set_title("solid: the final fidelity; dashed: the cheap one", fontsize=9)
     add_legend(ax)
     fig.tight_layout()
