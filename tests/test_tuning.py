@@ -678,3 +678,17 @@ def test_best_cost_plot_has_one_entry_per_study_and_takes_any_fidelity(tmp_path,
         "gp, 4+1, ideal (seed 1) [ideal]",
         "gp, 6+4, low-high (seed 1) [low/high]",
     ]
+
+
+def test_report_refuses_a_study_json_without_a_setting_before_writing(tmp_path):
+    from tuning.report import make_report
+
+    run_study(tmp_path, "a", n_init=4, iterations=1)
+    run_study(tmp_path, "b", n_init=4, iterations=1)
+    study_json = tmp_path / "b" / "study.json"
+    settings = json.loads(study_json.read_text())
+    del settings["workers"]  # an edited or truncated file: was a KeyError, after 3 plots
+    study_json.write_text(json.dumps(settings))
+    with pytest.raises(StudyError, match=r"b' is corrupt: study.json: workers \(--workers\)"):
+        make_report([tmp_path / "a", tmp_path / "b"], tmp_path / "rep", runs=False)
+    assert not (tmp_path / "rep").exists()

@@ -53,15 +53,23 @@ def resume_study(
         store.unlock()
 
 
-def _resume(store: StudyStore, problem, progress: bool, overrides: dict) -> dict:
-    stored = store.settings()
-    stored_problem = problem_from_description(stored["problem"])
-    settings = StudySettings(
+def stored_settings(stored: dict, overrides: dict | None = None) -> StudySettings:
+    """The settings a study.json holds (``overrides`` in their place), checked as given
+    ones are: InputError naming the setting that is missing or wrong. A setting added
+    after the study was made takes its value from before it existed."""
+    overrides = overrides or {}
+    return StudySettings(
         **{
             f.name: overrides.get(f.name, stored.get(f.name, BEFORE_THE_SETTING.get(f.name)))
             for f in fields(StudySettings)
         }
     )
+
+
+def _resume(store: StudyStore, problem, progress: bool, overrides: dict) -> dict:
+    stored = store.settings()
+    stored_problem = problem_from_description(stored["problem"])
+    settings = stored_settings(stored, overrides)
     unknown = sorted(set(overrides) - {f.name for f in fields(StudySettings)})
     if unknown:
         raise TypeError(f"resume_study() got an unknown setting {unknown[0]!r}")

@@ -36,14 +36,27 @@ from twin.outputs import check_output_file, write_atomic
 
 def load_study(folder: str | Path) -> dict:
     store = StudyStore.open(folder)
+    settings = store.settings()
     result_path = store.folder / "result.json"
     result = json.loads(result_path.read_text()) if result_path.exists() else None
     return {
         "folder": store.folder,
-        "settings": store.settings(),
+        "settings": settings,
         "trials": store.trials(),
         "result": result,
     }
+
+
+def check_settings(study: dict) -> None:
+    """StudyError in one line for a study.json that lacks a setting the report reads or
+    holds a wrong one (checked as ``--resume`` checks them)."""
+    from tuning.api import stored_settings
+    from twin.outcome import InputError
+
+    try:
+        stored_settings(study["settings"])
+    except InputError as e:
+        raise StudyError(f"study {str(study['folder'])!r} is corrupt: study.json: {e}") from None
 
 
 def best_so_far(trials: list[dict], fidelity: str) -> tuple[np.ndarray, np.ndarray]:
@@ -123,6 +136,7 @@ def make_report(folders: list[str | Path], out: str | Path, runs: bool = True) -
     for st in studies:  # before any file is written
         if not st["trials"]:
             raise StudyError(f"study {str(st['folder'])!r} has no trials yet: run or resume it")
+        check_settings(st)
     out = check_report_folder(out)
 
     fig, ax = plt.subplots(figsize=(7, 4))
