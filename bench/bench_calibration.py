@@ -20,6 +20,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from _entry import run
 
 from twin.fmu.locations import DEFAULT_OUTPUT
 from twin.model import DhDeltas, Ur10eDescription
@@ -113,4 +114,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run(main)

@@ -17,6 +17,7 @@ import argparse
 import time
 
 import numpy as np
+from _entry import run, stop_if_interrupted
 
 from controller.closed_loop import simulate
 from controller.deploy import realistic_twin, summarize
@@ -45,7 +46,7 @@ def main() -> None:
         io.close()
     wall = time.perf_counter() - t0
     s = summarize(result, config, "twin")
-    ref = simulate(config, progress=False).summary["tracking_error_mm"]
+    ref = stop_if_interrupted(simulate(config, progress=False).summary)["tracking_error_mm"]
     stop = s["stop"]["reason"]
     print(f"dry run: {config.plant}, friction + {twin.delay * 1e3:g} ms delay, "
           f"{s['seconds']:.1f} s task in {wall:.1f} s wall; stop: {stop}")  # fmt: skip
@@ -71,4 +72,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run(main)

@@ -25,6 +25,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from _entry import run
 from scipy.stats import spearmanr
 
 from controller.run_config import RunConfig
@@ -111,4 +112,4 @@ def _table(problem, jobs, done) -> str:
 
 
 if __name__ == "__main__":
-    main()
+    run(main)

@@ -28,6 +28,7 @@ import time
 
 import numpy as np
 import torch
+from _entry import run
 
 from tuning.objective import SyntheticProblem
 from tuning.space import latin_hypercube
@@ -143,4 +144,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run(main)

@@ -27,6 +27,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from _entry import run
+
 ROOT = Path(__file__).resolve().parents[1]
 PLANTS = {"pinocchio": "pinocchio", "exudyn": "exudyn", "fmu": str(ROOT / "fmus" / "ur10e.fmu")}
 
@@ -129,4 +131,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run(main)

@@ -10,6 +10,8 @@ from __future__ import annotations
 import argparse
 from dataclasses import replace
 
+from _entry import run, stop_if_interrupted
+
 from controller.closed_loop import RunConfig, simulate
 from controller.mpc import MpcConfig
 
@@ -32,7 +34,7 @@ def main() -> None:
                 for nt in a.nthreads:
                     cfg = RunConfig(duration=a.duration)
                     cfg = replace(cfg, mpc=MpcConfig(th_stop=th, max_iter=mi, nthreads=nt))
-                    s = simulate(cfg, out_dir=None, progress=False).summary
+                    s = stop_if_interrupted(simulate(cfg, out_dir=None, progress=False).summary)
                     m, e = s["mpc"], s["tracking_error_mm"]
                     st = m["solve_time_ms"]
                     print(
@@ -43,4 +45,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run(main)

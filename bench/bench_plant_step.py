@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _entry import run
 
 from twin.fmu_build import build_fmu
 from twin.friction import FrictionParams
@@ -141,4 +142,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run(main)

@@ -8,6 +8,8 @@ from __future__ import annotations
 import argparse
 from dataclasses import replace
 
+from _entry import run, stop_if_interrupted
+
 from controller.closed_loop import RunConfig, simulate
 from twin.friction import FrictionParams
 from twin.twin_config import TwinConfig
@@ -30,7 +32,7 @@ def main() -> None:
     for plant in a.plants:
         for name, twin in twins:
             cfg = replace(RunConfig(duration=a.duration), plant=plant, twin=twin)
-            s = simulate(cfg, progress=False).summary
+            s = stop_if_interrupted(simulate(cfg, progress=False).summary)
             w = s["wall_time_by_component"]
             plant_s = sum(v for k, v in w.items() if k not in ("mpc", "feedback", "observers"))
             e = s["tracking_error_mm"]
@@ -42,4 +44,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run(main)

@@ -19,6 +19,8 @@ import statistics
 import subprocess
 import sys
 
+from _entry import run
+
 CHILD = r"""
 import json, math, resource, sys, time, warnings
 warnings.simplefilter("ignore")
@@ -94,4 +96,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run(main)

@@ -36,6 +36,9 @@ import psutil
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+
+from _entry import run  # noqa: E402
+
 from twin.rtde import protocol as p  # noqa: E402
 
 
@@ -206,4 +209,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run(main)

@@ -18,6 +18,8 @@ import statistics
 import tempfile
 from pathlib import Path
 
+from _entry import run
+
 from tuning import StudySettings, SyntheticProblem, run_study
 
 SCHEDULES = {
@@ -65,4 +67,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run(main)

@@ -47,6 +47,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _entry import run
 
 DIM = 12
 ACTIVE_SEED = 1234
@@ -217,4 +218,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run(main)

@@ -19,6 +19,7 @@ import multiprocessing as mp
 import time
 
 import numpy as np
+from _entry import run, stop_if_interrupted
 
 from controller.run_config import RunConfig
 from tuning.objective import TwinProblem
@@ -32,7 +33,7 @@ def _spin(stop) -> None:
 
 def _terms(problem: TwinProblem, x) -> dict | None:
     r = problem.simulate(problem.space.params(x), "low")
-    s = r.summary
+    s = stop_if_interrupted(r.summary)
     if s["status"] != "ok":
         return None
     return {
@@ -78,4 +79,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run(main)

@@ -27,6 +27,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from _entry import run
+
 ROOT = Path(__file__).resolve().parents[1]
 PARTS = ("loop", "threads", "study")
 
@@ -112,4 +114,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run(main)

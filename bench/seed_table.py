@@ -17,6 +17,8 @@ import statistics
 import sys
 from pathlib import Path
 
+from _entry import run
+
 from tuning.report import busy_seconds
 from tuning.store import StudyStore
 
@@ -77,4 +79,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run(main)
