@@ -50,6 +50,7 @@ to log.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 from controller.params import MpcParams
@@ -189,6 +190,42 @@ def _problems(
         elif not _same(theta, params.theta().tolist()):
             soft.append(f"its values are not those of {trial} (edited after the study?)")
     return hard, soft
+
+
+UNREADABLE = (
+    "give the best_params.toml a study wrote, or delete its [provenance] table to check "
+    "the values on the task and twin the flags give"
+)
+
+
+def tuned_run(params_path: str | Path, provenance: dict | None) -> RunConfig | None:
+    """The run the parameters were tuned on, as their provenance records it: the task
+    (the whole task, also for a trial that ran a part of it), the plant, the twin and
+    the MPC latency (``mpc_latency`` None where the study predates it); None for a file
+    without ``[provenance]``. A provenance that lacks one of them or holds one that
+    cannot be read is an InputError, one line (the file is untrusted; ``validate``
+    checks the values)."""
+    if provenance is None:
+        return None
+    where = f"params file {str(params_path)!r}"
+    if not isinstance(provenance, dict):
+        raise InputError(f"{where}: its provenance is not a table; {UNREADABLE}")
+    missing = [k for k in ("plant", "twin", "task") if k not in provenance]
+    if missing:
+        raise InputError(f"{where}: its [provenance] has no {' or '.join(missing)}; {UNREADABLE}")
+    plant, task = provenance["plant"], provenance["task"]
+    if not isinstance(plant, str) or not isinstance(task, dict):
+        raise InputError(f"{where}: its [provenance] plant or task is mistyped; {UNREADABLE}")
+    try:
+        twin = TwinConfig.from_dict(provenance["twin"], source="its [provenance.twin]")
+        config = RunConfig.from_dict({k: v for k, v in task.items() if k != "twin"})
+    except InputError as e:
+        raise InputError(f"{where}: {e}; {UNREADABLE}") from None
+    except (TypeError, ValueError, AttributeError) as e:
+        raise InputError(
+            f"{where}: its [provenance.task] cannot be read ({e}); {UNREADABLE}"
+        ) from None
+    return replace(config, plant=plant, twin=twin)
 
 
 def _same(a: object, b: object) -> bool:

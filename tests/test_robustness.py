@@ -298,3 +298,75 @@ def test_ctrl_c_keeps_the_finished_runs_in_a_whole_folder(tmp_path, twin_file, s
     assert len(lines) == s["runs"]["done"] and all(json.loads(x)["status"] for x in lines)
     assert (out / "report.md").exists() and (out / "robustness.png").exists()
     assert not list(tmp_path.glob("rob.partial-*"))
+
+
+@pytest.fixture(scope="module")
+def tuned_file(tmp_path_factory):
+    """best_params.toml of a tiny study on a task and twin unlike the defaults: a circle
+    for 0.3 s, Pinocchio with friction and a 6 ms delay, 0.4 ms MPC latency."""
+    from tuning import StudySettings
+    from tuning.api import run_study
+    from tuning.objective import Fidelity, TwinProblem
+
+    folder = tmp_path_factory.mktemp("study") / "s"
+    twin = TwinConfig(friction=FrictionParams(), delay=0.006)
+    task = RunConfig(trajectory="circle", stop_time=0.3, mpc_latency=0.0004)
+    problem = TwinProblem(task=task, fidelities=(Fidelity("high", "pinocchio", twin),))
+    settings = StudySettings(method="vanilla", n_init=2, iterations=0, workers=1, seed=0,
+                             fidelity="high")  # fmt: skip
+    run_study(settings, problem, folder)
+    return folder / "best_params.toml"
+
+
+def test_the_nominal_run_is_the_one_the_parameters_were_tuned_on(tmp_path, capsys, tuned_file):
+    out = tmp_path / "rob"
+    args = ["--params", str(tuned_file), "--twins", "1", "--workers", "1", "--quiet"]
+    rc, stdout, err = _cli([*args, "--out", str(out)], capsys)
+    assert rc == 0, err
+    record = json.loads((out / "robustness.json").read_text())
+    rc_ = record["run_config"]
+    assert (rc_["trajectory"], rc_["stop_time"], rc_["plant"]) == ("circle", 0.3, "pinocchio")
+    assert rc_["twin"]["delay"] == {"seconds": 0.006} and "friction" in rc_["twin"]
+    assert record["mpc_latency"] == 0.0004
+    assert "the parameters' provenance" in stdout and "changed by" not in stdout
+    # the defaults' nominal run is a plain run of that task on that twin
+    plain = RunConfig(
+        plant="pinocchio", trajectory="circle", stop_time=0.3, mpc_latency=0.0004,
+        twin=TwinConfig(friction=FrictionParams(), delay=0.006),
+    )  # fmt: skip
+    expect = simulate(plain, progress=False).summary["tracking_error_mm"]["mean"]
+    got = json.loads((out / "summary.json").read_text())["params"]["default"]["nominal"]
+    assert abs(got["mean_mm"] - expect) < 1e-9
+    # a flag changes one thing: --delay alone keeps the tuned twin's friction
+    out2 = tmp_path / "rob2"
+    rc, stdout, err = _cli([*args, "--delay", "0.002", "--mpc-latency", "0", "--out",
+                            str(out2)], capsys)  # fmt: skip
+    assert rc == 0, err
+    rc_ = json.loads((out2 / "robustness.json").read_text())["run_config"]
+    assert rc_["twin"]["delay"] == {"seconds": 0.002} and "friction" in rc_["twin"]
+    assert rc_["trajectory"] == "circle" and rc_["mpc_latency"] == 0.0
+    assert "changed by --twin/--friction/--delay/--noise, --mpc-latency" in stdout
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda t: t.replace("[provenance.task", "[provenance.taskx"),
+         "its [provenance] has no task; give the best_params.toml a study wrote, or delete"),
+        (lambda t: t.replace('trajectory = "circle"', "trajectory = 3\nwobble = 1"),
+         "its [provenance.task] cannot be read ("),
+        (lambda t: t.replace('plant = "pinocchio"', 'plant = "/nowhere/ur10e.fmu"'),
+         "the plant the parameters were tuned on, '/nowhere/ur10e.fmu' (their provenance), "
+         "is not there; give --plant"),
+    ],
+)  # fmt: skip
+def test_a_provenance_that_cannot_be_used_is_refused_in_one_line(
+    tmp_path, capsys, tuned_file, edit, message
+):
+    params = tmp_path / "p.toml"
+    params.write_text(edit(tuned_file.read_text()))
+    out = tmp_path / "out"
+    args = ["--params", str(params), "--twins", "1", *QUICK[2:], "--out", str(out)]
+    rc, stdout, err = _cli(args, capsys)  # QUICK less --plant: it would mend the third
+    assert rc == 2 and err.count("\n") == 1 and message in err, err
+    assert not out.exists() and not stdout

@@ -428,6 +428,7 @@ def test_a_study_at_the_cheap_fidelity_reports_its_best_over_the_whole_task(tmp_
         result["reference"]["metrics"]["error_mean_mm"], rel=1e-3
     )  # not the first third's
     assert "over the whole task (the study ran its first part): tracking " in out
+    assert f"twin-cosim robustness --params {study / 'best_params.toml'}\n" in out
     assert f"(default {full['default']['error_mean_mm']:.2f} mm avg" in out
 
 

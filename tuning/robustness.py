@@ -531,6 +531,11 @@ def report_markdown(summary: dict) -> str:
         f"{_range_text(Ranges(**inp['ranges']))}); plant `{inp['plant']}`, "
         f"{inp['task']}. {summary['runs']['done']} of {summary['runs']['total']} runs"
         + (" (**interrupted**)." if summary["status"] == "interrupted" else "."),
+        *(
+            [f"Task, plant, nominal twin and MPC latency: {inp['conditions']}."]
+            if inp.get("conditions")
+            else []
+        ),
         "",
         f"Mean tracking error of each run on the {n} perturbed twins, over the runs that "
         "ran to their end; failed: diverged or another error.",
@@ -686,12 +691,13 @@ def run_robustness(
     workers: int | None = None,
     overwrite: bool = False,
     progress: bool = True,
+    conditions: str | None = None,
 ) -> dict:
     """The parameters of ``params_file`` (the ``best_params.toml`` a study wrote) and
     the defaults (``MpcParams()``), each on ``task``'s twin (the nominal one) and on
     ``twins`` perturbed twins (``perturbed_twins(task.twin, twins, seed, ranges)``),
     ``task``'s plant and trajectory for all; ``workers`` spawned processes (default:
-    every core).
+    every core). ``conditions`` says where ``task`` came from (kept in the inputs).
 
     Every input is checked, the plant started once, before ``out`` is created. ``out``
     is a ``ResultFolder`` (whole or untouched; an earlier robustness check there is
@@ -734,6 +740,7 @@ def run_robustness(
         "plant": task.plant,
         "task": _task_text(task),
         "mpc_latency": task.mpc_latency,
+        "conditions": conditions,
         "workers": workers,
     }
     staging = folder.open()

@@ -21,11 +21,15 @@ def add_robustness_command(sub: argparse._SubParsersAction) -> None:
         "spread, divergences, the improvement kept",
         description=(
             "Runs the task with the tuned parameters (--params, the best_params.toml a "
-            "study wrote) and with the defaults on the nominal twin (the --twin file, else "
-            "the realistic twin: the built FMU with friction and a 4 ms delay) and on "
+            "study wrote) and with the defaults on the nominal twin and on "
             "--twins perturbed twins: a Latin hypercube from --seed over payload 0-5 kg, "
             "friction x0.5-x2, actuation delay 2-8 ms (whole 2 ms periods) and armature "
-            "x0.5-x2 (--ranges FILE to change them). Writes robustness.json (what it ran "
+            "x0.5-x2 (--ranges FILE to change them). The task, plant, nominal twin and MPC "
+            "latency are those the parameters were tuned with (the file's [provenance]); "
+            "the task and twin flags given change them (--delay alone changes that twin's "
+            "delay; --twin FILE replaces it). For a file without provenance: the flags, "
+            "else the hexagon on the realistic twin (the built FMU with friction and a 4 ms "
+            "delay). Writes robustness.json (what it ran "
             "with), runs.jsonl (each run as it finishes), summary.json, report.md, "
             "robustness.png and twins/*.toml into --out, whole. Exit codes: 0 every run "
             "ran (diverged runs are results: summary.json counts them); 2 bad input "
@@ -66,10 +70,10 @@ def add_robustness_command(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--mpc-latency",
-        default="measured",
+        default=None,
         metavar="measured|SECONDS",
-        help="the MPC's computation latency in every run, as in tune (measured: on this "
-        "machine; give the study's, study.json's task.mpc_latency, to compare like with like)",
+        help="the MPC's computation latency in every run, as in tune (default: the one the "
+        "parameters were tuned with, from their provenance; else measured on this machine)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_robustness)
@@ -86,6 +90,8 @@ def default_out(params: Path) -> Path:
 def cmd_robustness(a: argparse.Namespace) -> int:
     from dataclasses import replace
 
+    from controller.params import MpcParams, load_params_with_provenance
+    from controller.provenance import tuned_run
     from controller.run_config import REALISTIC_TWIN, RunConfig
     from tuning.robustness import DEFAULT_RANGES, load_ranges, run_robustness
     from twin.fmu_build import DEFAULT_OUTPUT
@@ -98,20 +104,46 @@ def cmd_robustness(a: argparse.Namespace) -> int:
         )
     if a.workers < 1:
         raise InputError(f"--workers must be at least 1, got {a.workers}; e.g. --workers 2")
-    given = task_fields(a)
+    # What the parameters were tuned on (their provenance) is the nominal run unless a
+    # flag changes it: a check on another task or twin would say little about them.
+    tuned_on = None
+    if a.params.is_file():  # else run_robustness says it is missing
+        tuned_on = tuned_run(a.params, load_params_with_provenance(a.params)[1])
+    given = task_fields(a, base_twin=tuned_on.twin if tuned_on is not None else None)
     if given.pop("payload_mass", 0.0):
         raise InputError(
             "--payload: the payload is one of the perturbations (payload_kg, 0-5 kg; change "
             "it with --ranges); put a payload's centre of mass in the --twin file's [payload]"
         )
-    # As deploy's dry run: the realistic twin on the built FMU (else Pinocchio).
-    given.setdefault("plant", str(DEFAULT_OUTPUT) if DEFAULT_OUTPUT.is_file() else "pinocchio")
-    given.setdefault("twin", REALISTIC_TWIN)
+    if tuned_on is not None and tuned_on.payload_mass:
+        raise InputError(
+            f"params file {str(a.params)!r} was tuned with a {tuned_on.payload_mass:g} kg "
+            "payload (tune --payload), and the payload is one of the perturbations here "
+            "(payload_kg, 0-5 kg); check these values with `twin-cosim run --params FILE "
+            "--payload KG` on the twins you want instead"
+        )
+    if tuned_on is not None:
+        task = replace(tuned_on, **given, seed=a.seed, params=MpcParams())
+        conditions = _conditions(tuned_on, given, a.mpc_latency)
+    else:
+        # As deploy's dry run: the realistic twin on the built FMU (else Pinocchio).
+        given.setdefault("plant", str(DEFAULT_OUTPUT) if DEFAULT_OUTPUT.is_file() else "pinocchio")
+        given.setdefault("twin", REALISTIC_TWIN)
+        task = RunConfig(**given, seed=a.seed)
+        conditions = "the flags' (the parameter file has no [provenance])"
+    if "plant" not in given and task.plant.endswith(".fmu") and not Path(task.plant).is_file():
+        raise InputError(
+            f"the plant the parameters were tuned on, {task.plant!r} (their provenance), "
+            "is not there; give --plant (e.g. fmus/ur10e.fmu)"
+        )
+    latency = a.mpc_latency
+    if latency is None:
+        recorded = tuned_on.mpc_latency if tuned_on is not None else None
+        latency = "measured" if recorded is None else repr(recorded)
     ranges = load_ranges(a.ranges) if a.ranges is not None else DEFAULT_RANGES
     out = a.out if a.out is not None else default_out(a.params)
-    task = RunConfig(**given, seed=a.seed)
     # said in the summary: a bad input after it must leave stdout empty
-    task = replace(task, mpc_latency=resolve_mpc_latency(task, a.mpc_latency, say=None))
+    task = replace(task, mpc_latency=resolve_mpc_latency(task, latency, say=None))
     s = run_robustness(
         a.params,
         task,
@@ -122,11 +154,28 @@ def cmd_robustness(a: argparse.Namespace) -> int:
         workers=a.workers,
         overwrite=a.overwrite,
         progress=not a.quiet,
+        conditions=conditions,
     )
     print_summary(s)
     if s["status"] == "interrupted":
         print(f"twin-cosim robustness: interrupted; partial results in {out}", file=sys.stderr)
     return int(s["exit_code"])
+
+
+def _conditions(tuned_on, given: dict, latency: str | None) -> str:
+    """Where the nominal run comes from, for the summary and robustness.json."""
+    flags = [FLAG_OF.get(k, "--" + k.replace("_", "-")) for k in given]
+    if latency is not None:
+        flags.append("--mpc-latency")
+    elif tuned_on.mpc_latency is None:
+        flags.append("--mpc-latency measured (not recorded in the provenance)")
+    text = "the parameters' provenance (task, plant, twin, MPC latency they were tuned with)"
+    return text + (f", changed by {', '.join(flags)}" if flags else "")
+
+
+FLAG_OF = {"tilt_deg": "--tilt", "plan_mode": "--plan", "start_values": "--start-value",
+           "stop_time": "--stop-time", "mpc_rate": "--mpc-rate",
+           "twin": "--twin/--friction/--delay/--noise"}  # fmt: skip
 
 
 def print_summary(s: dict) -> None:
@@ -159,5 +208,7 @@ def print_summary(s: dict) -> None:
     latency = s["inputs"].get("mpc_latency")
     if latency is not None:
         lines.append(f"MPC latency in every run: {latency * 1e3:.3f} ms")
+    if s["inputs"].get("conditions"):
+        lines.append(f"task, plant, twin and latency: {s['inputs']['conditions']}")
     lines.append(f"results: {s['out']}/report.md")
     print("\n".join(lines))

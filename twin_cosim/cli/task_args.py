@@ -194,9 +194,11 @@ def add_task_arguments(p: argparse.ArgumentParser, defaults: bool = True) -> Non
     )
 
 
-def task_fields(a: argparse.Namespace) -> dict:
+def task_fields(a: argparse.Namespace, base_twin=None) -> dict:
     """RunConfig fields for the task flags that were given (None means not given).
-    Raises InputError, naming the flag, for a value no run can use."""
+    ``base_twin``: the twin that --friction / --delay / --noise change when no --twin
+    file is given (default: the ideal twin). Raises InputError, naming the flag, for a
+    value no run can use."""
     check_task_numbers(a)
     start_values = _start_values(a.start_value)
     _check_start_values_plant(a.plant, start_values)
@@ -213,13 +215,14 @@ def task_fields(a: argparse.Namespace) -> dict:
         "plan_mode": a.plan_mode,
         "start_values": start_values or None,
         "payload_mass": a.payload,
-        "twin": twin_config_from_args(a),
+        "twin": twin_config_from_args(a, base_twin),
     }
     return {k: v for k, v in raw.items() if v is not None}
 
 
-def twin_config_from_args(a: argparse.Namespace):
-    """--twin FILE, then --friction / --delay / --noise on top; None if none given."""
+def twin_config_from_args(a: argparse.Namespace, base=None):
+    """--twin FILE (else ``base``, else the ideal twin), then --friction / --delay /
+    --noise on top; None if none given."""
     from dataclasses import replace
 
     from twin.friction import FrictionParams
@@ -227,7 +230,10 @@ def twin_config_from_args(a: argparse.Namespace):
 
     if a.twin is None and a.friction is None and a.delay is None and a.noise is None:
         return None
-    cfg = load_twin_config(a.twin) if a.twin is not None else TwinConfig()
+    if a.twin is not None:
+        cfg = load_twin_config(a.twin)
+    else:
+        cfg = base if base is not None else TwinConfig()
     if a.friction and cfg.friction is None:
         cfg = replace(cfg, friction=FrictionParams())
     if a.delay is not None:

@@ -46,7 +46,7 @@ def add_tune_command(sub: argparse._SubParsersAction) -> None:
     d = StudySettings()
     p = sub.add_parser(
         "tune",
-        help="tune the MPC weights and feedback gains on the twin (SAASBO / vanilla BO)",
+        help="tune the MPC weights and feedback gains on the twin (Bayesian optimisation)",
         description=(
             "Bayesian optimisation of the 12 controller parameters on the twin: n0 Latin-"
             "hypercube trials, then BO trials with log expected improvement, in parallel "
@@ -464,7 +464,10 @@ def _print_result(result: dict, folder: Path) -> None:
         if full:
             print("over the whole task (the study ran its first part): " + _errors(full))
         if (folder / "best_params.toml").exists():
-            print(f"parameters: {folder / 'best_params.toml'}")
+            params = folder / "best_params.toml"
+            print(f"parameters: {params}")
+            # gains tuned on one twin can diverge on a slower or lighter one (bench/README)
+            print(f"before deploy, on perturbed twins: twin-cosim robustness --params {params}")
     tm = result.get("timing")
     if tm:
         print(
