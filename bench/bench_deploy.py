@@ -44,6 +44,8 @@ def main() -> None:
         result = run_realtime(config, io, w)
     finally:
         io.close()
+    if result.stop.code in ("interrupted", "terminated"):  # it catches Ctrl-C to record
+        raise KeyboardInterrupt
     wall = time.perf_counter() - t0
     s = summarize(result, config, "twin")
     ref = stop_if_interrupted(simulate(config, progress=False).summary)["tracking_error_mm"]

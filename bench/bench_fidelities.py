@@ -18,7 +18,6 @@ stored one JSON line each in ``--out``/trials.jsonl (a rerun resumes); the table
 from __future__ import annotations
 
 import argparse
-import concurrent.futures as cf
 import json
 import statistics
 from dataclasses import replace
@@ -29,7 +28,8 @@ from _entry import run
 from scipy.stats import spearmanr
 
 from controller.run_config import RunConfig
-from tuning.objective import FIDELITIES, Fidelity, TwinProblem, objective, run_trial
+from tuning.executors import LocalExecutor
+from tuning.objective import FIDELITIES, Fidelity, TwinProblem, objective
 from tuning.space import latin_hypercube
 
 ALPHA = 0.8
@@ -66,19 +66,19 @@ def main() -> None:
             done[(t["key"], t["fidelity"])] = t
     todo = [(k, x, f.name) for k, x in jobs for f in problem.fidelities if (k, f.name) not in done]
     print(f"{len(done)} trials stored, {len(todo)} to run on {a.workers} workers", flush=True)
-    with cf.ProcessPoolExecutor(a.workers) as pool, store.open("a") as fh:
-        futures = {
-            pool.submit(run_trial, problem, list(map(float, x)), f): (k, f) for k, x, f in todo
-        }
-        for i, fut in enumerate(cf.as_completed(futures), 1):
-            k, f = futures[fut]
-            m = fut.result()
-            t = {"key": k, "fidelity": f, "wall": m["wall"], "metrics": m}
-            done[(k, f)] = t
-            fh.write(json.dumps(t) + "\n")
-            fh.flush()
-            print(f"  [{i}/{len(todo)}] {k} at {f}: {t['metrics'].get('status')} "
-                  f"{t['wall']:.1f} s", flush=True)  # fmt: skip
+    # the study's workers: they ignore Ctrl-C (the parent stops them), so an interrupted
+    # run is never stored as a trial
+    with LocalExecutor(a.workers) as pool, store.open("a") as fh:
+        pending = {pool.submit(problem, list(map(float, x)), f): (k, f) for k, x, f in todo}
+        while pending:
+            for token, m in pool.wait(list(pending)):
+                k, f = pending.pop(token)
+                t = {"key": k, "fidelity": f, "wall": m["wall"], "metrics": m}
+                done[(k, f)] = t
+                fh.write(json.dumps(t) + "\n")
+                fh.flush()
+                print(f"  [{len(todo) - len(pending)}/{len(todo)}] {k} at {f}: "
+                      f"{t['metrics'].get('status')} {t['wall']:.1f} s", flush=True)  # fmt: skip
     table = _table(problem, jobs, done)
     (a.out / "table.md").write_text(table + "\n")
     print(table)

@@ -72,7 +72,8 @@ COLUMNS = (
 )
 
 
-BUSY_LOOP = "while True: pass"
+# ignores Ctrl-C (it reaches the whole group): the parent kills it, without a traceback
+BUSY_LOOP = "import signal; signal.signal(signal.SIGINT, signal.SIG_IGN)\nwhile True: pass"
 
 
 def one_run(tree: Path, plant: str, threads: int, duration: float) -> dict:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing as mp
+import signal
 import time
 
 import numpy as np
@@ -27,6 +28,7 @@ from tuning.space import latin_hypercube
 
 
 def _spin(stop) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops it; no traceback
     while not stop.is_set():
         pass
 

@@ -52,9 +52,10 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 from pathlib import Path
+from typing import NamedTuple
 
 from controller.params import MpcParams
-from controller.run_config import RunConfig
+from controller.run_config import RunConfig, validate
 from twin.config_files import is_number
 from twin.outcome import InputError
 from twin.twin_config import TwinConfig
@@ -198,13 +199,17 @@ UNREADABLE = (
 )
 
 
-def tuned_run(params_path: str | Path, provenance: dict | None) -> RunConfig | None:
+class TunedRun(NamedTuple):
+    config: RunConfig  # task, plant, twin, MPC latency (0 where not recorded)
+    latency_recorded: bool  # False for a study older than --mpc-latency
+
+
+def tuned_run(params_path: str | Path, provenance: dict | None) -> TunedRun | None:
     """The run the parameters were tuned on, as their provenance records it: the task
     (the whole task, also for a trial that ran a part of it), the plant, the twin and
-    the MPC latency (``mpc_latency`` None where the study predates it); None for a file
+    the MPC latency (``latency_recorded`` False where the study predates it); None for a file
     without ``[provenance]``. A provenance that lacks one of them or holds one that
-    cannot be read is an InputError, one line (the file is untrusted; ``validate``
-    checks the values)."""
+    cannot be read is an InputError, one line naming the file (it is untrusted)."""
     if provenance is None:
         return None
     where = f"params file {str(params_path)!r}"
@@ -225,7 +230,13 @@ def tuned_run(params_path: str | Path, provenance: dict | None) -> RunConfig | N
         raise InputError(
             f"{where}: its [provenance.task] cannot be read ({e}); {UNREADABLE}"
         ) from None
-    return replace(config, plant=plant, twin=twin)
+    # the values, checked as a run's are (the plant's file is the caller's: --plant may
+    # replace one that is not here)
+    try:
+        validate(replace(config, plant="exudyn" if plant == "exudyn" else "pinocchio", twin=twin))
+    except InputError as e:
+        raise InputError(f"{where}: its [provenance] {e}; {UNREADABLE}") from None
+    return TunedRun(replace(config, plant=plant, twin=twin), "mpc_latency" in task)
 
 
 def _same(a: object, b: object) -> bool:

@@ -12,6 +12,7 @@ from dataclasses import asdict, dataclass, field
 from controller.mpc import MpcConfig
 from controller.params import MpcParams
 from controller.trajectories import DEFAULT_CENTER, Trajectory, make_trajectory
+from twin.config_files import is_number
 from twin.friction import FrictionParams
 from twin.model import Ur10eDescription
 from twin.outcome import InputError
@@ -104,7 +105,61 @@ def check_delay_period(delay: float, source: str = "twin") -> None:
         )
 
 
+_NUMBERS = ("size", "duration", "tilt_deg", "mpc_rate", "plant_step", "payload_mass",
+            "mpc_latency")  # fmt: skip
+_NAMES = ("plant", "trajectory", "plane", "plan_mode")
+MAX_HORIZON = 1000  # nodes; the paper's is 20: more is a typo that would exhaust memory
+MAX_ITERATIONS = 1000
+
+
+def _check_types(config: RunConfig) -> None:
+    """Every field of the type it needs: a config read back from a file (a study's
+    study.json, a parameter file's provenance) is untrusted, and a string where a number
+    belongs would otherwise fail deep in a library (a TypeError, or Crocoddyl crashing
+    the process on a horizon of 0)."""
+    for name in _NUMBERS:
+        value = getattr(config, name)
+        if not (is_number(value) and math.isfinite(value)):
+            raise ValueError(f"{name} must be a number, got {value!r}")
+    for name in _NAMES:
+        if not isinstance(getattr(config, name), str):
+            raise ValueError(f"{name} must be a name, got {getattr(config, name)!r}")
+    if config.integrator is not None and not isinstance(config.integrator, str):
+        raise ValueError(f"integrator must be a name, got {config.integrator!r}")
+    if config.stop_time is not None and not (
+        is_number(config.stop_time) and math.isfinite(config.stop_time)
+    ):
+        raise ValueError(f"stop_time must be a number of seconds, got {config.stop_time!r}")
+    center = config.center
+    if not (isinstance(center, tuple | list) and len(center) == 3 and all(map(is_number, center))):
+        raise ValueError(f"center must be three numbers (x, y, z in m), got {center!r}")
+    if isinstance(config.seed, bool) or not isinstance(config.seed, int) or config.seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {config.seed!r}")
+    if config.payload_mass < 0:
+        raise ValueError(f"payload_mass must be >= 0 kg, got {config.payload_mass!r}")
+    mpc = config.mpc
+    if not isinstance(mpc, MpcConfig):
+        raise ValueError(f"mpc must be the MPC's settings, got {mpc!r}")
+    for name, top in (("horizon", MAX_HORIZON), ("max_iter", MAX_ITERATIONS)):
+        value = getattr(mpc, name)
+        if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= top:
+            raise ValueError(f"mpc {name} must be an integer in [1, {top}], got {value!r}")
+    if not (is_number(mpc.dt) and math.isfinite(mpc.dt) and 0.0 < mpc.dt <= 1.0):
+        raise ValueError(f"mpc dt must be in (0, 1] s, got {mpc.dt!r}")
+    if not (is_number(mpc.th_stop) and math.isfinite(mpc.th_stop) and mpc.th_stop >= 0.0):
+        raise ValueError(f"mpc th_stop must be a number >= 0, got {mpc.th_stop!r}")
+
+
 def _validate(config: RunConfig) -> Trajectory:
+    from controller.feedback import PLAN_MODES
+    from twin.integrators import find_integrator
+
+    _check_types(config)
+    if config.plan_mode not in PLAN_MODES:
+        raise ValueError(f"unknown plan mode {config.plan_mode!r}; choose one of {PLAN_MODES}")
+    if config.integrator is not None:
+        kind = config.plant if config.plant in ("pinocchio", "exudyn") else "fmu"
+        find_integrator(config.integrator, kind)
     if config.mpc_rate not in MPC_RATES:
         raise ValueError(
             f"MPC rate {config.mpc_rate:g} Hz is not supported; choose 125, 250 or 500"

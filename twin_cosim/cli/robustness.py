@@ -9,7 +9,12 @@ from pathlib import Path
 
 from twin.outcome import InputError
 from twin_cosim.cli import DefaultsHelpFormatter
-from twin_cosim.cli.task_args import add_task_arguments, check_seed, task_fields
+from twin_cosim.cli.task_args import (
+    add_task_arguments,
+    check_seed,
+    check_start_values_plant,
+    task_fields,
+)
 
 MAX_TWINS = 10_000  # a typo guard: each twin is two runs
 
@@ -40,7 +45,7 @@ def add_robustness_command(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--params", type=Path, required=True, help="the parameter file (STUDY/best_params.toml)"
     )
-    add_task_arguments(p, defaults=False)
+    add_task_arguments(p, defaults=False, default_text="default: as tuned")
     p.add_argument("--twins", type=int, default=16, metavar="N", help="perturbed twins")
     p.add_argument("--seed", type=int, default=0, help="seed of the twins' Latin hypercube")
     p.add_argument(
@@ -95,6 +100,7 @@ def cmd_robustness(a: argparse.Namespace) -> int:
     from controller.run_config import REALISTIC_TWIN, RunConfig
     from tuning.robustness import DEFAULT_RANGES, load_ranges, run_robustness
     from twin.fmu_build import DEFAULT_OUTPUT
+    from twin.plants.factory import PLANT_NAMES
     from twin_cosim.cli.run import resolve_mpc_latency
 
     check_seed(a.seed)
@@ -106,25 +112,25 @@ def cmd_robustness(a: argparse.Namespace) -> int:
         raise InputError(f"--workers must be at least 1, got {a.workers}; e.g. --workers 2")
     # What the parameters were tuned on (their provenance) is the nominal run unless a
     # flag changes it: a check on another task or twin would say little about them.
-    tuned_on = None
+    tuned = None
     if a.params.is_file():  # else run_robustness says it is missing
-        tuned_on = tuned_run(a.params, load_params_with_provenance(a.params)[1])
-    given = task_fields(a, base_twin=tuned_on.twin if tuned_on is not None else None)
+        tuned = tuned_run(a.params, load_params_with_provenance(a.params)[1])
+    given = task_fields(a, base_twin=tuned.config.twin if tuned is not None else None)
     if given.pop("payload_mass", 0.0):
         raise InputError(
             "--payload: the payload is one of the perturbations (payload_kg, 0-5 kg; change "
             "it with --ranges); put a payload's centre of mass in the --twin file's [payload]"
         )
-    if tuned_on is not None and tuned_on.payload_mass:
+    if tuned is not None and tuned.config.payload_mass:
         raise InputError(
-            f"params file {str(a.params)!r} was tuned with a {tuned_on.payload_mass:g} kg "
+            f"params file {str(a.params)!r} was tuned with a {tuned.config.payload_mass:g} kg "
             "payload (tune --payload), and the payload is one of the perturbations here "
             "(payload_kg, 0-5 kg); check these values with `twin-cosim run --params FILE "
             "--payload KG` on the twins you want instead"
         )
-    if tuned_on is not None:
-        task = replace(tuned_on, **given, seed=a.seed, params=MpcParams())
-        conditions = _conditions(tuned_on, given, a.mpc_latency)
+    if tuned is not None:
+        task = replace(tuned.config, **given, seed=a.seed, params=MpcParams())
+        conditions = _conditions(tuned, given, a.mpc_latency)
     else:
         # As deploy's dry run: the realistic twin on the built FMU (else Pinocchio).
         given.setdefault("plant", str(DEFAULT_OUTPUT) if DEFAULT_OUTPUT.is_file() else "pinocchio")
@@ -136,14 +142,19 @@ def cmd_robustness(a: argparse.Namespace) -> int:
             f"the plant the parameters were tuned on, {task.plant!r} (their provenance), "
             "is not there; give --plant (e.g. fmus/ur10e.fmu)"
         )
-    latency = a.mpc_latency
-    if latency is None:
-        recorded = tuned_on.mpc_latency if tuned_on is not None else None
-        latency = "measured" if recorded is None else repr(recorded)
+    if "start_values" not in given and task.start_values and task.plant in PLANT_NAMES:
+        raise InputError(
+            f"params file {str(a.params)!r} was tuned with FMU start values "
+            f"({', '.join(k for k, _ in task.start_values)}) that the {task.plant} plant "
+            "cannot take; give an FMU --plant (e.g. fmus/ur10e.fmu)"
+        )
+    check_start_values_plant(task.plant, task.start_values)  # the plant may be the file's
+    if a.mpc_latency is not None or tuned is None or not tuned.latency_recorded:
+        # said in the summary: a bad input after it must leave stdout empty
+        latency = resolve_mpc_latency(task, a.mpc_latency or "measured", say=None)
+        task = replace(task, mpc_latency=latency)
     ranges = load_ranges(a.ranges) if a.ranges is not None else DEFAULT_RANGES
     out = a.out if a.out is not None else default_out(a.params)
-    # said in the summary: a bad input after it must leave stdout empty
-    task = replace(task, mpc_latency=resolve_mpc_latency(task, latency, say=None))
     s = run_robustness(
         a.params,
         task,
@@ -162,12 +173,12 @@ def cmd_robustness(a: argparse.Namespace) -> int:
     return int(s["exit_code"])
 
 
-def _conditions(tuned_on, given: dict, latency: str | None) -> str:
+def _conditions(tuned, given: dict, latency: str | None) -> str:
     """Where the nominal run comes from, for the summary and robustness.json."""
     flags = [FLAG_OF.get(k, "--" + k.replace("_", "-")) for k in given]
     if latency is not None:
         flags.append("--mpc-latency")
-    elif tuned_on.mpc_latency is None:
+    elif not tuned.latency_recorded:
         flags.append("--mpc-latency measured (not recorded in the provenance)")
     text = "the parameters' provenance (task, plant, twin, MPC latency they were tuned with)"
     return text + (f", changed by {', '.join(flags)}" if flags else "")

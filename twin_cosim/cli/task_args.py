@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 from collections.abc import Callable
 from pathlib import Path
 
@@ -73,7 +74,7 @@ def check_task_numbers(a: argparse.Namespace) -> None:
         raise InputError("--tilt applies to the vertices of a square or hexagon; a circle has none")
 
 
-def _check_start_values_plant(plant: str | None, start_values: tuple) -> None:
+def check_start_values_plant(plant: str | None, start_values: tuple) -> None:
     """Start values set an FMU's parameters; the other plants have none to set."""
     from twin.plants.factory import PLANT_NAMES
 
@@ -84,9 +85,25 @@ def _check_start_values_plant(plant: str | None, start_values: tuple) -> None:
         )
 
 
-def add_task_arguments(p: argparse.ArgumentParser, defaults: bool = True) -> None:
+def add_task_arguments(
+    p: argparse.ArgumentParser, defaults: bool = True, default_text: str | None = None
+) -> None:
     """The flags that describe a closed-loop task, shared by ``run`` and ``tune``.
-    defaults=False leaves them None, so that a command can tell what was given."""
+    defaults=False leaves them None, so that a command can tell what was given;
+    ``default_text`` replaces the defaults the help states, for a command whose defaults
+    come from elsewhere (robustness: the task the parameters were tuned on)."""
+    first = len(p._actions)
+    _add_task_arguments(p, defaults)
+    if default_text is not None:
+        for action in p._actions[first:]:
+            if action.help and action.dest != "stop_time":
+                action.help = _STATED_DEFAULT.sub(rf"\1{default_text}", action.help)
+
+
+_STATED_DEFAULT = re.compile(r"([(;] ?)default [^);]+(?=\))")
+
+
+def _add_task_arguments(p: argparse.ArgumentParser, defaults: bool) -> None:
     from controller.closed_loop import MPC_RATES
     from controller.trajectories import DEFAULT_CENTER, PLANES, TRAJECTORY_KINDS
 
@@ -201,7 +218,7 @@ def task_fields(a: argparse.Namespace, base_twin=None) -> dict:
     value no run can use."""
     check_task_numbers(a)
     start_values = _start_values(a.start_value)
-    _check_start_values_plant(a.plant, start_values)
+    check_start_values_plant(a.plant, start_values)
     raw = {
         "plant": a.plant,
         "trajectory": a.trajectory,

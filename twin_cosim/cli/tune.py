@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shlex
 from pathlib import Path
 
 from tuning.study import FIDELITY_POLICIES, FLAGS, StudySettings
@@ -331,7 +332,7 @@ def cmd_tune(a: argparse.Namespace) -> int:
             _check_fidelity_fmus(problem, FIDELITY_POLICIES[settings.fidelity])
         folder = a.study or Path("studies") / f"{settings.method}-seed{settings.seed}"
         result = tuning.run_study(settings, problem, folder, progress=not a.quiet)
-    _print_result(result, Path(folder))
+    _print_result(result, Path(folder), problem)
     return 0
 
 
@@ -444,7 +445,7 @@ def _errors(full: dict) -> str:
     return f"tracking {one(full['best'])} (default {one(full['default'])})"
 
 
-def _print_result(result: dict, folder: Path) -> None:
+def _print_result(result: dict, folder: Path, problem) -> None:
     best = result.get("best")
     print(
         f"study: {folder} ({result['trials']} trials, {result['failed']} failed"
@@ -466,8 +467,12 @@ def _print_result(result: dict, folder: Path) -> None:
         if (folder / "best_params.toml").exists():
             params = folder / "best_params.toml"
             print(f"parameters: {params}")
-            # gains tuned on one twin can diverge on a slower or lighter one (bench/README)
-            print(f"before deploy, on perturbed twins: twin-cosim robustness --params {params}")
+            # gains tuned on one twin can diverge on a slower or lighter one (bench/README);
+            # robustness draws the payload itself, so it cannot take a study's --payload
+            task = getattr(problem, "task", None)  # None: the synthetic problem
+            if task is not None and not task.payload_mass:
+                command = f"twin-cosim robustness --params {shlex.quote(str(params))}"
+                print(f"before deploy, on perturbed twins: {command}")
     tm = result.get("timing")
     if tm:
         print(
