@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 import tuning
+from controller.run_config import RunConfig
 from tuning import StudySettings, SyntheticProblem, resume_study, run_study
 from twin.outcome import ExitCode, classify
 from twin_cosim.cli import build_parser, main
@@ -395,3 +396,28 @@ def test_a_study_reports_where_its_wall_time_went(tmp_path, capsys):
     assert tm["propose_s"] > 0.0 and tm["fit_s"] + tm["propose_s"] < wall
     stored = json.loads((tmp_path / "s" / "result.json").read_text())
     assert stored["timing"] == tm
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "message"),
+    [
+        ("horizon", 0, "mpc horizon must be an integer in [1, 1000], got 0"),  # a segfault
+        ("size", "big", "size must be a number, got 'big'"),  # a TypeError deep in a run
+    ],
+)
+def test_resume_refuses_a_study_json_task_no_run_can_use(tmp_path, capsys, key, value, message):
+    from tuning.api import study_record
+    from tuning.objective import TwinProblem
+    from tuning.store import StudyStore
+
+    settings = StudySettings(method="vanilla", n_init=2, iterations=0, workers=1,
+                             fidelity="ideal")  # fmt: skip
+    record = study_record(settings, TwinProblem(task=RunConfig(stop_time=0.2)))
+    task = record["problem"]["task"]
+    (task["mpc"] if key == "horizon" else task)[key] = value
+    folder = tmp_path / "s"
+    StudyStore.create(folder, record)
+    assert main(["tune", "--resume", str(folder), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err, err
+    assert not (folder / "trials.jsonl").exists() or not (folder / "trials.jsonl").read_text()
