@@ -101,7 +101,8 @@ def trials_to_fraction(idx: np.ndarray, best: np.ndarray, fraction: float = 0.95
     return int(idx[reached[0]])
 
 
-LEGEND_INSIDE = 8  # entries that fit inside a 7 x 4 in axes without hiding the curves
+# entries kept inside a 7 x 4 in axes: six long method labels covered the seed bands
+LEGEND_INSIDE = 4
 
 
 def add_legend(ax) -> None:
