@@ -349,40 +349,39 @@ def test_the_nominal_run_is_the_one_the_parameters_were_tuned_on(tmp_path, capsy
 
 
 @pytest.mark.parametrize(
-    ("edit", "message"),
+    ("old", "new", "message"),
     [
-        (lambda t: t.replace("[provenance.task", "[provenance.taskx"),
+        ("[provenance.task", "[provenance.taskx",
          "its [provenance] has no task; give the best_params.toml a study wrote, or delete"),
-        (lambda t: t.replace('trajectory = "circle"', 'trajectory = "circle"\nwobble = 1'),
+        ('trajectory = "circle"', 'trajectory = "circle"\nwobble = 1',
          "its [provenance.task] cannot be read ("),
-        (lambda t: t.replace("size = 0.1\n", 'size = "big"\n'),
+        ("size = 0.1\n", 'size = "big"\n',
          "its [provenance] size must be a number, got 'big'; give the best_params.toml"),
-        (lambda t: t.replace('plan_mode = "interpolate"', "plan_mode = 3"),
+        ('plan_mode = "interpolate"', "plan_mode = 3",
          "its [provenance] plan_mode must be a name, got 3"),
-        (lambda t: t.replace("horizon = 20", "horizon = 0"),  # Crocoddyl: a segfault
+        ("horizon = 20", "horizon = 0",  # Crocoddyl: a segfault
          "its [provenance] mpc horizon must be an integer in [1, 1000], got 0"),
-        (lambda t: t.replace("max_iter = 10", 'max_iter = "x"'),
+        ("max_iter = 10", 'max_iter = "x"',
          "its [provenance] mpc max_iter must be an integer in [1, 1000], got 'x'"),
-        (lambda t: t.replace("payload_mass = 0.0", 'payload_mass = "x"'),
+        ("payload_mass = 0.0", 'payload_mass = "x"',
          "its [provenance] payload_mass must be a number, got 'x'"),
-        (lambda t: t.replace("mpc_latency = 0.0004", 'mpc_latency = "fast"'),
+        ("mpc_latency = 0.0004", 'mpc_latency = "fast"',
          "its [provenance] mpc_latency must be a number, got 'fast'"),
-        (lambda t: t.replace("seconds = 0.006", "seconds = 0.003"),
+        ("seconds = 0.006", "seconds = 0.003",
          "its [provenance] twin: delay 0.003 s is not a whole number of 2 ms"),
-        (lambda t: t.replace("payload_mass = 0.0", "payload_mass = 2.0"),
+        ("payload_mass = 0.0", "payload_mass = 2.0",
          "was tuned with a 2 kg payload (tune --payload), and the payload is one of the"),
-        (lambda t: t.replace('plant = "pinocchio"', 'plant = "/nowhere/ur10e.fmu"'),
+        ('plant = "pinocchio"', 'plant = "/nowhere/ur10e.fmu"',
          "the plant the parameters were tuned on, '/nowhere/ur10e.fmu' (their provenance), "
          "is not there; give --plant"),
     ],
 )  # fmt: skip
 def test_a_provenance_that_cannot_be_used_is_refused_in_one_line(
-    tmp_path, capsys, tuned_file, edit, message
+    tmp_path, capsys, tuned_file, old, new, message
 ):
     params = tmp_path / "p.toml"
-    text = edit(tuned_file.read_text())
-    assert text != tuned_file.read_text()  # the edit found its line
-    params.write_text(text)
+    assert old in tuned_file.read_text()  # the edit finds its line
+    params.write_text(tuned_file.read_text().replace(old, new))
     out = tmp_path / "out"
     args = ["--params", str(params), "--twins", "1", *QUICK[2:], "--out", str(out)]
     rc, stdout, err = _cli(args, capsys)  # QUICK less --plant: it would mend the third
