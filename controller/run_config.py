@@ -144,6 +144,9 @@ def _check_types(config: RunConfig) -> None:
         value = getattr(mpc, name)
         if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= top:
             raise ValueError(f"mpc {name} must be an integer in [1, {top}], got {value!r}")
+    threads = mpc.nthreads
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise ValueError(f"--mpc-threads must be an integer >= 1, got {threads!r}")
     if not (is_number(mpc.dt) and math.isfinite(mpc.dt) and 0.0 < mpc.dt <= 1.0):
         raise ValueError(f"mpc dt must be in (0, 1] s, got {mpc.dt!r}")
     if not (is_number(mpc.th_stop) and math.isfinite(mpc.th_stop) and mpc.th_stop >= 0.0):
@@ -186,9 +189,6 @@ def _validate(config: RunConfig) -> Trajectory:
         raise ValueError(
             f"MPC latency must be between 0 and {MAX_MPC_LATENCY:g} s, got {config.mpc_latency}"
         )
-    threads = config.mpc.nthreads
-    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
-        raise ValueError(f"--mpc-threads must be an integer >= 1, got {threads!r}")
     if not (0.0 < config.plant_step <= BASE_STEP):
         raise ValueError(f"plant step must be in (0, {BASE_STEP}] s, got {config.plant_step}")
     return traj

@@ -36,12 +36,11 @@ from twin.outputs import check_output_file, write_atomic
 
 def load_study(folder: str | Path) -> dict:
     store = StudyStore.open(folder)
-    settings = store.settings()
     result_path = store.folder / "result.json"
     result = json.loads(result_path.read_text()) if result_path.exists() else None
     return {
         "folder": store.folder,
-        "settings": settings,
+        "settings": store.settings(),
         "trials": store.trials(),
         "result": result,
     }

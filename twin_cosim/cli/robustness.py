@@ -121,14 +121,14 @@ def cmd_robustness(a: argparse.Namespace) -> int:
             "--payload: the payload is one of the perturbations (payload_kg, 0-5 kg; change "
             "it with --ranges); put a payload's centre of mass in the --twin file's [payload]"
         )
-    if tuned is not None and tuned.config.payload_mass:
-        raise InputError(
-            f"params file {str(a.params)!r} was tuned with a {tuned.config.payload_mass:g} kg "
-            "payload (tune --payload), and the payload is one of the perturbations here "
-            "(payload_kg, 0-5 kg); check these values with `twin-cosim run --params FILE "
-            "--payload KG` on the twins you want instead"
-        )
     if tuned is not None:
+        if tuned.config.payload_mass:
+            raise InputError(
+                f"params file {str(a.params)!r} was tuned with a {tuned.config.payload_mass:g} "
+                "kg payload (tune --payload), and the payload is one of the perturbations "
+                "here (payload_kg, 0-5 kg); check these values with `twin-cosim run --params "
+                "FILE --payload KG` on the twins you want instead"
+            )
         task = replace(tuned.config, **given, seed=a.seed, params=MpcParams())
         conditions = _conditions(tuned, given, a.mpc_latency)
     else:

@@ -96,7 +96,7 @@ def add_task_arguments(
     _add_task_arguments(p, defaults)
     if default_text is not None:
         for action in p._actions[first:]:
-            if action.help and action.dest != "stop_time":
+            if action.help:  # "(default: the duration)" of --stop-time stays: no match
                 action.help = _STATED_DEFAULT.sub(rf"\1{default_text}", action.help)
 
 
