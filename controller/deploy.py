@@ -3,7 +3,9 @@ same real-time controller against the twin (the dry run).
 
     summary = deploy(DeployConfig(params="studies/x/best_params.toml", robot_ip=None))
 
-In order, before anything moves:
+The task is ``task``, else the one the file was tuned for (its provenance:
+``controller.provenance.recorded_task``), else the default task. In order, before
+anything moves:
 1. the parameter file's provenance (``controller.provenance.check_provenance``): from a
    study, its high-fidelity twin run of the same task ok and unsaturated; ``force``
    overrides what it documents as overridable, and the override is recorded;
@@ -51,7 +53,12 @@ EXIT_STOPPED = int(ExitCode.STOPPED)  # a watchdog stopped the run; everything k
 @dataclass(frozen=True)
 class DeployConfig:
     params: Path
-    task: RunConfig = field(default_factory=RunConfig)  # its params are the file's
+    # None: the task the file was tuned for (its provenance), else RunConfig(); the
+    # params are always the file's
+    task: RunConfig | None = None
+    # where ``task`` came from, said before the run and kept in the summary's gates
+    # (default: "as tuned" / "the default task" for task None, "given" otherwise)
+    task_source: str | None = None
     robot_ip: str | None = None
     twin: TwinConfig | None = None  # the dry run's twin (default: realistic_twin())
     dry_run_plant: str | None = None  # default: the built FMU, else pinocchio
@@ -71,11 +78,37 @@ def realistic_twin() -> tuple[str, TwinConfig]:
     return plant, REALISTIC_TWIN
 
 
-def dry_run_config(c: DeployConfig, params) -> RunConfig:
+def task_to_deploy(c: DeployConfig, provenance: dict | None) -> tuple[RunConfig, str]:
+    """(``c.task``, else the task the file was tuned for, else the default task; where
+    it came from)."""
+    from controller.provenance import recorded_task
+
+    if c.task is not None:
+        return c.task, c.task_source or "given"
+    tuned = recorded_task(provenance)
+    if tuned is not None:
+        return tuned, c.task_source or "as tuned"
+    return RunConfig(), c.task_source or "the default task: the file records none"
+
+
+def describe_task(t: RunConfig) -> str:
+    """One line: the path, where, its timing, the MPC's rate and the payload."""
+    shape = f"{t.trajectory} ({'radius' if t.trajectory == 'circle' else 'side'} {t.size:g} m)"
+    tilt = f", tilt {t.tilt_deg:g} deg" if t.tilt_deg else ""
+    load = f", payload {t.payload_mass:g} kg" if t.payload_mass else ""
+    centre = ", ".join(f"{x:g}" for x in t.center)
+    stop = f", stop at {t.stop_time:g} s" if t.stop_time is not None else ""
+    return (
+        f"{shape} in {t.plane} at ({centre}){tilt}, {t.duration:g} s{stop}, MPC "
+        f"{t.mpc_rate:g} Hz ({t.plan_mode}){load}"
+    )
+
+
+def dry_run_config(task: RunConfig, c: DeployConfig) -> RunConfig:
     plant, twin = realistic_twin()
     if c.dry_run_plant is not None:
         plant = c.dry_run_plant
-    return replace(c.task, params=params, plant=plant, twin=c.twin or twin)
+    return replace(task, plant=plant, twin=c.twin or twin)
 
 
 def static_checks(config: RunConfig) -> list[str]:
@@ -240,16 +273,22 @@ def deploy(c: DeployConfig, confirm=input) -> dict:
     if c.skip_dry_run and c.robot_ip is None:
         raise InputError("--skip-dry-run without --robot-ip leaves nothing to run; drop it")
     params, provenance = load_params_with_provenance(c.params)
-    task = replace(c.task, params=params)
+    task, source = task_to_deploy(c, provenance)
+    task = replace(task, params=params)
     forced = check_provenance(c.params, provenance, task, c.force, params=params)
-    config = dry_run_config(c, params)
+    config = dry_run_config(task, c)
     checks = static_checks(config)
     folder = ResultFolder(c.out, c.overwrite, marker="summary.json", what="deploy folder")
     if c.robot_ip is not None:
         from controller.ur_rtde_io import UrRtdeIO
 
         robot_io = UrRtdeIO(c.robot_ip)  # its arguments checked before anything is written
-    gates = {"provenance": provenance, "forced": forced, "static_checks": checks}
+    gates = {
+        "task": {"source": source, "description": describe_task(task)},
+        "provenance": provenance,
+        "forced": forced,
+        "static_checks": checks,
+    }
     staging = folder.open()
     try:
         summary = _deploy(
@@ -265,6 +304,7 @@ def deploy(c: DeployConfig, confirm=input) -> dict:
 
 
 def _deploy(c, config, task, staging, gates, confirm, robot_io) -> dict:
+    print(f"task: {gates['task']['description']} ({gates['task']['source']})", file=sys.stderr)
     dry = None
     if not c.skip_dry_run:
         where = staging / "dry_run" if robot_io is not None else staging

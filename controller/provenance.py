@@ -193,6 +193,23 @@ def _problems(
     return hard, soft
 
 
+def recorded_task(provenance: object) -> RunConfig | None:
+    """The task a parameter file was tuned for, as its provenance records it: the fields
+    the gate compares (``TASK_FIELDS``) and the MPC's settings, on a default RunConfig
+    (the plant, twin, stop time and latency are the deploy's own). None where the
+    provenance records no task that can be read, or one no run can use: the gate then
+    says why, and the flags' task is the one checked (and refused unless it matches)."""
+    if not isinstance(provenance, dict) or not isinstance(provenance.get("task"), dict):
+        return None
+    kept = {k: v for k, v in provenance["task"].items() if k in (*TASK_FIELDS, "mpc")}
+    try:
+        task = RunConfig.from_dict(kept)
+        validate(task)
+    except (InputError, TypeError, ValueError, AttributeError):
+        return None
+    return task
+
+
 UNREADABLE = (
     "give the best_params.toml a study wrote, or delete its [provenance] table to check "
     "the values on the task and twin the flags give"

@@ -79,6 +79,31 @@ def test_the_dry_run_writes_what_validate_reads(params, tmp_path, capsys):
     assert "twin: the task ran to its end after 0.40 s" in capsys.readouterr().out
 
 
+def test_the_task_is_the_one_the_parameters_were_tuned_for(params, tmp_path, capsys):
+    """Without task flags deploy runs the task of the file's provenance (here edited to a
+    circle); a flag that changes it is refused unless --force."""
+    circle = tmp_path / "circle.toml"
+    text = params.read_text()
+    assert text.count('trajectory = "hexagon"') == 1
+    circle.write_text(text.replace('trajectory = "hexagon"', 'trajectory = "circle"'))
+    lenient = tmp_path / "watchdogs.toml"
+    lenient.write_text("max_misses = 10000\n")
+    out = tmp_path / "dep"
+    args = ["deploy", "--params", str(circle), "--stop-time", "0.2", "--out", str(out),
+            "--watchdogs", str(lenient)]  # fmt: skip
+    assert main(args) == 0
+    task = json.loads((out / "summary.json").read_text())["gates"]["task"]
+    assert task["source"] == "as tuned, changed by --stop-time"
+    assert task["description"].startswith("circle (radius 0.1 m) in xy at (-0.69, -0.17, 0.45)")
+    assert json.loads((out / "config.json").read_text())["config"]["trajectory"] == "circle"
+    hexagon = [*args[:-4], "--trajectory", "hexagon", "--out", str(tmp_path / "hex")]
+    capsys.readouterr()
+    assert main(hexagon) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "(trajectory 'circle' there, 'hexagon' here)" in err
+    assert not (tmp_path / "hex").exists()
+
+
 @pytest.mark.parametrize(
     ("watchdogs", "code", "reason"),
     [
@@ -177,7 +202,8 @@ def test_gates_refuse_before_anything_runs(params, tmp_path, capsys):
     assert main(["deploy", "--params", str(bare), "--stop-time", "0.4", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "or --force" in err and not out.exists()
-    forced = deploy(DeployConfig(params=bare, task=TASK, out=out, force=True))
+    # (lenient watchdogs: a busy machine's missed deadlines are not what this checks)
+    forced = deploy(DeployConfig(params=bare, task=TASK, out=out, force=True, watchdogs=LENIENT))
     assert forced["exit_code"] == 0 and forced["gates"]["forced"]
     far = replace(TASK, center=(2.0, 0.0, 0.5))
     with pytest.raises(InputError, match="out of reach of the UR10e"):

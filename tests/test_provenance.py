@@ -15,7 +15,7 @@ from controller.params import (
     load_params_with_provenance,
     portable,
 )
-from controller.provenance import RETUNE, SATURATED_MAX, check_provenance
+from controller.provenance import RETUNE, SATURATED_MAX, check_provenance, recorded_task
 from controller.run_config import RunConfig
 from tuning import StudySettings, TwinProblem, run_study
 from tuning.objective import FIDELITIES
@@ -90,6 +90,24 @@ def test_run_params_reads_the_tuned_file(high, tmp_path):
     )
     summary = json.loads((out / "summary.json").read_text())
     assert summary["params"] == load_params(path).to_dict()
+
+
+def test_recorded_task_is_what_the_study_ran_or_none(prov):
+    """deploy's default task: the provenance's task fields and MPC settings; None (the
+    flags' task, which the gate then compares) for one that cannot be read or used."""
+    prov["task"].update(trajectory="circle", size=0.05, mpc_rate=500.0, payload_mass=2.0)
+    prov["task"]["mpc"]["horizon"] = 30
+    task = recorded_task(prov)
+    assert (task.trajectory, task.size, task.mpc_rate, task.payload_mass) == (
+        "circle", 0.05, 500.0, 2.0)  # fmt: skip
+    assert task.mpc.horizon == 30 and task.stop_time is None and task.mpc_latency == 0.0
+    assert task.plant == "pinocchio" and task.twin == TwinConfig()  # the deploy's own
+    for spoil in ({"size": "x"}, {"mpc": {"horizon": 0}}, {"trajectory": "star"},
+                  {"center": [1.0]}, {"mpc": {"warp": 1}}):  # fmt: skip
+        bad = json.loads(json.dumps(prov))
+        bad["task"].update(spoil)
+        assert recorded_task(bad) is None, spoil
+    assert recorded_task(None) is None and recorded_task({"task": 3}) is None
 
 
 def test_the_study_file_passes_the_gate(high):

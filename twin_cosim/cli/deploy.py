@@ -9,7 +9,7 @@ from pathlib import Path
 
 from twin.outcome import InputError
 from twin_cosim.cli import DefaultsHelpFormatter
-from twin_cosim.cli.task_args import add_task_arguments, task_fields
+from twin_cosim.cli.task_args import add_task_arguments, flags_of, task_fields
 
 
 def add_deploy_command(sub: argparse._SubParsersAction) -> None:
@@ -20,8 +20,10 @@ def add_deploy_command(sub: argparse._SubParsersAction) -> None:
         description=(
             "Runs the torque MPC (in its own process) and the 500 Hz feedback in real time: "
             "on a UR10e through ur_rtde with --robot-ip, else against the twin (the dry "
-            "run). Before anything moves: the parameter file's provenance (a study's "
-            "high-fidelity twin run of the same task; --force overrides what may be), "
+            "run). The task is the one the parameters were tuned for (the file's "
+            "[provenance]); a task flag that changes it is refused unless --force. Before "
+            "anything moves: the parameter file's provenance (a study's high-fidelity twin "
+            "run of the same task; --force overrides what may be), "
             "static checks of the task, and the dry run on the realistic twin (the "
             "calibrated --twin file, else the built FMU with friction and a 4 ms delay), "
             "which must pass the watchdogs (--skip-dry-run to go without). Writes "
@@ -37,7 +39,7 @@ def add_deploy_command(sub: argparse._SubParsersAction) -> None:
         "--params", type=Path, required=True, help="the parameter file (STUDY/best_params.toml)"
     )
     p.add_argument("--robot-ip", default=None, help="the UR10e; without it: the dry run only")
-    add_task_arguments(p, defaults=False)
+    add_task_arguments(p, defaults=False, default_text="default: as tuned")
     p.add_argument("--out", type=Path, default=Path("deploys/latest"), help="output folder")
     p.add_argument("--overwrite", action="store_true", help="replace an earlier deploy there")
     p.add_argument(
@@ -94,14 +96,23 @@ def read_watchdogs(path: Path | None):
 
 
 def cmd_deploy(a: argparse.Namespace) -> int:
+    from dataclasses import replace
+
     from controller.deploy import DeployConfig, deploy
+    from controller.params import load_params_with_provenance
+    from controller.provenance import recorded_task
     from controller.run_config import RunConfig
 
     given = task_fields(a)
     plant, twin = given.pop("plant", None), given.pop("twin", None)
+    # The task the parameters were tuned for, unless a flag changes it (and the gate then
+    # refuses the mismatch unless --force): what was checked on the twin is what moves.
+    tuned = recorded_task(load_params_with_provenance(a.params)[1])
+    task = replace(tuned or RunConfig(), **given)
     config = DeployConfig(
         params=a.params,
-        task=RunConfig(**given),
+        task=task,
+        task_source=_task_source(tuned, given),
         robot_ip=a.robot_ip,
         twin=twin,
         dry_run_plant=plant,
@@ -128,3 +139,12 @@ def cmd_deploy(a: argparse.Namespace) -> int:
     )
     print(f"results: {a.out}")
     return int(s["exit_code"])
+
+
+def _task_source(tuned, given: dict) -> str:
+    flags = ", ".join(flags_of(given))
+    if tuned is None:
+        if flags:
+            return f"the flags' ({flags}): the file records no task"
+        return "the default task: the file records none"
+    return "as tuned" + (f", changed by {flags}" if flags else "")

@@ -13,6 +13,7 @@ from twin_cosim.cli.task_args import (
     add_task_arguments,
     check_seed,
     check_start_values_plant,
+    flags_of,
     task_fields,
 )
 
@@ -175,18 +176,13 @@ def cmd_robustness(a: argparse.Namespace) -> int:
 
 def _conditions(tuned, given: dict, latency: str | None) -> str:
     """Where the nominal run comes from, for the summary and robustness.json."""
-    flags = [FLAG_OF.get(k, "--" + k.replace("_", "-")) for k in given]
+    flags = flags_of(given)
     if latency is not None:
         flags.append("--mpc-latency")
     elif not tuned.latency_recorded:
         flags.append("--mpc-latency measured (not recorded in the provenance)")
     text = "the parameters' provenance (task, plant, twin, MPC latency they were tuned with)"
     return text + (f", changed by {', '.join(flags)}" if flags else "")
-
-
-FLAG_OF = {"tilt_deg": "--tilt", "plan_mode": "--plan", "start_values": "--start-value",
-           "stop_time": "--stop-time", "mpc_rate": "--mpc-rate",
-           "twin": "--twin/--friction/--delay/--noise"}  # fmt: skip
 
 
 def print_summary(s: dict) -> None:

@@ -237,6 +237,15 @@ def task_fields(a: argparse.Namespace, base_twin=None) -> dict:
     return {k: v for k, v in raw.items() if v is not None}
 
 
+_FLAG_OF = {"tilt_deg": "--tilt", "plan_mode": "--plan", "start_values": "--start-value",
+            "payload_mass": "--payload", "twin": "--twin/--friction/--delay/--noise"}  # fmt: skip
+
+
+def flags_of(fields: dict) -> list[str]:
+    """The flags that gave these ``task_fields``, for saying what changed a task."""
+    return [_FLAG_OF.get(k, "--" + k.replace("_", "-")) for k in fields]
+
+
 def twin_config_from_args(a: argparse.Namespace, base=None):
     """--twin FILE (else ``base``, else the ideal twin), then --friction / --delay /
     --noise on top; None if none given."""
