@@ -204,4 +204,4 @@ def test_help_states_each_default_once_and_never_none(capsys):
     assert "MPC update rate [Hz] (default 250)" in run_help
     # a default of 0 is a default (0 == False in Python): still printed
     robustness_help = " ".join(sub.choices["robustness"].format_help().split())
-    assert "seed of the twins' Latin hypercube (default: 0)" in robustness_help
+    assert "on twins it was not tuned on (default: 0)" in robustness_help

@@ -432,6 +432,26 @@ def test_a_study_at_the_cheap_fidelity_reports_its_best_over_the_whole_task(tmp_
     assert f"(default {full['default']['error_mean_mm']:.2f} mm avg" in out
 
 
+@pytest.mark.parametrize(("robust", "seed", "flag"), [(0, 0, ""), (4, 0, " --seed 100"),
+                                                    (4, 100, " --seed 101")])  # fmt: skip
+def test_tune_ends_with_the_robustness_check_on_twins_it_was_not_tuned_on(
+    tmp_path, capsys, robust, seed, flag
+):
+    from controller.run_config import RunConfig
+    from tuning import TwinProblem
+    from twin_cosim.cli.tune import _print_result
+
+    (tmp_path / "best_params.toml").write_text("")
+    result = {"trials": 5, "failed": 0, "stopped_early": False,
+              "best": {"J": 0.5, "fidelity": "high", "metrics": {}}}  # fmt: skip
+    _print_result(result, tmp_path, TwinProblem(task=RunConfig(), robust=robust, robust_seed=seed))
+    out = capsys.readouterr().out
+    params = tmp_path / "best_params.toml"
+    assert (
+        f"before deploy, on perturbed twins: twin-cosim robustness --params {params}{flag}\n" in out
+    )
+
+
 def test_report_compares_methods_over_seeds(tmp_path):
     from tuning.report import busy_seconds, make_report, trial_seconds, trials_to_fraction
 

@@ -48,7 +48,14 @@ def add_robustness_command(sub: argparse._SubParsersAction) -> None:
     )
     add_task_arguments(p, defaults=False, default_text="default: as tuned")
     p.add_argument("--twins", type=int, default=16, metavar="N", help="perturbed twins")
-    p.add_argument("--seed", type=int, default=0, help="seed of the twins' Latin hypercube")
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="seed of the twins' Latin hypercube; a study tuned with tune --robust drew its "
+        "twins the same way from its own --seed: check it with another seed (bench/ uses "
+        "100), on twins it was not tuned on",
+    )
     p.add_argument(
         "--workers",
         type=int,

@@ -472,6 +472,8 @@ def _print_result(result: dict, folder: Path, problem) -> None:
             task = getattr(problem, "task", None)  # None: the synthetic problem
             if task is not None and not task.payload_mass:
                 command = f"twin-cosim robustness --params {shlex.quote(str(params))}"
+                if getattr(problem, "robust", 0):  # twins it was not tuned on
+                    command += f" --seed {100 if problem.robust_seed != 100 else 101}"
                 print(f"before deploy, on perturbed twins: {command}")
     tm = result.get("timing")
     if tm:
