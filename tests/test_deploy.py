@@ -81,7 +81,8 @@ def test_the_dry_run_writes_what_validate_reads(params, tmp_path, capsys):
 
 def test_the_task_is_the_one_the_parameters_were_tuned_for(params, tmp_path, capsys):
     """Without task flags deploy runs the task of the file's provenance (here edited to a
-    circle); a flag that changes it is refused unless --force."""
+    circle); a flag that changes it is refused unless --force. --delay changes the dry
+    run's realistic twin, friction kept."""
     circle = tmp_path / "circle.toml"
     text = params.read_text()
     assert text.count('trajectory = "hexagon"') == 1
@@ -89,9 +90,11 @@ def test_the_task_is_the_one_the_parameters_were_tuned_for(params, tmp_path, cap
     lenient = tmp_path / "watchdogs.toml"
     lenient.write_text("max_misses = 10000\n")
     out = tmp_path / "dep"
-    args = ["deploy", "--params", str(circle), "--stop-time", "0.2", "--out", str(out),
-            "--watchdogs", str(lenient)]  # fmt: skip
+    args = ["deploy", "--params", str(circle), "--stop-time", "0.2", "--delay", "0.006",
+            "--out", str(out), "--watchdogs", str(lenient)]  # fmt: skip
     assert main(args) == 0
+    twin = json.loads((out / "config.json").read_text())["config"]["twin"]
+    assert twin["delay"] == {"seconds": 0.006} and twin["friction"]["viscous"][0] == 8.0
     task = json.loads((out / "summary.json").read_text())["gates"]["task"]
     assert task["source"] == "as tuned, changed by --stop-time"
     assert task["description"].startswith("circle (radius 0.1 m) in xy at (-0.69, -0.17, 0.45)")

@@ -172,6 +172,21 @@ def test_twin_flags_set_every_fidelity_and_study_json_records_it():
     assert [(f["plant"], f["twin"]) for f in fmu["fidelities"][:2]] == [("fmus/ur10e.fmu", {})] * 2
 
 
+@pytest.mark.parametrize(
+    "flags",
+    [["--fidelity", "ideal", "--delay", "0.006"], ["--preset", "paper", "--plant", "exudyn"],
+     ["--fidelity", "ideal", "--friction", "--start-value", "internal_step=0.0005"]],
+)  # fmt: skip
+def test_twin_flags_with_the_ideal_fidelity_are_refused(tmp_path, capsys, flags):
+    """--fidelity ideal runs the ideal Pinocchio twin: a twin flag would be ignored."""
+    study = tmp_path / "s"
+    assert main(["tune", *flags, "--study", str(study)]) == 2
+    err = capsys.readouterr().err
+    named = [f for f in flags if f in ("--delay", "--plant", "--friction", "--start-value")]
+    assert err.startswith(f"twin-cosim tune: error: {', '.join(named)}: no effect with --fidelity")
+    assert err.count("\n") == 1 and not study.exists()
+
+
 @pytest.mark.parametrize("kind", ["file", "readonly", "toolong", "dir-for-file"])
 def test_unwritable_study_and_report_paths_are_one_line(tmp_path, capsys, kind):
     if kind == "readonly" and os.geteuid() == 0:

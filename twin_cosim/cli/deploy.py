@@ -25,7 +25,8 @@ def add_deploy_command(sub: argparse._SubParsersAction) -> None:
             "anything moves: the parameter file's provenance (a study's high-fidelity twin "
             "run of the same task; --force overrides what may be), "
             "static checks of the task, and the dry run on the realistic twin (the "
-            "calibrated --twin file, else the built FMU with friction and a 4 ms delay), "
+            "calibrated --twin file, else the built FMU with friction and a 4 ms delay; "
+            "--friction/--delay/--noise change it), "
             "which must pass the watchdogs (--skip-dry-run to go without). Writes "
             "rtde_log.csv, loop.parquet, summary.json, config.json, params.toml and plots "
             "into --out; with a robot, the dry run's into --out/dry_run. Exit codes: 0 the "
@@ -101,9 +102,11 @@ def cmd_deploy(a: argparse.Namespace) -> int:
     from controller.deploy import DeployConfig, deploy
     from controller.params import load_params_with_provenance
     from controller.provenance import recorded_task
-    from controller.run_config import RunConfig
+    from controller.run_config import REALISTIC_TWIN, RunConfig
 
-    given = task_fields(a)
+    # --friction / --delay / --noise change the dry run's realistic twin (--twin FILE
+    # replaces it): a gate must not lose friction to a --delay
+    given = task_fields(a, base_twin=REALISTIC_TWIN)
     plant, twin = given.pop("plant", None), given.pop("twin", None)
     # The task the parameters were tuned for, unless a flag changes it (and the gate then
     # refuses the mismatch unless --force): what was checked on the twin is what moves.

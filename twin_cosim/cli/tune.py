@@ -2,12 +2,15 @@
 
 The task flags (``--trajectory``, ``--duration``, ...) describe the task every trial runs.
 ``--plant / --twin / --friction / --delay / --noise`` describe the twin the user means:
-given any of them, every fidelity simulates that twin (fidelities differ in cost, not in
-realism; the plant is ``pinocchio`` unless ``--plant`` says otherwise); given none, the
-default fidelities (``low`` ideal Pinocchio, ``high`` the FMU with friction and a 4 ms
-delay). study.json records the twin of every fidelity. A flag that would have no effect
-(``--bounds`` or task flags with ``--problem synthetic``, NUTS flags without
-``--method saasbo``, promotion flags without ``--fidelity low-high``) is refused.
+given any of them, ``low`` and ``high`` simulate the twin they describe, as ``run``
+reads them (from the ideal twin: ``--delay 0.006`` alone has no friction; the plant is
+``pinocchio`` unless ``--plant`` says otherwise); given none, the default fidelities
+(``low`` and ``high`` the built FMU with friction and a 4 ms delay, ``low`` over the
+first third of the task; ``ideal`` the ideal Pinocchio twin). study.json records the
+twin of every fidelity. A flag that would have no effect (``--bounds`` or task flags with
+``--problem synthetic``, NUTS flags without ``--method saasbo`` or ``ax-saasbo``,
+promotion flags without ``--fidelity low-high``, twin flags with ``--fidelity ideal``) is
+refused.
 """
 
 from __future__ import annotations
@@ -54,10 +57,12 @@ def add_tune_command(sub: argparse._SubParsersAction) -> None:
             "workers. Every trial is stored as it finishes in STUDY/trials.jsonl; "
             "--resume STUDY continues a study that was stopped or killed. Writes "
             "STUDY/best_params.toml, the file `run --params` and deploy read. "
-            "--plant/--twin/--friction/--delay/--noise describe the twin: given any, "
-            "every fidelity simulates it. Exit codes: 0 done, 2 bad input (nothing "
-            "written), 3 / 4 the reference trial (default parameters) diverged / failed "
-            "(the study folder keeps the trials that ran), 130 / 143 interrupted."
+            "--plant/--twin/--friction/--delay/--noise describe the twin as run reads "
+            "them (from the ideal twin, on pinocchio unless --plant): given any, the low "
+            "and high fidelities simulate it (not with --fidelity ideal). Exit codes: 0 "
+            "done, 2 bad input (nothing written), 3 / 4 the reference trial (default "
+            "parameters) diverged / failed (the study folder keeps the trials that ran), "
+            "130 / 143 interrupted."
         ),
     )
     p.add_argument(
@@ -310,6 +315,7 @@ def cmd_tune(a: argparse.Namespace) -> int:
             raise InputError("give either --study (new) or --resume (existing), not both")
         stored = tuning.StudyStore.open(a.resume).settings()
         _refuse_inapplicable(given, {**stored, **given})
+        _refuse_twin_flags_at_ideal(a, {**stored, **given}.get("fidelity"))
         stored_problem = tuning.problem_from_description(stored["problem"])
         if a.problem is not None and a.problem != stored["problem"]["kind"]:
             raise tuning.StudyError(
@@ -325,6 +331,7 @@ def cmd_tune(a: argparse.Namespace) -> int:
         given.setdefault("workers", os.cpu_count() or 1)
         settings = StudySettings(**given)
         _refuse_inapplicable(given, settings.to_dict())
+        _refuse_twin_flags_at_ideal(a, settings.fidelity)
         problem = new_problem(a, settings.seed)
         if a.problem != "synthetic":
             problem = _with_latency(problem, a.mpc_latency or "measured")
@@ -355,6 +362,23 @@ def _refuse_inapplicable(given: dict, settings: dict) -> None:
                 f"{FLAGS[name]} acts only with {FLAGS[other]} {' or '.join(values)} "
                 f"(this study: {settings[other]}); drop it"
             )
+
+
+def _refuse_twin_flags_at_ideal(a: argparse.Namespace, fidelity: str | None) -> None:
+    """The twin flags set the low and high fidelities' twin; ``ideal`` keeps its own."""
+    if fidelity != "ideal" or a.problem == "synthetic":
+        return  # (the synthetic problem refuses every task flag itself)
+    twin_flags = {"--plant": a.plant, "--twin": a.twin, "--friction": a.friction,
+                  "--delay": a.delay, "--noise": a.noise,
+                  "--start-value": a.start_value or None}  # fmt: skip
+    flags = [flag for flag, value in twin_flags.items() if value is not None]
+    if flags:
+        by = " (--preset paper's)" if getattr(a, "preset", None) else ""
+        raise InputError(
+            f"{', '.join(flags)}: no effect with --fidelity ideal{by}, which runs the ideal "
+            "Pinocchio twin; drop them, or tune on the twin they describe (--fidelity high "
+            "or low-high)"
+        )
 
 
 def new_problem(a: argparse.Namespace, seed: int):
