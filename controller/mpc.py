@@ -42,8 +42,9 @@ class MpcConfig:
     # cost on iterations barely moves (issue 12).
     th_stop: float = 1e-1
     # Crocoddyl's OpenMP threads for calc / calcDiff over the nodes. One: on this 2-core
-    # machine two threads solve 13% faster when it is idle, and 4-5x slower (p99 23 ms)
-    # when another job holds a core, as a tuning study's workers do (bench/README.md).
+    # machine two threads run the loop 28% faster when it is idle (RTF 8.57 against
+    # 7.34), and 6x slower (RTF 1.17, p99 solve 24.5 ms: the threads spin-wait for each
+    # other) when another job holds a core, as a tuning study's workers do (bench/README.md).
     nthreads: int = 1
 
 

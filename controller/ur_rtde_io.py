@@ -274,7 +274,7 @@ class UrRtdeIO:
            controller then adds only gravity, nothing more (no commanded torque, and
            the joints' friction, no longer cancelled, brakes a moving arm);
         2. ``stopJ(STOP_DECELERATION)``, synchronous: the controller decelerates the joint
-           speeds to zero at 2 rad/s^2 (leading joint) and holds the position;
+           speeds to zero at ``STOP_DECELERATION`` (leading joint) and holds the position;
         3. only when ``stopJ`` raised: ``triggerProtectiveStop()``, the last resort (the
            safety system stops the arm). It is sent before step 4 because ur_rtde runs
            it through its control script (command 31: URScript ``protective_stop()``),

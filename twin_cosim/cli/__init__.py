@@ -2,8 +2,10 @@
 
 Each command parses its flags and calls one public function (``run``:
 ``controller.closed_loop.simulate``; ``fmu``: ``twin.fmu_build``; ``tune``:
-``tuning.study``; ``report``: ``tuning.report.make_report``; ``validate``:
-``validation.validate.validate``). Every failure ends here, is
+``tuning.run_study`` / ``tuning.resume_study``; ``report``: ``tuning.report.make_report``;
+``validate``: ``validation.validate.validate``; ``deploy``: ``controller.deploy.deploy``;
+``serve``: ``twin.serve.serve``; ``robustness``: ``tuning.robustness.run_robustness``). Every
+failure ends here, is
 classified once (``twin.outcome.classify``) and printed as one line on stderr with the
 exit code of ``twin.outcome.ExitCode``.
 """

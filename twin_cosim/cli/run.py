@@ -51,8 +51,8 @@ def add_run_command(sub: argparse._SubParsersAction) -> None:
         type=int,
         default=1,
         metavar="N",
-        help="Crocoddyl's OpenMP threads for the MPC (1: 2 are 13%% faster on an idle "
-        "2-core machine and 4x slower when another job holds a core; bench/README.md)",
+        help="Crocoddyl's OpenMP threads for the MPC (1: 2 are 28%% faster on an idle "
+        "2-core machine and 6x slower when another job holds a core; bench/README.md)",
     )
     p.add_argument(
         "--mpc-latency",

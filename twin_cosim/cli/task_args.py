@@ -1,5 +1,5 @@
-"""The flags that describe a closed-loop task, shared by ``run``, ``tune`` (and later
-``deploy``), and their translation into ``RunConfig`` fields."""
+"""The flags that describe a closed-loop task, shared by ``run``, ``tune``, ``deploy``
+and ``robustness``, and their translation into ``RunConfig`` fields."""
 
 from __future__ import annotations
 
@@ -180,7 +180,8 @@ def _add_task_arguments(p: argparse.ArgumentParser, defaults: bool) -> None:
         type=Path,
         default=None,
         metavar="FILE",
-        help="twin file (TOML) with [friction], [delay], [noise] tables",
+        help="twin file (TOML): any of [payload], [armature], [kinematics], [friction], "
+        "[delay], [noise] (validate --calibrate writes one)",
     )
     p.add_argument(
         "--friction",
@@ -199,7 +200,7 @@ def _add_task_arguments(p: argparse.ArgumentParser, defaults: bool) -> None:
         "--noise",
         action="store_true",
         default=None,
-        help="Gaussian noise on the measured q and v (seeded by --seed)",
+        help="Gaussian noise on the measured q and v (seeded by --seed; deploy: by 0)",
     )
     p.add_argument(
         "--start-value",

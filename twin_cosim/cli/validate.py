@@ -50,8 +50,9 @@ def add_validate_command(sub: argparse._SubParsersAction) -> None:
         "--twin",
         type=Path,
         default=None,
-        help="twin file whose [friction] and [delay] the dynamics check and --calibrate use "
-        "([noise] is refused: the log has its own)",
+        help="twin file whose [payload], [armature], [kinematics], [friction] and [delay] "
+        "the checks and --calibrate use ([noise] is refused: the log has its own; a "
+        "[payload] and --payload together are refused)",
     )
     p.add_argument(
         "--payload",
