@@ -5,9 +5,9 @@ differs. ``controller.ur_rtde_io.UrRtdeIO`` speaks ur_rtde to the arm (the only 
 that imports ``rtde_control`` / ``rtde_receive``); ``controller.twin_io.TwinIO`` steps a
 plant of the twin in real time behind the same calls.
 
-The command convention is SPEC.md's: ``tau`` excludes gravity (the UR controller adds
-g(q), and cancels ``viscous_scale`` / ``coulomb_scale`` of the joint friction, which
-the twin's friction block models the same way).
+The command convention, as ur_rtde's ``directTorque`` takes it: ``tau`` excludes gravity
+(the UR controller adds g(q), and cancels ``viscous_scale`` / ``coulomb_scale`` of the
+joint friction, which the twin's friction block models the same way).
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
-"""Imports flow one way (SPEC.md): twin <- controller <- tuning; validation uses twin and
-controller; the CLI (twin_cosim) imports every layer and nothing imports it."""
+"""Imports flow one way (the README's layout): twin <- controller <- tuning; validation
+uses twin and controller; the CLI (twin_cosim) imports every layer and nothing imports it."""
 
 import ast
 from pathlib import Path
