@@ -47,6 +47,7 @@ APPROACH_SPEED = 0.2  # rad/s, moveJ to the start pose
 APPROACH_ACCELERATION = 0.5  # rad/s^2
 REACH_M = 1.3  # UR10e's reach from the shoulder axis
 STATIC_MARGIN = 0.8  # the path alone may need this share of a joint's speed / torque limit
+MAX_DURATION_S = 3600.0  # one loop of the path; beyond it the checks alone take hours
 EXIT_STOPPED = int(ExitCode.STOPPED)  # a watchdog stopped the run; everything kept
 
 
@@ -85,10 +86,20 @@ def task_to_deploy(c: DeployConfig, provenance: dict | None) -> tuple[RunConfig,
 
     if c.task is not None:
         return c.task, c.task_source or "given"
-    tuned = recorded_task(provenance)
-    if tuned is not None:
-        return tuned, c.task_source or "as tuned"
-    return RunConfig(), c.task_source or "the default task: the file records none"
+    return recorded_task(provenance) or RunConfig(), task_source(provenance, [])
+
+
+def task_source(provenance: dict | None, flags: list[str]) -> str:
+    """Where a task comes from: the file's provenance (or the defaults, where it records
+    none that can be read), changed by ``flags``."""
+    from controller.provenance import recorded_task, unrecorded_task_fields
+
+    changed = f", changed by {', '.join(flags)}" if flags else ""
+    if recorded_task(provenance) is None:
+        return f"the default task{changed}: the file records none that can be read"
+    missing = unrecorded_task_fields(provenance)
+    unrecorded = f" (not recorded, the defaults': {', '.join(missing)})" if missing else ""
+    return f"as tuned{unrecorded}{changed}"
 
 
 def describe_task(t: RunConfig) -> str:
@@ -98,9 +109,11 @@ def describe_task(t: RunConfig) -> str:
     load = f", payload {t.payload_mass:g} kg" if t.payload_mass else ""
     centre = ", ".join(f"{x:g}" for x in t.center)
     stop = f", stop at {t.stop_time:g} s" if t.stop_time is not None else ""
+    m = t.mpc
     return (
         f"{shape} in {t.plane} at ({centre}){tilt}, {t.duration:g} s{stop}, MPC "
-        f"{t.mpc_rate:g} Hz ({t.plan_mode}){load}"
+        f"{t.mpc_rate:g} Hz ({t.plan_mode}; {m.horizon} nodes x {1e3 * m.dt:g} ms, at most "
+        f"{m.max_iter} iterations, th_stop {m.th_stop:g}){load}"
     )
 
 
@@ -121,7 +134,14 @@ def static_checks(config: RunConfig) -> list[str]:
     from controller.ik import UnreachableError, solve_ik
 
     trajectory, robot, q0 = prepare(config)
-    t = np.arange(0.0, trajectory.duration, 0.02)
+    if trajectory.duration > MAX_DURATION_S:
+        raise InputError(
+            f"the task takes {trajectory.duration:g} s once around its path; deploy runs at "
+            f"most {MAX_DURATION_S:g} s (give a shorter --duration)"
+        )
+    # 50 Hz, and never fewer than 3 poses (the speeds and accelerations are differences)
+    n = max(3, int(np.ceil(trajectory.duration / 0.02)))
+    t = np.linspace(0.0, trajectory.duration, n, endpoint=False)
     p, r = trajectory.sample(t)
     shoulder = np.array([0.0, 0.0, 0.1807])  # the shoulder axis' height (DH d1)
     reach = float(np.linalg.norm(p - shoulder, axis=1).max())
@@ -275,6 +295,12 @@ def deploy(c: DeployConfig, confirm=input) -> dict:
     params, provenance = load_params_with_provenance(c.params)
     task, source = task_to_deploy(c, provenance)
     task = replace(task, params=params)
+    if task.payload_mass and c.twin is not None and c.twin.payload is not None:
+        raise InputError(
+            f"the payload is given twice: {task.payload_mass:g} kg by the task ({source}) "
+            "and by the --twin file's [payload]; give it once (--payload 0, with --force "
+            "if it was tuned with one, or a twin file without [payload])"
+        )
     forced = check_provenance(c.params, provenance, task, c.force, params=params)
     config = dry_run_config(task, c)
     checks = static_checks(config)
@@ -339,8 +365,9 @@ def _on_robot(io, config: RunConfig, folder: Path, c: DeployConfig, confirm) -> 
         far = float(np.abs(q - q0).max())
         if far > START_TOLERANCE_RAD:
             ask = (
-                f"the robot is {far:.3f} rad from the task's start pose; move there with "
-                f"moveJ at {APPROACH_SPEED} rad/s? [y/N] "
+                f"the robot is {far:.3f} rad from the start pose of the task "
+                f"({describe_task(config)}); "
+                f"move there with moveJ at {APPROACH_SPEED} rad/s? [y/N] "
             )
             if not c.yes and confirm(ask).strip().lower() not in ("y", "yes"):
                 raise InputError("the approach to the start pose was declined; nothing moved")

@@ -36,7 +36,9 @@ the trial ran on a twin without friction or without delay     overrides
 (an ideal-twin optimum is the stiffest controller, which
 diverges on the robot: bench/README.md)
 the trial ran part of the task only (``task_fraction`` < 1)   overrides
-the task differs in a field that matters (``TASK_FIELDS``)    overrides
+the task differs in a field that matters (``TASK_FIELDS``,    overrides
+``MPC_FIELDS``), its record cannot be read, or the run goes
+past the stop time the trial ran to (tune --stop-time)
 the parameter values differ from the trial's (edited)         overrides
 the twin run did not end ok (diverged, failed)                never
 saturated_fraction above ``SATURATED_MAX``                    never
@@ -66,8 +68,9 @@ from twin.twin_config import TwinConfig
 SATURATED_MAX = 0.01
 
 # The task fields that change what the parameters were tuned for: the path, its timing,
-# the MPC's rate and reference, the load. (stop_time, seed, the MPC's threads, the plant
-# step and integrator do not.)
+# the MPC's rate and reference, the load; and the MPC's own settings (``MPC_FIELDS``).
+# (A stop time is checked apart: deploying less than was tuned is fine, more is not.
+# The seed, the MPC's threads, the plant step and integrator do not count.)
 TASK_FIELDS = (
     "trajectory",
     "size",
@@ -79,6 +82,8 @@ TASK_FIELDS = (
     "plan_mode",
     "payload_mass",
 )
+
+MPC_FIELDS = ("horizon", "dt", "max_iter", "th_stop")
 
 RETUNE = "tune with the same task, or --force"
 NO_FORCE = (
@@ -175,14 +180,7 @@ def _problems(
     if not isinstance(recorded, dict):
         soft.append("its [provenance] has no task: the task cannot be compared")
     else:
-        wanted = task.to_dict()
-        diffs = [
-            f"{k} {_show(recorded.get(k))} there, {_show(wanted[k])} here"
-            for k in TASK_FIELDS
-            if not _same(recorded.get(k), wanted[k])
-        ]
-        if diffs:
-            soft.append(f"it was tuned for another task ({', '.join(diffs)})")
+        soft += _task_problems(recorded, task, trial)
 
     if params is not None:
         theta = prov.get("theta")
@@ -193,21 +191,75 @@ def _problems(
     return hard, soft
 
 
-def recorded_task(provenance: object) -> RunConfig | None:
-    """The task a parameter file was tuned for, as its provenance records it: the fields
-    the gate compares (``TASK_FIELDS``) and the MPC's settings, on a default RunConfig
-    (the plant, twin, stop time and latency are the deploy's own). None where the
-    provenance records no task that can be read, or one no run can use: the gate then
-    says why, and the flags' task is the one checked (and refused unless it matches)."""
-    if not isinstance(provenance, dict) or not isinstance(provenance.get("task"), dict):
-        return None
-    kept = {k: v for k, v in provenance["task"].items() if k in (*TASK_FIELDS, "mpc")}
+def _task_problems(recorded: dict, task: RunConfig, trial: str) -> list[str]:
+    """What keeps ``task`` from being the recorded one: an unreadable record, a field or
+    MPC setting that differs, a longer run than the trial's."""
+    problems = []
+    _, unreadable = _read_task(recorded)
+    if unreadable:
+        problems.append(f"its [provenance.task] cannot be read ({unreadable})")
+    wanted = task.to_dict()
+    mpc = recorded.get("mpc") if isinstance(recorded.get("mpc"), dict) else {}
+    diffs = [
+        f"{k} {_show(recorded.get(k))} there, {_show(wanted[k])} here"
+        for k in TASK_FIELDS
+        if not _same(recorded.get(k), wanted[k])
+    ] + [
+        f"mpc.{k} {_show(mpc.get(k))} there, {_show(wanted['mpc'][k])} here"
+        for k in MPC_FIELDS
+        if not _same(mpc.get(k), wanted["mpc"][k])
+    ]
+    if diffs:
+        problems.append(f"it was tuned for another task ({', '.join(diffs)})")
+    tuned_stop = recorded.get("stop_time")
+    stop = task.stop_time if task.stop_time is not None else task.duration
+    if is_number(tuned_stop) and stop > float(tuned_stop) + 1e-9:
+        problems.append(
+            f"{trial} ran {float(tuned_stop):g} s of the task (tune --stop-time), this run "
+            f"{stop:g} s: how it does after {float(tuned_stop):g} s is not known (give "
+            f"--stop-time {float(tuned_stop):g}, or tune the whole task)"
+        )
+    return problems
+
+
+def _read_task(recorded: dict) -> tuple[RunConfig | None, str | None]:
+    """(the recorded task on a default RunConfig, None) or (None, why it cannot be)."""
+    kept = {k: v for k, v in recorded.items() if k in (*TASK_FIELDS, "stop_time")}
+    mpc = recorded.get("mpc", {})
+    if not isinstance(mpc, dict):
+        return None, f"mpc is {_show(mpc)}, not a table"
+    # the MPC's threads are the deploying machine's (one), not the study's
+    kept["mpc"] = {k: v for k, v in mpc.items() if k != "nthreads"}
     try:
         task = RunConfig.from_dict(kept)
         validate(task)
-    except (InputError, TypeError, ValueError, AttributeError):
+    except InputError as e:
+        return None, str(e)
+    except (TypeError, ValueError, AttributeError) as e:
+        return None, f"{type(e).__name__}: {e}"
+    return task, None
+
+
+def recorded_task(provenance: object) -> RunConfig | None:
+    """The task a parameter file was tuned for, as its provenance records it: the fields
+    the gate compares (``TASK_FIELDS``), the stop time and the MPC's settings, on a
+    default RunConfig (the plant, twin, latency and the MPC's threads are the deploy's
+    own). None where the provenance records no task, or one that cannot be read or used:
+    the gate then refuses (unless --force) and says why."""
+    if not isinstance(provenance, dict) or not isinstance(provenance.get("task"), dict):
         return None
-    return task
+    return _read_task(provenance["task"])[0]
+
+
+def unrecorded_task_fields(provenance: object) -> list[str]:
+    """The fields of ``recorded_task`` its provenance does not hold (the defaults')."""
+    recorded = provenance.get("task") if isinstance(provenance, dict) else None
+    if not isinstance(recorded, dict):
+        return []
+    mpc = recorded.get("mpc") if isinstance(recorded.get("mpc"), dict) else {}
+    return [k for k in TASK_FIELDS if k not in recorded] + [
+        f"mpc.{k}" for k in MPC_FIELDS if k not in mpc
+    ]
 
 
 UNREADABLE = (

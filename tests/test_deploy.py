@@ -105,6 +105,25 @@ def test_the_task_is_the_one_the_parameters_were_tuned_for(params, tmp_path, cap
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "(trajectory 'circle' there, 'hexagon' here)" in err
     assert not (tmp_path / "hex").exists()
+    # the API's default is the same: the recorded task, its 0.4 s included
+    api = deploy(DeployConfig(params=circle, out=tmp_path / "api", watchdogs=LENIENT))
+    assert api["exit_code"] == 0 and api["periods"] == 200
+    assert api["gates"]["task"]["source"] == "as tuned"
+    assert api["gates"]["task"]["description"] == (
+        "circle (radius 0.1 m) in xy at (-0.69, -0.17, 0.45), 30 s, stop at 0.4 s, MPC 250 Hz "
+        "(interpolate; 20 nodes x 2.5 ms, at most 10 iterations, th_stop 0.1)"
+    )
+
+
+@pytest.mark.parametrize(
+    ("duration", "message"),
+    [(0.01, "the task's path alone needs"), (1e15, "deploy runs at most 3600 s")],
+)
+def test_a_task_too_short_or_too_long_is_refused_in_one_line(params, tmp_path, duration, message):
+    task = replace(TASK, duration=duration, stop_time=None)
+    with pytest.raises(InputError, match=message):
+        deploy(DeployConfig(params=params, task=task, out=tmp_path / "d", force=True))
+    assert not (tmp_path / "d").exists()
 
 
 @pytest.mark.parametrize(
@@ -185,8 +204,9 @@ def test_ctrl_c_and_sigterm_stop_the_twin_and_keep_the_log(
     timer = threading.Timer(4.0, lambda: os.kill(os.getpid(), signum))
     timer.start()
     try:
+        # (--force: the study ran 0.4 s, this run goes on until the signal)
         args = ["deploy", "--params", str(params), "--stop-time", "5", "--out", str(out),
-                "--watchdogs", str(lenient)]  # fmt: skip
+                "--watchdogs", str(lenient), "--force"]  # fmt: skip
         assert main(args) == exit_code
     finally:
         timer.cancel()

@@ -92,30 +92,54 @@ def test_run_params_reads_the_tuned_file(high, tmp_path):
     assert summary["params"] == load_params(path).to_dict()
 
 
-def test_recorded_task_is_what_the_study_ran_or_none(prov):
-    """deploy's default task: the provenance's task fields and MPC settings; None (the
-    flags' task, which the gate then compares) for one that cannot be read or used."""
+def test_recorded_task_is_what_the_study_ran_or_none(prov, tmp_path):
+    """deploy's default task: the provenance's task fields, stop time and MPC settings
+    (not its threads); None for one that cannot be read or used, which the gate then
+    refuses, naming why."""
     prov["task"].update(trajectory="circle", size=0.05, mpc_rate=500.0, payload_mass=2.0)
-    prov["task"]["mpc"]["horizon"] = 30
+    prov["task"]["mpc"].update(horizon=30, nthreads=64)
     task = recorded_task(prov)
     assert (task.trajectory, task.size, task.mpc_rate, task.payload_mass) == (
         "circle", 0.05, 500.0, 2.0)  # fmt: skip
-    assert task.mpc.horizon == 30 and task.stop_time is None and task.mpc_latency == 0.0
+    assert task.mpc.horizon == 30 and task.mpc.nthreads == 1  # the deploying machine's
+    assert task.stop_time == STOP and task.mpc_latency == 0.0
     assert task.plant == "pinocchio" and task.twin == TwinConfig()  # the deploy's own
-    for spoil in ({"size": "x"}, {"mpc": {"horizon": 0}}, {"trajectory": "star"},
-                  {"center": [1.0]}, {"mpc": {"warp": 1}}):  # fmt: skip
+    assert check_provenance(tmp_path / "p.toml", prov, task, force=False) == []
+    spoils = [({"size": "x"}, "size"), ({"mpc": {"horizon": 0}}, "horizon"),
+              ({"trajectory": "star"}, "star"), ({"center": [1.0]}, "center"),
+              ({"mpc": {"warp": 1}}, "warp"), ({"mpc": 3}, "mpc is 3, not a table")]  # fmt: skip
+    for spoil, named in spoils:
         bad = json.loads(json.dumps(prov))
         bad["task"].update(spoil)
         assert recorded_task(bad) is None, spoil
+        with pytest.raises(InputError, match=r"its \[provenance.task\] cannot be read \(") as e:
+            check_provenance(tmp_path / "p.toml", bad, RunConfig(stop_time=STOP), force=False)
+        assert named in str(e.value) and "\n" not in str(e.value)
     assert recorded_task(None) is None and recorded_task({"task": 3}) is None
+
+
+def test_the_gate_compares_the_mpc_settings_and_the_stop_time(prov, tmp_path):
+    path = tmp_path / "p.toml"
+    other_mpc = replace(TASK, mpc=replace(TASK.mpc, horizon=40, max_iter=2))
+    with pytest.raises(InputError, match=re.escape(
+        "tuned for another task (mpc.horizon 20 there, 40 here, mpc.max_iter 10 there, 2 here)"
+    )):  # fmt: skip
+        check_provenance(path, prov, other_mpc, force=False)
+    assert check_provenance(path, prov, replace(TASK, stop_time=0.2), force=False) == []
+    for longer in (RunConfig(), replace(TASK, stop_time=STOP + 0.1)):
+        with pytest.raises(InputError, match=re.escape(
+            f"ran {STOP:g} s of the task (tune --stop-time), this run "
+        )):  # fmt: skip
+            check_provenance(path, prov, longer, force=False)
+        assert len(check_provenance(path, prov, longer, force=True)) == 1
 
 
 def test_the_study_file_passes_the_gate(high):
     path = high[0] / "best_params.toml"
     params, prov = load_params_with_provenance(path)
-    # The task to deploy is the whole trajectory; the study ran its first 0.5 s only.
-    assert check_provenance(path, prov, RunConfig(), force=False, params=params) == []
-    assert check_provenance(path, prov, RunConfig(seed=3), force=True) == []
+    # The task to deploy is the study's: its first 0.5 s (the seed does not count).
+    assert check_provenance(path, prov, TASK, force=False, params=params) == []
+    assert check_provenance(path, prov, replace(TASK, seed=3), force=True) == []
 
 
 def spoil_none(p):
@@ -206,7 +230,7 @@ GATE = [
 def test_gate(prov, tmp_path, spoil, message, forceable):
     path = tmp_path / "p.toml"
     spoilt = spoil(prov)
-    task = RunConfig()  # the whole trajectory; the study ran its first 0.5 s only
+    task = TASK  # the study's own (its first 0.5 s)
     with pytest.raises(InputError, match=re.escape(message)) as e:
         check_provenance(path, spoilt, task, force=False)
     text = str(e.value)
@@ -224,7 +248,7 @@ def test_gate(prov, tmp_path, spoil, message, forceable):
 
 def test_gate_reports_every_forceable_reason(prov, tmp_path):
     spoilt = spoil_no_saturation(spoil_ideal_twin(prov))
-    task = replace(RunConfig(), plane="yz", tilt_deg=10.0)
+    task = replace(TASK, plane="yz", tilt_deg=10.0)
     with pytest.raises(InputError) as e:
         check_provenance(tmp_path / "p.toml", spoilt, task, force=False)
     for what in ("saturated_fraction", "without friction or delay", "plane 'xy' there, 'yz' here"):
@@ -234,7 +258,7 @@ def test_gate_reports_every_forceable_reason(prov, tmp_path):
 
 def test_gate_saturation_bound_is_inclusive(prov, tmp_path):
     prov["metrics"]["saturated_fraction"] = SATURATED_MAX
-    assert check_provenance(tmp_path / "p.toml", prov, RunConfig(), force=False) == []
+    assert check_provenance(tmp_path / "p.toml", prov, TASK, force=False) == []
 
 
 def test_gate_refuses_values_edited_after_the_study(high, tmp_path):
@@ -243,8 +267,8 @@ def test_gate_refuses_values_edited_after_the_study(high, tmp_path):
     replace(params, Kp=params.Kp * 2).save(edited, prov)
     p2, prov2 = load_params_with_provenance(edited)
     with pytest.raises(InputError, match=r"its values are not those of trial \d+"):
-        check_provenance(edited, prov2, RunConfig(), force=False, params=p2)
-    assert len(check_provenance(edited, prov2, RunConfig(), force=True, params=p2)) == 1
+        check_provenance(edited, prov2, TASK, force=False, params=p2)
+    assert len(check_provenance(edited, prov2, TASK, force=True, params=p2)) == 1
 
 
 def test_an_ideal_twin_study_is_refused_unless_forced(tmp_path):
@@ -253,8 +277,8 @@ def test_an_ideal_twin_study_is_refused_unless_forced(tmp_path):
     params, prov = load_params_with_provenance(path)
     assert prov["fidelity"] == "ideal" and prov["twin"] == {} and prov["plant"] == "pinocchio"
     with pytest.raises(InputError, match="an ideal-twin result does not transfer"):
-        check_provenance(path, prov, RunConfig(), force=False, params=params)
-    assert len(check_provenance(path, prov, RunConfig(), force=True, params=params)) == 1
+        check_provenance(path, prov, TASK, force=False, params=params)
+    assert len(check_provenance(path, prov, TASK, force=True, params=params)) == 1
 
 
 def test_a_low_fidelity_study_ran_part_of_the_task_and_is_refused_unless_forced(tmp_path):
@@ -264,8 +288,8 @@ def test_a_low_fidelity_study_ran_part_of_the_task_and_is_refused_unless_forced(
     assert prov["fidelity"] == "low" and "friction" in prov["twin"]  # the realistic twin
     assert prov["task_fraction"] == pytest.approx(1 / 3)
     with pytest.raises(InputError, match="ran the first 33% of the task only"):
-        check_provenance(path, prov, RunConfig(), force=False, params=params)
-    assert len(check_provenance(path, prov, RunConfig(), force=True, params=params)) == 1
+        check_provenance(path, prov, TASK, force=False, params=params)
+    assert len(check_provenance(path, prov, TASK, force=True, params=params)) == 1
 
 
 @pytest.mark.parametrize("suffix", [".toml", ".yaml", ".json"])

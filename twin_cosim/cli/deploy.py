@@ -99,7 +99,7 @@ def read_watchdogs(path: Path | None):
 def cmd_deploy(a: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from controller.deploy import DeployConfig, deploy
+    from controller.deploy import DeployConfig, deploy, task_source
     from controller.params import load_params_with_provenance
     from controller.provenance import recorded_task
     from controller.run_config import REALISTIC_TWIN, RunConfig
@@ -110,12 +110,12 @@ def cmd_deploy(a: argparse.Namespace) -> int:
     plant, twin = given.pop("plant", None), given.pop("twin", None)
     # The task the parameters were tuned for, unless a flag changes it (and the gate then
     # refuses the mismatch unless --force): what was checked on the twin is what moves.
-    tuned = recorded_task(load_params_with_provenance(a.params)[1])
-    task = replace(tuned or RunConfig(), **given)
+    provenance = load_params_with_provenance(a.params)[1]
+    task = replace(recorded_task(provenance) or RunConfig(), **given)
     config = DeployConfig(
         params=a.params,
         task=task,
-        task_source=_task_source(tuned, given),
+        task_source=task_source(provenance, flags_of(given)),
         robot_ip=a.robot_ip,
         twin=twin,
         dry_run_plant=plant,
@@ -142,12 +142,3 @@ def cmd_deploy(a: argparse.Namespace) -> int:
     )
     print(f"results: {a.out}")
     return int(s["exit_code"])
-
-
-def _task_source(tuned, given: dict) -> str:
-    flags = ", ".join(flags_of(given))
-    if tuned is None:
-        if flags:
-            return f"the flags' ({flags}): the file records no task"
-        return "the default task: the file records none"
-    return "as tuned" + (f", changed by {flags}" if flags else "")
