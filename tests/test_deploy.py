@@ -115,6 +115,20 @@ def test_the_task_is_the_one_the_parameters_were_tuned_for(params, tmp_path, cap
     )
 
 
+def test_a_payload_from_the_tuned_task_and_the_twin_file_names_both(params, tmp_path, capsys):
+    loaded = tmp_path / "loaded.toml"
+    text = params.read_text()
+    assert text.count("payload_mass = 0.0") == 1
+    loaded.write_text(text.replace("payload_mass = 0.0", "payload_mass = 2.0"))
+    twin = tmp_path / "twin.toml"
+    twin.write_text("[payload]\nmass = 2.1\n")
+    out = tmp_path / "dep"
+    rc = main(["deploy", "--params", str(loaded), "--twin", str(twin), "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and not out.exists()
+    assert "the payload is given twice: 2 kg by the task (as tuned) and by the --twin file's" in err
+
+
 @pytest.mark.parametrize(
     ("duration", "message"),
     [(0.01, "the task's path alone needs"), (1e15, "deploy runs at most 3600 s")],
