@@ -79,14 +79,21 @@ def test_the_dry_run_writes_what_validate_reads(params, tmp_path, capsys):
     assert "twin: the task ran to its end after 0.40 s" in capsys.readouterr().out
 
 
+def _edited(params, path, line: str, value: str):
+    """A copy of the tuned file with its one ``line`` (``key = value``) given ``value``."""
+    text = params.read_text()
+    assert text.count(line) == 1
+    key = line.split(" = ")[0]
+    quoted = f'"{value}"' if '"' in line else value
+    path.write_text(text.replace(line, f"{key} = {quoted}"))
+    return path
+
+
 def test_the_task_is_the_one_the_parameters_were_tuned_for(params, tmp_path, capsys):
     """Without task flags deploy runs the task of the file's provenance (here edited to a
     circle); a flag that changes it is refused unless --force. --delay changes the dry
     run's realistic twin, friction kept."""
-    circle = tmp_path / "circle.toml"
-    text = params.read_text()
-    assert text.count('trajectory = "hexagon"') == 1
-    circle.write_text(text.replace('trajectory = "hexagon"', 'trajectory = "circle"'))
+    circle = _edited(params, tmp_path / "circle.toml", 'trajectory = "hexagon"', "circle")
     lenient = tmp_path / "watchdogs.toml"
     lenient.write_text("max_misses = 10000\n")
     out = tmp_path / "dep"
@@ -116,10 +123,7 @@ def test_the_task_is_the_one_the_parameters_were_tuned_for(params, tmp_path, cap
 
 
 def test_a_payload_from_the_tuned_task_and_the_twin_file_names_both(params, tmp_path, capsys):
-    loaded = tmp_path / "loaded.toml"
-    text = params.read_text()
-    assert text.count("payload_mass = 0.0") == 1
-    loaded.write_text(text.replace("payload_mass = 0.0", "payload_mass = 2.0"))
+    loaded = _edited(params, tmp_path / "loaded.toml", "payload_mass = 0.0", "2.0")
     twin = tmp_path / "twin.toml"
     twin.write_text("[payload]\nmass = 2.1\n")
     out = tmp_path / "dep"
