@@ -139,6 +139,10 @@ def static_checks(config: RunConfig) -> list[str]:
             f"the task takes {trajectory.duration:g} s once around its path; deploy runs at "
             f"most {MAX_DURATION_S:g} s (give a shorter --duration)"
         )
+    if config.stop_time is not None and config.stop_time > MAX_DURATION_S:
+        raise InputError(
+            f"--stop-time {config.stop_time:g} s: deploy runs at most {MAX_DURATION_S:g} s"
+        )
     # 50 Hz, and never fewer than 3 poses (the speeds and accelerations are differences)
     n = max(3, int(np.ceil(trajectory.duration / 0.02)))
     t = np.linspace(0.0, trajectory.duration, n, endpoint=False)
@@ -301,7 +305,9 @@ def deploy(c: DeployConfig, confirm=input) -> dict:
             "and by the --twin file's [payload]; give it once (--payload 0, with --force "
             "if it was tuned with one, or a twin file without [payload])"
         )
-    forced = check_provenance(c.params, provenance, task, c.force, params=params)
+    # the gate sees the payload a --twin file adds (the task's own is a task field)
+    gated = replace(task, twin=c.twin or TwinConfig())
+    forced = check_provenance(c.params, provenance, gated, c.force, params=params)
     config = dry_run_config(task, c)
     checks = static_checks(config)
     folder = ResultFolder(c.out, c.overwrite, marker="summary.json", what="deploy folder")

@@ -152,6 +152,7 @@ def _problems(
                 f"control periods (at most {SATURATED_MAX:.0%})"
             )
 
+    twin = None  # the trial's, where it can be read
     try:
         if "twin" not in prov:
             raise InputError("its [provenance] has no twin: the fidelity cannot be checked")
@@ -170,11 +171,14 @@ def _problems(
                 "result does not transfer to the robot"
             )
     fraction = prov.get("task_fraction", 1.0)
-    if is_number(fraction) and float(fraction) < 1.0:
+    if not is_number(fraction):
+        soft.append(f"its task_fraction {_show(fraction)} is not a number")
+    elif not float(fraction) >= 1.0:  # NaN refused too
         soft.append(
             f"{trial} ran the first {float(fraction):.0%} of the task only: how it does "
             "over the whole task is not known (tune with --fidelity low-high or high)"
         )
+    soft += _payload_problems(prov, twin, task, trial)
 
     recorded = prov.get("task")
     if not isinstance(recorded, dict):
@@ -194,10 +198,10 @@ def _problems(
 def _task_problems(recorded: dict, task: RunConfig, trial: str) -> list[str]:
     """What keeps ``task`` from being the recorded one: an unreadable record, a field or
     MPC setting that differs, a longer run than the trial's."""
-    problems = []
     _, unreadable = _read_task(recorded)
-    if unreadable:
-        problems.append(f"its [provenance.task] cannot be read ({unreadable})")
+    if unreadable:  # what it would be compared with is the defaults: no more to say
+        return [f"its [provenance.task] cannot be read ({unreadable})"]
+    problems = []
     wanted = task.to_dict()
     mpc = recorded.get("mpc") if isinstance(recorded.get("mpc"), dict) else {}
     diffs = [
@@ -211,15 +215,36 @@ def _task_problems(recorded: dict, task: RunConfig, trial: str) -> list[str]:
     ]
     if diffs:
         problems.append(f"it was tuned for another task ({', '.join(diffs)})")
-    tuned_stop = recorded.get("stop_time")
+    # The trial ran to its stop time, else over the whole path (its duration).
+    tuned_stop = recorded.get("stop_time", recorded.get("duration"))
     stop = task.stop_time if task.stop_time is not None else task.duration
-    if is_number(tuned_stop) and stop > float(tuned_stop) + 1e-9:
+    if not is_number(tuned_stop):
+        problems.append("its [provenance.task] records no stop time or duration")
+    elif stop > float(tuned_stop) + 1e-9:
         problems.append(
-            f"{trial} ran {float(tuned_stop):g} s of the task (tune --stop-time), this run "
-            f"{stop:g} s: how it does after {float(tuned_stop):g} s is not known (give "
-            f"--stop-time {float(tuned_stop):g}, or tune the whole task)"
+            f"{trial} ran {float(tuned_stop):g} s of the task, this run {stop:g} s: how it "
+            f"does after {float(tuned_stop):g} s is not known (give --stop-time "
+            f"{float(tuned_stop):g}, or tune it for the time you need: tune --stop-time)"
         )
     return problems
+
+
+def _payload_problems(
+    prov: dict, tuned_twin: TwinConfig | None, task: RunConfig, trial: str
+) -> list[str]:
+    """The payload the trial ran with (its twin's [payload], else the task's) against
+    this run's, where the task fields alone cannot tell (a --twin file's [payload])."""
+    recorded = prov.get("task") if isinstance(prov.get("task"), dict) else {}
+    if tuned_twin is None or not _same(recorded.get("payload_mass"), task.payload_mass):
+        return []  # said already: the twin unreadable, or payload_mass differs
+    there = tuned_twin.payload.mass if tuned_twin.payload else task.payload_mass
+    here = task.twin.payload.mass if task.twin.payload else task.payload_mass
+    if _same(there, here):
+        return []
+    return [
+        f"{trial} ran with a {there:g} kg payload, this run with {here:g} kg (a twin file's "
+        "[payload]): give the twin file it was tuned with, or tune with this one"
+    ]
 
 
 def _read_task(recorded: dict) -> tuple[RunConfig | None, str | None]:
@@ -227,16 +252,16 @@ def _read_task(recorded: dict) -> tuple[RunConfig | None, str | None]:
     kept = {k: v for k, v in recorded.items() if k in (*TASK_FIELDS, "stop_time")}
     mpc = recorded.get("mpc", {})
     if not isinstance(mpc, dict):
-        return None, f"mpc is {_show(mpc)}, not a table"
+        return None, f"mpc is {_show(mpc, 'null')}, not a table"
     # the MPC's threads are the deploying machine's (one), not the study's
     kept["mpc"] = {k: v for k, v in mpc.items() if k != "nthreads"}
     try:
         task = RunConfig.from_dict(kept)
         validate(task)
     except InputError as e:
-        return None, str(e)
-    except (TypeError, ValueError, AttributeError) as e:
-        return None, f"{type(e).__name__}: {e}"
+        return None, _clip(str(e))
+    except (TypeError, ValueError, AttributeError, ArithmeticError) as e:
+        return None, _clip(f"{type(e).__name__}: {e}")
     return task, None
 
 
@@ -248,6 +273,8 @@ def recorded_task(provenance: object) -> RunConfig | None:
     the gate then refuses (unless --force) and says why."""
     if not isinstance(provenance, dict) or not isinstance(provenance.get("task"), dict):
         return None
+    if not any(k in provenance["task"] for k in TASK_FIELDS):
+        return None  # a task table that records nothing of the task
     return _read_task(provenance["task"])[0]
 
 
@@ -318,5 +345,10 @@ def _same(a: object, b: object) -> bool:
     return a == b
 
 
-def _show(v: object) -> str:
-    return "not recorded" if v is None else repr(v)
+def _show(v: object, none: str = "not recorded") -> str:
+    return none if v is None else _clip(repr(v))
+
+
+def _clip(text: str, most: int = 120) -> str:
+    """A value from an untrusted file, short enough for a one-line message."""
+    return text if len(text) <= most else text[: most - 5] + " ...)"

@@ -17,7 +17,7 @@ from twin.friction import FrictionParams
 from twin.model import Ur10eDescription
 from twin.outcome import InputError
 from twin.plants.factory import check_plant_spec
-from twin.timebase import period_steps, to_ns
+from twin.timebase import MAX_STOP_TIME, period_steps, to_ns
 from twin.twin_config import TwinConfig
 
 MPC_RATES = (125.0, 250.0, 500.0)
@@ -183,8 +183,10 @@ def _validate(config: RunConfig) -> Trajectory:
             "the payload is given twice: by --payload and by the twin file's [payload]; "
             "give it once"
         )
-    if config.stop_time is not None and not (0.0 < config.stop_time < 1e6):
-        raise ValueError(f"stop time must be > 0 s, got {config.stop_time}")
+    if config.stop_time is not None and not (0.0 < config.stop_time < MAX_STOP_TIME):
+        raise ValueError(
+            f"stop time must be > 0 and < {MAX_STOP_TIME:g} s, got {config.stop_time:g}"
+        )
     if not (math.isfinite(config.mpc_latency) and 0.0 <= config.mpc_latency <= MAX_MPC_LATENCY):
         raise ValueError(
             f"MPC latency must be between 0 and {MAX_MPC_LATENCY:g} s, got {config.mpc_latency}"

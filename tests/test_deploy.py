@@ -6,6 +6,7 @@ process's start (~2 s)."""
 import json
 import multiprocessing as mp
 import os
+import re
 import signal
 import threading
 from dataclasses import replace
@@ -134,12 +135,14 @@ def test_a_payload_from_the_tuned_task_and_the_twin_file_names_both(params, tmp_
 
 
 @pytest.mark.parametrize(
-    ("duration", "message"),
-    [(0.01, "the task's path alone needs"), (1e15, "deploy runs at most 3600 s")],
-)
-def test_a_task_too_short_or_too_long_is_refused_in_one_line(params, tmp_path, duration, message):
-    task = replace(TASK, duration=duration, stop_time=None)
-    with pytest.raises(InputError, match=message):
+    ("changes", "message"),
+    [({"duration": 0.01, "stop_time": None}, "the task's path alone needs"),
+     ({"duration": 1e15, "stop_time": None}, "deploy runs at most 3600 s"),
+     ({"stop_time": 1e5}, "--stop-time 100000 s: deploy runs at most 3600 s")],
+)  # fmt: skip
+def test_a_task_too_short_or_too_long_is_refused_in_one_line(params, tmp_path, changes, message):
+    task = replace(TASK, **changes)
+    with pytest.raises(InputError, match=re.escape(message)):
         deploy(DeployConfig(params=params, task=task, out=tmp_path / "d", force=True))
     assert not (tmp_path / "d").exists()
 

@@ -107,7 +107,10 @@ def test_recorded_task_is_what_the_study_ran_or_none(prov, tmp_path):
     assert check_provenance(tmp_path / "p.toml", prov, task, force=False) == []
     spoils = [({"size": "x"}, "size"), ({"mpc": {"horizon": 0}}, "horizon"),
               ({"trajectory": "star"}, "star"), ({"center": [1.0]}, "center"),
-              ({"mpc": {"warp": 1}}, "warp"), ({"mpc": 3}, "mpc is 3, not a table")]  # fmt: skip
+              ({"mpc": {"warp": 1}}, "warp"), ({"mpc": 3}, "mpc is 3, not a table"),
+              ({"mpc": None}, "mpc is null"), ({"size": 10**400}, "size must be a number"),
+              ({"duration": 10**400}, "duration"),
+              ({"center": [0.1] * 10**5}, " ...)")]  # fmt: skip
     for spoil, named in spoils:
         bad = json.loads(json.dumps(prov))
         bad["task"].update(spoil)
@@ -116,6 +119,7 @@ def test_recorded_task_is_what_the_study_ran_or_none(prov, tmp_path):
             check_provenance(tmp_path / "p.toml", bad, RunConfig(stop_time=STOP), force=False)
         assert named in str(e.value) and "\n" not in str(e.value)
     assert recorded_task(None) is None and recorded_task({"task": 3}) is None
+    assert recorded_task({"task": {}}) is None  # records nothing of the task
 
 
 def test_the_gate_compares_the_mpc_settings_and_the_stop_time(prov, tmp_path):
@@ -126,9 +130,17 @@ def test_the_gate_compares_the_mpc_settings_and_the_stop_time(prov, tmp_path):
     )):  # fmt: skip
         check_provenance(path, prov, other_mpc, force=False)
     assert check_provenance(path, prov, replace(TASK, stop_time=0.2), force=False) == []
+    whole = json.loads(json.dumps(prov))
+    del whole["task"]["stop_time"]  # a study of the whole task: it ran its 30 s
+    assert check_provenance(path, whole, RunConfig(), force=False) == []
+    with pytest.raises(InputError, match=re.escape("ran 30 s of the task, this run 1000 s")):
+        check_provenance(path, whole, RunConfig(stop_time=1000.0), force=False)
+    here = TwinConfig.from_dict({"payload": {"mass": 5.0}})  # a --twin file's payload
+    with pytest.raises(InputError, match=re.escape("with a 0 kg payload, this run with 5 kg")):
+        check_provenance(path, prov, replace(TASK, twin=here), force=False)
     for longer in (RunConfig(), replace(TASK, stop_time=STOP + 0.1)):
         with pytest.raises(InputError, match=re.escape(
-            f"ran {STOP:g} s of the task (tune --stop-time), this run "
+            f"ran {STOP:g} s of the task, this run "
         )):  # fmt: skip
             check_provenance(path, prov, longer, force=False)
         assert len(check_provenance(path, prov, longer, force=True)) == 1
@@ -199,6 +211,21 @@ def spoil_saturated_nan(p):
     return p
 
 
+def spoil_fraction_text(p):
+    p["task_fraction"] = "0.33"
+    return p
+
+
+def spoil_fraction_nan(p):
+    p["task_fraction"] = float("nan")
+    return p
+
+
+def spoil_twin_payload(p):  # the trial's twin carried 3 kg; this run's carries none
+    p["twin"]["payload"] = {"mass": 3.0, "com": [0.0, 0.0, 0.05]}
+    return p
+
+
 def spoil_diverged_on_an_ideal_twin(p):
     return spoil_diverged(spoil_ideal_twin(p))
 
@@ -221,6 +248,9 @@ GATE = [
     (spoil_saturated, "saturated the torque in 5.0% of the control periods (at most 1%)", False),
     (spoil_saturated_nan, "saturated the torque in nan%", False),
     (spoil_diverged_on_an_ideal_twin, "diverged", False),
+    (spoil_fraction_text, "its task_fraction '0.33' is not a number", True),
+    (spoil_fraction_nan, "ran the first nan% of the task only", True),
+    (spoil_twin_payload, "ran with a 3 kg payload, this run with 0 kg (a twin file's", True),
 ]
 
 

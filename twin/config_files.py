@@ -57,8 +57,15 @@ def describe(value: object) -> str:
 
 def is_number(value: object) -> bool:
     """A real number as a file holds it: int or float, never a boolean (True is an int
-    to Python, so `seconds = true` would otherwise read as 1) nor a numeric string."""
-    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+    to Python, so `seconds = true` would otherwise read as 1) nor a numeric string, nor
+    an integer too large for a float (TOML, JSON and YAML read 10**400 as an int)."""
+    if not isinstance(value, numbers.Real) or isinstance(value, bool):
+        return False
+    try:
+        float(value)
+    except OverflowError:
+        return False
+    return True
 
 
 def number(value: object, where: str, example: str, minimum: float = 0.0) -> float:

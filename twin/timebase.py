@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+MAX_STOP_TIME = 1e6  # s: a typo guard on a run's simulated time (11.6 days)
+
 NS_PER_S = 1_000_000_000
 
 

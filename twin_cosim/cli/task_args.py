@@ -11,6 +11,7 @@ from pathlib import Path
 
 from controller.trajectories import MAX_TILT_DEG
 from twin.outcome import InputError
+from twin.timebase import MAX_STOP_TIME
 from twin.twin_config import MAX_DELAY
 
 
@@ -53,7 +54,8 @@ NUMBER_RULES: tuple[tuple[str, str, Callable[[float], bool], str, str], ...] = (
      "trajectory size must be > 0 m (side of a square or hexagon, radius of a circle)", "0.10"),
     ("--duration", "duration", lambda x: x > 0,
      "duration must be > 0 s (one lap of the path)", "30"),
-    ("--stop-time", "stop_time", lambda x: x > 0, "stop time must be > 0 s", "5"),
+    ("--stop-time", "stop_time", lambda x: 0 < x < MAX_STOP_TIME,
+     f"stop time must be > 0 and < {MAX_STOP_TIME:g} s", "5"),
     ("--payload", "payload", lambda x: x >= 0, "payload mass must be >= 0 kg", "2.5"),
     ("--tilt", "tilt", lambda x: abs(x) < MAX_TILT_DEG,
      f"tilt must be between -{MAX_TILT_DEG:g} and {MAX_TILT_DEG:g} degrees "
@@ -96,11 +98,11 @@ def add_task_arguments(
     _add_task_arguments(p, defaults)
     if default_text is not None:
         for action in p._actions[first:]:
-            if action.help:  # "(default: the duration)" of --stop-time stays: no match
+            if action.help:
                 action.help = _STATED_DEFAULT.sub(rf"\1{default_text}", action.help)
 
 
-_STATED_DEFAULT = re.compile(r"([(;] ?)default [^);]+(?=\))")
+_STATED_DEFAULT = re.compile(r"([(;] ?)default:? [^);]+(?=\))")
 
 
 def _add_task_arguments(p: argparse.ArgumentParser, defaults: bool) -> None:
