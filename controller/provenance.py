@@ -216,7 +216,9 @@ def _task_problems(recorded: dict, task: RunConfig, trial: str) -> list[str]:
     if diffs:
         problems.append(f"it was tuned for another task ({', '.join(diffs)})")
     # The trial ran to its stop time, else over the whole path (its duration).
-    tuned_stop = recorded.get("stop_time", recorded.get("duration"))
+    tuned_stop = recorded.get("stop_time")
+    if tuned_stop is None:  # absent, or a YAML / JSON null
+        tuned_stop = recorded.get("duration")
     stop = task.stop_time if task.stop_time is not None else task.duration
     if not is_number(tuned_stop):
         problems.append("its [provenance.task] records no stop time or duration")

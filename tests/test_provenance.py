@@ -133,6 +133,8 @@ def test_the_gate_compares_the_mpc_settings_and_the_stop_time(prov, tmp_path):
     whole = json.loads(json.dumps(prov))
     del whole["task"]["stop_time"]  # a study of the whole task: it ran its 30 s
     assert check_provenance(path, whole, RunConfig(), force=False) == []
+    assert check_provenance(path, {**whole, "task": {**whole["task"], "stop_time": None}},
+                            RunConfig(), force=False) == []  # a JSON null: the same  # fmt: skip
     with pytest.raises(InputError, match=re.escape("ran 30 s of the task, this run 1000 s")):
         check_provenance(path, whole, RunConfig(stop_time=1000.0), force=False)
     here = TwinConfig.from_dict({"payload": {"mass": 5.0}})  # a --twin file's payload
