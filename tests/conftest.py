@@ -1,5 +1,13 @@
+import signal
+
 import numpy as np
 import pytest
+
+# A shell without job control starts background commands (`make test &`) with SIGINT
+# ignored, and Python then never raises KeyboardInterrupt: the Ctrl-C tests would see a
+# run go on. Handled here, the children the tests start get the default back at exec.
+if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 from twin.model import Ur10eDescription
 
