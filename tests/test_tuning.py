@@ -614,6 +614,8 @@ def test_nuts_fits_do_not_accumulate_compiled_programs():
     # Each NUTS fit compiles a new JAX program (~200 MB kept per fit without the
     # release; a long Ax SAASBO process died of it). Two more fits must not grow the
     # process by more than the allocator's slack (~400 MB without it).
+    import gc
+
     import torch
 
     from tuning.surrogates import SaasNuts
@@ -630,11 +632,15 @@ def test_nuts_fits_do_not_accumulate_compiled_programs():
         SaasNuts(warmup=4, samples=4, thinning=2).fit(X, y)
 
     fit(8)  # JAX, NumPyro and BoTorch loaded, the allocator warm
+    gc.collect()
     before = rss_mb()
     for n in (9, 10):
         fit(n)
+    gc.collect()
     grown = rss_mb() - before
-    assert grown < 150, f"{grown:.0f} MB kept by two NUTS fits"
+    # 250: the regression is ~400 MB; 176 MB was seen once in the whole suite, where the
+    # process's earlier tests leave the allocator in another state than a run alone
+    assert grown < 250, f"{grown:.0f} MB kept by two NUTS fits"
 
 
 def test_raw_points_are_evaluated_in_chunks_that_bound_memory_not_the_candidate(monkeypatch):
