@@ -23,17 +23,10 @@ from pathlib import Path
 from tuning.study import FIDELITY_POLICIES, FLAGS, StudySettings
 from tuning.surrogates import AUTO_EVERY, AUTO_FROM, AUTO_REFIT, METHODS
 from twin.outcome import InputError
-from twin_cosim.cli.task_args import add_task_arguments, task_fields
+from twin_cosim.cli.task_args import add_task_arguments, flags_of, task_fields
 
 # argparse dest -> StudySettings field
 SETTING_FLAGS = {flag[2:].replace("-", "_"): field for field, flag in FLAGS.items()}
-TASK_FLAGS = {  # RunConfig field -> its flag, where the names differ
-    "tilt_deg": "--tilt",
-    "payload_mass": "--payload",
-    "plan_mode": "--plan",
-    "start_values": "--start-value",
-    "twin": "--twin/--friction/--delay/--noise",
-}
 TWIN_FIELDS = ("plant", "twin")  # task_fields keys that describe the twin, not the task
 # Settings that act only with one value of another setting: field -> (setting, value).
 APPLIES_ONLY_WITH = {
@@ -443,7 +436,7 @@ def _refuse_with_synthetic(a: argparse.Namespace) -> None:
             given.append("--" + flag.replace("_", "-"))
     if getattr(a, "mpc_latency", None) is not None:
         given.append("--mpc-latency")
-    given += [TASK_FLAGS.get(k, f"--{k.replace('_', '-')}") for k in _task_fields(a)]
+    given += flags_of(_task_fields(a))
     if given:
         raise InputError(
             f"{', '.join(given)}: no effect with --problem synthetic (a fixed test "
