@@ -163,13 +163,15 @@ def test_twin_flags_set_every_fidelity_and_study_json_records_it():
     desc = _problem_of("--delay", "0.006", "--noise", "--duration", "12").describe()
     assert desc["task"]["duration"] == 12.0 and "plant" not in desc["task"]
     given = {f["name"]: f for f in desc["fidelities"]}
-    for name in ("low", "high"):  # the twin the flags describe, at both
+    for name in ("low", "high"):  # the realistic twin the flags change, at both
         f = given[name]
-        assert f["plant"] == "pinocchio" and f["twin"]["delay"] == {"seconds": 0.006}
-        assert "noise" in f["twin"] and "friction" not in f["twin"]
+        assert f["plant"] == default[name]["plant"] and f["twin"]["delay"] == {"seconds": 0.006}
+        assert "noise" in f["twin"] and f["twin"]["friction"] == default[name]["twin"]["friction"]
     assert given["ideal"]["twin"] == {}  # ideal stays ideal
-    fmu = _problem_of("--plant", "fmus/ur10e.fmu").describe()
-    assert [(f["plant"], f["twin"]) for f in fmu["fidelities"][:2]] == [("fmus/ur10e.fmu", {})] * 2
+    exudyn = _problem_of("--plant", "exudyn").describe()  # another plant, the same twin
+    assert [(f["plant"], f["twin"]) for f in exudyn["fidelities"][:2]] == [
+        ("exudyn", default["high"]["twin"])
+    ] * 2
 
 
 @pytest.mark.parametrize(

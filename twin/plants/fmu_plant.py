@@ -516,7 +516,7 @@ class FmuPlant(Component):
             raise FmuError(
                 f"FMU {str(self.path)!r} is another geometry than the run's robot: its tool0 "
                 f"is {apart * 1e3:.3g} mm away at the start; build it from the same twin "
-                "(twin-cosim fmu build --twin FILE)"
+                "(twin-cosim fmu build --twin FILE) and give it with --plant"
             )
 
     def _bind_input(self, tau: Any) -> None:

@@ -2,11 +2,12 @@
 
 The task flags (``--trajectory``, ``--duration``, ...) describe the task every trial runs.
 ``--plant / --twin / --friction / --delay / --noise`` describe the twin the user means:
-given any of them, ``low`` and ``high`` simulate the twin they describe, as ``run``
-reads them (from the ideal twin: ``--delay 0.006`` alone has no friction; the plant is
-``pinocchio`` unless ``--plant`` says otherwise); given none, the default fidelities
-(``low`` and ``high`` the built FMU with friction and a 4 ms delay, ``low`` over the
-first third of the task; ``ideal`` the ideal Pinocchio twin). study.json records the
+given any of them, ``low`` and ``high`` simulate the realistic twin they change (the
+built FMU with friction and a 4 ms delay, as in ``deploy`` and ``robustness``: ``--delay
+0.006`` keeps the friction and the FMU; ``--plant`` changes the plant, ``--twin FILE``
+replaces the friction, delay and noise); given none, the default fidelities (``low`` and
+``high`` that realistic twin, ``low`` over the first third of the task; ``ideal`` the
+ideal Pinocchio twin). study.json records the
 twin of every fidelity. A flag that would have no effect (``--bounds`` or task flags with
 ``--problem synthetic``, NUTS flags without ``--method saasbo`` or ``ax-saasbo``,
 promotion flags without ``--fidelity low-high``, twin flags with ``--fidelity ideal``) is
@@ -50,9 +51,10 @@ def add_tune_command(sub: argparse._SubParsersAction) -> None:
             "workers. Every trial is stored as it finishes in STUDY/trials.jsonl; "
             "--resume STUDY continues a study that was stopped or killed. Writes "
             "STUDY/best_params.toml, the file `run --params` and deploy read. "
-            "--plant/--twin/--friction/--delay/--noise describe the twin as run reads "
-            "them (from the ideal twin, on pinocchio unless --plant): given any, the low "
-            "and high fidelities simulate it (not with --fidelity ideal). Exit codes: 0 "
+            "--plant/--twin/--friction/--delay/--noise change the realistic twin (the "
+            "built FMU with friction and a 4 ms delay; a --twin file replaces its "
+            "friction, delay and noise): given any, the low and high fidelities simulate "
+            "what they describe (not with --fidelity ideal). Exit codes: 0 "
             "done, 2 bad input (nothing written), 3 / 4 the reference trial (default "
             "parameters) diverged / failed (the study folder keeps the trials that ran), "
             "130 / 143 interrupted."
@@ -149,8 +151,8 @@ def add_tune_command(sub: argparse._SubParsersAction) -> None:
         "--fidelity",
         choices=sorted(FIDELITY_POLICIES),
         default=None,
-        help="low: the realistic twin (the FMU with friction and a 4 ms delay, or the "
-        "twin the task flags describe) over the first third of the task; high: the same "
+        help="low: the realistic twin (the FMU with friction and a 4 ms delay, as the "
+        "twin flags change it) over the first third of the task; high: the same "
         "twin over all of it; low-high: low until it stalls, then high, reporting a "
         "high-fidelity best; ideal: the twin without friction, delay or noise, for "
         f"studies of the controller itself (default {d.fidelity})",
@@ -391,18 +393,21 @@ def with_flags(problem, a: argparse.Namespace):
     (a twin problem; ``run_study`` / ``resume_study`` check it)."""
     from dataclasses import replace
 
-    from tuning.objective import SyntheticProblem, twin_fidelities
+    from tuning.objective import FIDELITIES, SyntheticProblem, twin_fidelities
     from tuning.space import load_space
 
     if isinstance(problem, SyntheticProblem):
         _refuse_with_synthetic(a)
         return problem
-    given = _task_fields(a)
+    # the twin flags change the realistic twin, as deploy's and robustness's do: a
+    # --delay must not lose the friction and the FMU that make the fidelities realistic
+    realistic = FIDELITIES["high"]
+    given = _task_fields(a, base_twin=realistic.twin)
     task = replace(problem.task, **{k: v for k, v in given.items() if k not in TWIN_FIELDS})
     changes = {"task": task}
     if any(k in given for k in TWIN_FIELDS):
-        plant = given.get("plant", "pinocchio")
-        changes["fidelities"] = twin_fidelities(plant, given.get("twin") or task.twin)
+        plant = given.get("plant", realistic.plant)
+        changes["fidelities"] = twin_fidelities(plant, given.get("twin", realistic.twin))
     if a.bounds is not None:
         changes["space"] = load_space(a.bounds)
     if a.cost is not None:
@@ -420,9 +425,9 @@ def with_flags(problem, a: argparse.Namespace):
     return replace(problem, **changes)
 
 
-def _task_fields(a: argparse.Namespace) -> dict:
+def _task_fields(a: argparse.Namespace, base_twin=None) -> dict:
     try:
-        return task_fields(a)
+        return task_fields(a, base_twin)
     except InputError:
         raise
     except ValueError as e:  # a twin file's or a field's own check
