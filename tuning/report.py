@@ -108,6 +108,8 @@ def add_legend(ax) -> None:
     """The legend inside the axes when it is short; beside them, in columns of up to 20
     entries, when it is not (a report of 16 studies had its curves hidden behind theirs)."""
     n = len(ax.get_legend_handles_labels()[1])
+    if n == 0:
+        return  # nothing labelled (a store without trials at its final fidelity)
     if n <= LEGEND_INSIDE:
         ax.legend(fontsize=8)
     else:
