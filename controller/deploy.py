@@ -30,6 +30,7 @@ run's own folder is ``out/dry_run``. A watchdog stop, Ctrl-C and SIGTERM keep al
 from __future__ import annotations
 
 import json
+import os
 import sys
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -335,8 +336,26 @@ def deploy(c: DeployConfig, confirm=input) -> dict:
     return summary
 
 
+def one_core_warning() -> str | None:
+    """What to say when this process may run on one core only: the MPC's process and the
+    500 Hz loop then share it, and the plan the loop applies ages (on this project's
+    machine, ``taskset -c 1``: plan age p99 12 ms against 6 ms on two cores, and the
+    dry run of tuned gains stopped by a watchdog at 0.1 s)."""
+    cores = len(os.sched_getaffinity(0))
+    if cores >= 2:
+        return None
+    return (
+        "warning: this process may run on 1 core; the MPC's process and the 500 Hz loop "
+        "share it and the plan ages (watchdogs may stop the run): give deploy 2 cores"
+    )
+
+
 def _deploy(c, config, task, staging, gates, confirm, robot_io) -> dict:
     print(f"task: {gates['task']['description']} ({gates['task']['source']})", file=sys.stderr)
+    warning = one_core_warning()
+    if warning is not None:
+        print(warning, file=sys.stderr)
+        gates["warnings"] = [warning]
     dry = None
     if not c.skip_dry_run:
         where = staging / "dry_run" if robot_io is not None else staging

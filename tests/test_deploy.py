@@ -80,6 +80,23 @@ def test_the_dry_run_writes_what_validate_reads(params, tmp_path, capsys):
     assert "twin: the task ran to its end after 0.40 s" in capsys.readouterr().out
 
 
+def test_one_core_is_said_before_the_run_and_kept(params, tmp_path, capsys, monkeypatch):
+    """On one core the MPC's process and the 500 Hz loop share it: said, and recorded."""
+    import controller.deploy as deploy_module
+
+    monkeypatch.setattr(deploy_module.os, "sched_getaffinity", lambda pid: {0})
+    out = tmp_path / "dep"
+    lenient = tmp_path / "watchdogs.toml"
+    lenient.write_text("max_misses = 10000\nmax_plan_age_s = 1.0\nvelocity_fraction = 2.0\n")
+    args = ["deploy", "--params", str(params), "--stop-time", "0.1", "--out", str(out),
+            "--watchdogs", str(lenient)]  # fmt: skip
+    assert main(args) == 0
+    said = "warning: this process may run on 1 core; the MPC's process and the 500 Hz loop"
+    assert said in capsys.readouterr().err
+    gates = json.loads((out / "summary.json").read_text())["gates"]
+    assert len(gates["warnings"]) == 1 and gates["warnings"][0].startswith(said)
+
+
 def _edited(params, path, line: str, value: str):
     """A copy of the tuned file with its one ``line`` (``key = value``) given ``value``."""
     text = params.read_text()
