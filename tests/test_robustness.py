@@ -224,7 +224,7 @@ def test_divergences_are_counted_per_parameter_set(tmp_path, capsys, twin_file):
     imp = s["improvement"]
     assert imp["nominal"] is None and imp["compared"] == 0 and imp["only_tuned_failed"] == 2
     assert "**diverged** at" in (out / "report.md").read_text()
-    assert "2 diverged, 2 failed of 2" in stdout
+    assert "2 of 2 failed (2 diverged)" in stdout
 
 
 @pytest.mark.parametrize(

@@ -208,7 +208,7 @@ def print_summary(s: dict) -> None:
         lines.append(
             f"{ps:>7}: nominal {nom} mm; perturbed mean error median {mm(e['median'])}, "
             f"worst {mm(e['worst'])} mm, max {mm(p['max_error_mm']['worst'])} mm; "
-            f"{p['diverged']} diverged, {p['failed']} failed of {p['runs']}"
+            f"{p['failed']} of {p['runs']} failed ({p['diverged']} diverged)"
         )
     imp = s["improvement"]
     if imp["nominal"] is not None:
