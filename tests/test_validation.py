@@ -420,6 +420,35 @@ def test_a_run_folders_task_is_rerun_on_the_twin(tmp_path):
     assert (same / "closed_loop.png").is_file()
 
 
+def test_the_rerun_covers_the_task_not_what_the_log_holds_after_it(tmp_path, capsys):
+    """A log that goes on after the task's stop (the robot's recording: the stop
+    sequence) is compared up to the stop only; a config.json whose task does not read is
+    refused in one line before anything is written."""
+    from controller.closed_loop import RunConfig, simulate
+
+    simulate(RunConfig(stop_time=0.6), tmp_path / "run", progress=False)
+    config = tmp_path / "run" / "config.json"
+    record = json.loads(config.read_text())
+    record["config"]["stop_time"] = 0.3  # the task stopped at 0.3 s, the log went on
+    config.write_text(json.dumps(record))
+    out = tmp_path / "val"
+    assert main(["validate", str(tmp_path / "run"), "--replay", "none", "--out", str(out)]) in (
+        0,
+        5,
+    )
+    loop = json.loads((out / "validation.json").read_text())["checks"]["closed_loop"]["figures"]
+    assert loop["seconds"] == pytest.approx(0.3, abs=0.003)
+    assert loop["tcp_twin_vs_log_mm"]["max"] < 1e-9  # the same first 0.3 s
+    record["config"]["stop_time"] = "abc"
+    config.write_text(json.dumps(record))
+    capsys.readouterr()
+    bad = tmp_path / "bad"
+    assert main(["validate", str(tmp_path / "run"), "--replay", "none", "--out", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and not bad.exists()
+    assert "does not hold a run configuration this version reads (stop_time must be" in err
+
+
 def test_fitted_kinematics_go_into_the_twin_file_and_the_twin_then_meets_the_pose(tmp_path):
     """--calibrate kinematics: the DH deltas of a calibrated arm are fitted, written as
     [kinematics], and the kinematic check with that twin file meets the log's pose."""

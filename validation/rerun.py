@@ -50,7 +50,11 @@ def task_of(log: RobotLog) -> RunConfig | None:
         record = json.loads(path.read_text())
         if log.format != "run" and not record.get("deploy"):
             return None
-        return RunConfig.from_dict(record["config"])
+        task = RunConfig.from_dict(record["config"])
+        # the task's own fields, before the window and the rerun use them (the plant and
+        # twin are the validation's: an FMU path from another machine does not matter)
+        validate(replace(task, plant="pinocchio", integrator=None, twin=TwinConfig()))
+        return task
     except (ValueError, KeyError, TypeError, AttributeError) as e:
         raise InputError(
             f"{str(path)!r} does not hold a run configuration this version reads ({e}); "
@@ -66,7 +70,7 @@ def rerun(
     payload_mass: float = 0.0,
 ) -> CheckResult:
     """``task`` rerun on ``plant`` with ``twin`` (and ``payload_mass``) for as long as the
-    log lasts, against the log's tool0 path."""
+    log covers the task, against the log's tool0 path."""
     if task is None:
         return CheckResult(
             "closed_loop", NEEDS, "skipped",
@@ -77,7 +81,10 @@ def rerun(
     if position is None:
         return _skip("closed_loop", NEEDS[:1], log)
     t = log.t - log_time_at_start(log)
-    keep = t >= -1e-9  # the recording may begin before the task (the robot's)
+    # the recording may begin before the task and go on after it (the robot's: the
+    # approach, the stop sequence), where the controller was not tracking the path
+    end = task.stop_time if task.stop_time is not None else task.duration
+    keep = (t >= -1e-9) & (t <= end + 1e-9)
     log = replace(log, t=t[keep], columns={k: v[keep] for k, v in log.columns.items()})
     t = log.t
     span = float(t[-1])
