@@ -423,7 +423,8 @@ def test_bad_clients_on_every_port_leave_the_twin_serving(clients, server):
         with socket.create_connection(("127.0.0.1", port), timeout=5) as g:
             g.sendall(junk)
             time.sleep(0.05)
-    # an input stream at 5 kHz (10x the controller's rate) for 1 s
+    # an input stream at ~10 kHz (20x the controller's rate) for 1 s: bursts of 20 a
+    # 2 ms cycle, so that a busy machine's long sleeps still leave it several per cycle
     f = Raw()
     negotiate_v2(f)
     f.send(p.CONTROL_PACKAGE_SETUP_INPUTS, b"input_int_register_40")
@@ -434,13 +435,14 @@ def test_bad_clients_on_every_port_leave_the_twin_serving(clients, server):
     t0 = time.monotonic()
     n = 0
     while time.monotonic() - t0 < 1.0:
-        n += 1
-        f.s.sendall(p.package(p.DATA_PACKAGE, struct.pack(">Bi", rid, n)))
-        time.sleep(0.0002)
+        for _ in range(20):
+            n += 1
+            f.s.sendall(p.package(p.DATA_PACKAGE, struct.pack(">Bi", rid, n)))
+        time.sleep(0.002)
     time.sleep(0.05)
     rows = rec.stop()
     f.close()
-    assert n > 2500  # the stream really was over 5x the twin's rate
+    assert n > 5 * len(rows)  # the stream really was over 5x the twin's rate
     ticks = np.round(np.array([x["timestamp"] for x in rows]) / 0.002).astype(int)
     assert np.all(np.diff(ticks) == 1)  # the twin stepped and streamed every cycle
     assert rows[-1]["input_int_register_40"] == n  # the last value written is the one read
