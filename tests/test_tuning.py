@@ -323,6 +323,33 @@ def test_resume_after_kill_9(tmp_path):
     assert after[: len(before)] == before
 
 
+def test_sigterm_says_what_was_kept_and_how_to_go_on(tmp_path, capsys):
+    """SIGTERM (or Ctrl-C) mid-study: exit 143, the trials kept and the resume command
+    said; resuming a finished study says there was nothing left to run."""
+    study = tmp_path / "stopped"
+    cmd = [sys.executable, "-m", "twin_cosim", "tune", "--problem", "synthetic", "--method",
+           "vanilla", "--fidelity", "low", "--init", "200", "--iterations", "1",
+           "--workers", "1", "--study", str(study), "--quiet"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    trials = study / "trials.jsonl"
+    deadline = time.time() + 120
+    while time.time() < deadline and not (trials.exists() and trials.read_text().count("\n") >= 5):
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, err
+    kept = len(StudyStore.open(study).trials())
+    assert 5 <= kept < 201
+    assert f"{kept} trials kept in {study}; go on with: twin-cosim tune --resume {study}" in err
+    assert err.strip().splitlines()[-1] == "twin-cosim tune: interrupted (SIGTERM)"
+    assert main(["tune", "--resume", str(study), "--quiet"]) == 0
+    capsys.readouterr()
+    assert main(["tune", "--resume", str(study), "--quiet"]) == 0
+    assert capsys.readouterr().out.splitlines()[-1] == (
+        "time: nothing was left to run (the study had finished)"
+    )
+
+
 def test_ray_executor(tmp_path):
     pytest.importorskip("ray")
     from tuning.executors import RayExecutor

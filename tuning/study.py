@@ -391,7 +391,7 @@ class Study:
 
     def _run(self, bar) -> dict:
         clock = time.perf_counter
-        t_start, fits_before = clock(), len(self.fit_seconds)
+        t_start, fits_before, trials_before = clock(), len(self.fit_seconds), len(self.trials)
         proposals_before = dict(self.proposals)
         critical = ahead = simulating = 0.0
         try:
@@ -428,6 +428,7 @@ class Study:
         fit = sum(f[1] for f in self.fit_seconds[fits_before:])
         self.timing = {
             # This sitting only (a resumed study reports the part it ran).
+            "trials": len(self.trials) - trials_before,
             "wall_s": wall,
             "simulate_s": simulating,
             "fit_s": fit,

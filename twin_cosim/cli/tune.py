@@ -19,6 +19,8 @@ from __future__ import annotations
 import argparse
 import os
 import shlex
+import sys
+from contextlib import contextmanager
 from pathlib import Path
 
 from tuning.study import FIDELITY_POLICIES, FLAGS, StudySettings
@@ -320,8 +322,9 @@ def cmd_tune(a: argparse.Namespace) -> int:
         problem = with_flags(stored_problem, a)
         if a.mpc_latency is not None and a.problem != "synthetic":
             problem = _with_latency(problem, a.mpc_latency)
-        result = tuning.resume_study(a.resume, problem, progress=not a.quiet, **given)
         folder = a.resume
+        with _resume_hint(folder):
+            result = tuning.resume_study(a.resume, problem, progress=not a.quiet, **given)
     else:
         given.setdefault("workers", os.cpu_count() or 1)
         settings = StudySettings(**given)
@@ -333,9 +336,28 @@ def cmd_tune(a: argparse.Namespace) -> int:
         if a.problem != "synthetic":
             _check_fidelity_fmus(problem, FIDELITY_POLICIES[settings.fidelity])
         folder = a.study or Path("studies") / f"{settings.method}-seed{settings.seed}"
-        result = tuning.run_study(settings, problem, folder, progress=not a.quiet)
+        with _resume_hint(folder):
+            result = tuning.run_study(settings, problem, folder, progress=not a.quiet)
     _print_result(result, Path(folder), problem)
     return 0
+
+
+@contextmanager
+def _resume_hint(folder: Path):
+    """On Ctrl-C or SIGTERM: how many trials the study kept and how to go on."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        from tuning import StudyStore
+
+        if (Path(folder) / "trials.jsonl").is_file():
+            n = len(StudyStore.open(folder).trials())
+            print(
+                f"{n} trials kept in {folder}; go on with: twin-cosim tune --resume "
+                f"{shlex.quote(str(folder))}",
+                file=sys.stderr,
+            )
+        raise
 
 
 def _with_latency(problem, text: str):
@@ -498,7 +520,9 @@ def _print_result(result: dict, folder: Path, problem) -> None:
                     command += f" --seed {100 if problem.robust_seed != 100 else 101}"
                 print(f"before deploy, on perturbed twins: {command}")
     tm = result.get("timing")
-    if tm:
+    if tm and tm.get("trials") == 0:
+        print("time: nothing was left to run (the study had finished)")
+    elif tm:
         print(
             f"time: {tm['wall_s']:.1f} s wall; workers simulated {tm['simulate_s']:.1f} s and "
             f"were idle {100 * tm['worker_idle_fraction']:.0f}% of the time; the surrogate "
