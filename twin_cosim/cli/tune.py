@@ -350,8 +350,11 @@ def _resume_hint(folder: Path):
     except KeyboardInterrupt:
         from tuning import StudyStore
 
-        if (Path(folder) / "trials.jsonl").is_file():
+        try:
             n = len(StudyStore.open(folder).trials())
+        except Exception:  # no study yet (stopped before it was stored), or unreadable
+            n = None
+        if n is not None:
             print(
                 f"{n} trials kept in {folder}; go on with: twin-cosim tune --resume "
                 f"{shlex.quote(str(folder))}",
