@@ -181,7 +181,7 @@ def simulate(
             _write_inputs(staging, config)
             loop.recorder.path = staging / "timeseries.parquet"
         bar = _ProgressBar(config) if progress else None
-        outcome = loop.execution.run(_stop_time(config), progress=bar)
+        outcome = loop.execution.run(config.end_time, progress=bar)
         # From here on, Ctrl-C and SIGTERM wait until the results are written (the plots
         # take about a second): what the run recorded is never thrown away.
         # (Only for a result folder: a tuning worker has no folder and ignores Ctrl-C.)
@@ -211,10 +211,6 @@ def measure_mpc_latency(config: RunConfig, calls: int = 100) -> float:
     return float(np.median(times))
 
 
-def _stop_time(config: RunConfig) -> float:
-    return config.stop_time if config.stop_time is not None else config.duration
-
-
 def _write_inputs(folder: Path, config: RunConfig) -> None:
     (folder / "config.json").write_text(
         json.dumps({"config": config.to_dict(), "versions": versions()}, indent=2) + "\n"
@@ -229,7 +225,7 @@ class _ProgressBar:
         from tqdm import tqdm
 
         self.bar = tqdm(
-            total=round(_stop_time(config), 3),
+            total=round(config.end_time, 3),
             unit="sim s",
             desc=f"run {config.trajectory}",
             file=sys.stderr,

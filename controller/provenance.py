@@ -219,7 +219,7 @@ def _task_problems(recorded: dict, task: RunConfig, trial: str) -> list[str]:
     tuned_stop = recorded.get("stop_time")
     if tuned_stop is None:  # absent, or a YAML / JSON null
         tuned_stop = recorded.get("duration")
-    stop = task.stop_time if task.stop_time is not None else task.duration
+    stop = task.end_time
     if not is_number(tuned_stop):
         problems.append("its [provenance.task] records no stop time or duration")
     elif stop > float(tuned_stop) + 1e-9:

@@ -54,6 +54,11 @@ class RunConfig:
     # --mpc-latency; ``measure_mpc_latency`` gives this machine's).
     mpc_latency: float = 0.0
 
+    @property
+    def end_time(self) -> float:
+        """Where the run stops: ``stop_time``, else the whole ``duration``."""
+        return self.stop_time if self.stop_time is not None else self.duration
+
     def robot_description(self) -> Ur10eDescription:
         """The robot the plant simulates and the controller's model carries: the
         published UR10e with the payload and the twin file's payload and armature."""

@@ -191,7 +191,7 @@ class TwinProblem:
         """The RunConfig of these parameters at this fidelity (``full_task``: its twin
         over the whole task, whatever part of it the fidelity runs)."""
         f = self.fidelity(fidelity)
-        stop = self.task.stop_time if self.task.stop_time is not None else self.task.duration
+        stop = self.task.end_time
         part = f.task_fraction < 1.0 and not full_task
         return replace(
             self.task,

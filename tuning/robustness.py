@@ -673,7 +673,7 @@ def _check_plant_starts(config: RunConfig) -> None:
 
 
 def _task_text(task: RunConfig) -> str:
-    stop = task.stop_time if task.stop_time is not None else task.duration
+    stop = task.end_time
     return (
         f"{task.trajectory} {task.size:g} m in the {task.plane} plane, {task.duration:g} s a "
         f"lap, {stop:g} s simulated, MPC at {task.mpc_rate:g} Hz"

@@ -83,10 +83,15 @@ def rerun(
     t = log.t - log_time_at_start(log)
     # the recording may begin before the task and go on after it (the robot's: the
     # approach, the stop sequence), where the controller was not tracking the path
-    end = task.stop_time if task.stop_time is not None else task.duration
+    end = task.end_time
     keep = (t >= -1e-9) & (t <= end + 1e-9)
     log = replace(log, t=t[keep], columns={k: v[keep] for k, v in log.columns.items()})
     t = log.t
+    if not len(t):
+        return CheckResult(
+            "closed_loop", NEEDS, "skipped",
+            f"the log holds no row within the task (0 to {end:g} s after its start)",
+        )  # fmt: skip
     span = float(t[-1])
     if span < 0.1:
         return CheckResult("closed_loop", NEEDS, "skipped", f"the log lasts {span:.3f} s")
