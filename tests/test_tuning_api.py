@@ -10,7 +10,6 @@ import socket
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -229,50 +228,37 @@ def test_failing_reference_trial_is_one_line_exit_3_and_keeps_the_folder(tmp_pat
 
 
 @dataclass(frozen=True)
-class MarkedProblem(SyntheticProblem):
-    """Each trial marks its worker (a file named by its pid) while it runs."""
+class WorkerProblem(SyntheticProblem):
+    """Says which process ran each trial. With ``kill_once`` (a file's path), the first
+    trial other than the reference to claim that file (by deleting it: one trial wins)
+    writes its x to ``kill_once + ".x"`` and SIGKILLs its own worker halfway through."""
 
-    marks: str = ""
+    kill_once: str = ""
 
     def evaluate(self, x, fidelity):
-        mark = Path(self.marks) / str(os.getpid())
-        mark.write_text(json.dumps([float(v) for v in x]))
-        try:
-            out = super().evaluate(x, fidelity)
-        finally:
-            mark.unlink()
-        return {**out, "pid": os.getpid()}
+        if self.kill_once and not np.allclose(x, self.reference_x()):
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(self.kill_once)
+                Path(self.kill_once + ".x").write_text(json.dumps([float(v) for v in x]))
+                time.sleep(self.delay / 2)  # the other worker is mid-trial meanwhile
+                os.kill(os.getpid(), signal.SIGKILL)
+        return {**super().evaluate(x, fidelity), "pid": os.getpid()}
 
 
 def test_local_executor_survives_a_killed_worker(tmp_path):
-    marks = tmp_path / "marks"
-    marks.mkdir()
-    problem = MarkedProblem(delay=0.4, fail_above=1.0, marks=str(marks))
-    killed = {}
-
-    def kill_one_mid_trial():
-        deadline = time.time() + 60
-        while time.time() < deadline and not killed:
-            for mark in marks.iterdir():
-                if len(list((tmp_path / "s").glob("trials.jsonl"))) and (
-                    (tmp_path / "s" / "trials.jsonl").read_text().count("\n") >= 2
-                ):
-                    killed["x"] = json.loads(mark.read_text())
-                    os.kill(int(mark.name), signal.SIGKILL)
-                    return
-            time.sleep(0.02)
-
-    killer = threading.Thread(target=kill_one_mid_trial)
-    killer.start()
+    once = tmp_path / "kill-once"
+    once.write_text("")
+    problem = WorkerProblem(delay=0.4, fail_above=1.0, kill_once=str(once))
     result = run_study(StudySettings(**SMALL), problem, tmp_path / "s")
-    killer.join()
     trials = tuning.StudyStore.open(tmp_path / "s").trials()
     failed = [t for t in trials if t["status"] != "ok"]
+    assert not once.exists()  # a worker was killed
     assert len(trials) == 1 + 6 + 2 == result["trials"]  # the study went on
     assert len(failed) == 1 and failed[0]["metrics"]["reason"] == (
         "worker process died (killed by SIGKILL)"
     )
-    np.testing.assert_allclose(failed[0]["x"], killed["x"])  # the killed trial, only it
+    killed = json.loads((tmp_path / "kill-once.x").read_text())
+    np.testing.assert_allclose(failed[0]["x"], killed)  # the killed trial, only it
 
 
 def _free_port() -> int:
@@ -333,11 +319,11 @@ _RAY_PROBE = "import sys, ray; ray.init(address=sys.argv[1], log_to_driver=False
 _RAY_STUDY = """
 import json, os, sys
 from pathlib import Path
-from tests.test_tuning_api import SMALL, MarkedProblem
+from tests.test_tuning_api import SMALL, WorkerProblem
 from tuning import StudySettings, run_study
-address, folder, marks = sys.argv[1:4]
+address, folder = sys.argv[1:3]
 settings = StudySettings(**{**SMALL, "n_init": 4, "iterations": 1, "executor": address})
-result = run_study(settings, MarkedProblem(marks=marks), Path(folder))
+result = run_study(settings, WorkerProblem(), Path(folder))
 print(json.dumps({"trials": result["trials"], "failed": result["failed"], "pid": os.getpid()}))
 """
 
@@ -360,10 +346,8 @@ def _wait_until_the_client_server_answers(address: str, env: dict, deadline: flo
 
 def test_a_study_joins_a_ray_cluster_through_ray_client(tmp_path, ray_cluster):
     address, env = ray_cluster
-    marks = tmp_path / "marks"
-    marks.mkdir()
     study = subprocess.run(
-        [sys.executable, "-c", _RAY_STUDY, address, str(tmp_path / "s"), str(marks)],
+        [sys.executable, "-c", _RAY_STUDY, address, str(tmp_path / "s")],
         env=env,
         capture_output=True,
         text=True,

@@ -80,6 +80,8 @@ def _worker_init(started) -> None:
 
 
 def _run_reporting(token: int, problem, x: list[float], fidelity: str) -> dict:
+    # A SimpleQueue writes before it returns (a Queue's feeder thread could still hold
+    # the message when a SIGKILL lands, and the dead trial would pass for not started).
     _started.put((token, os.getpid()))
     return run_trial(problem, x, fidelity)
 
@@ -93,7 +95,7 @@ class LocalExecutor:
     def __init__(self, workers: int) -> None:
         self.workers = workers
         self._ctx = mp.get_context("spawn")
-        self._started = self._ctx.Queue()  # (token, pid) from a worker starting a trial
+        self._started = self._ctx.SimpleQueue()  # (token, pid) from a worker starting a trial
         self._tokens = itertools.count()
         self._jobs: dict[int, tuple[cf.Future, tuple]] = {}  # token -> (future, args)
         self._pids: dict[int, int] = {}  # token -> pid of the worker that ran it
@@ -119,6 +121,7 @@ class LocalExecutor:
     def wait(self, handles: list, timeout: float | None = None) -> list[tuple[object, dict]]:
         by_future = {self._jobs[t][0]: t for t in handles}
         done, _ = cf.wait(list(by_future), timeout=timeout, return_when=cf.FIRST_COMPLETED)
+        self._read_started()  # read as they come, so that a long study never fills the pipe
         out, broken = [], []
         for future in done:
             token = by_future[future]
@@ -152,13 +155,8 @@ class LocalExecutor:
         return failed
 
     def _read_started(self) -> None:
-        import queue
-
-        while True:
-            try:
-                token, pid = self._started.get(timeout=0.1)
-            except queue.Empty:
-                return
+        while not self._started.empty():
+            token, pid = self._started.get()
             self._pids[token] = pid
 
     def shutdown(self, stop_running: bool = False) -> None:
