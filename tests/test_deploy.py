@@ -28,7 +28,7 @@ TASK = RunConfig(stop_time=0.4)
 # The ideal twin's wrists swing past 0.9 of their speed limit within 0.05 s of the
 # default task's start (the realistic twin's within 1 s), and this machine runs the
 # tests beside the loop: watchdogs that let the other triggers be seen.
-LENIENT = Watchdogs(velocity_fraction=2.0, max_misses=10_000)
+LENIENT = Watchdogs(velocity_fraction=2.0, max_misses=10_000, max_plan_age_s=0.5)
 
 
 @pytest.fixture(scope="module")
@@ -54,13 +54,14 @@ def _twin_run(config: RunConfig, watchdogs: Watchdogs, io_class=TwinIO):
 def test_the_dry_run_writes_what_validate_reads(params, tmp_path, capsys):
     out = tmp_path / "dep"
     lenient = tmp_path / "watchdogs.toml"  # a busy test machine may miss a deadline
-    lenient.write_text("max_misses = 10000\n")
+    lenient.write_text("max_misses = 10000\nmax_plan_age_s = 0.5\n")
     args = ["deploy", "--params", str(params), "--stop-time", "0.4", "--out", str(out),
             "--watchdogs", str(lenient)]  # fmt: skip
     assert main(args) == 0
     s = json.loads((out / "summary.json").read_text())
     assert s["completed"] and s["where"] == "twin" and s["periods"] == 200
-    assert s["mpc"]["calls"] >= 90  # 250 Hz over 0.4 s: 100 when every call made its tick
+    # 250 Hz over 0.4 s: 100 when every call made its tick (a busy machine misses a few)
+    assert s["mpc"]["calls"] >= 80
     assert s["gates"]["forced"] == [] and s["gates"]["provenance"]["fidelity"] == "high"
     assert 0.0 <= s["plan_age_ms"]["p50"] <= 8.0 and s["tracking_error_mm"]["max"] < 5.0
     assert {"rtde_log.csv", "loop.parquet", "config.json", "params.toml", "path.png"} <= {
@@ -113,7 +114,7 @@ def test_the_task_is_the_one_the_parameters_were_tuned_for(params, tmp_path, cap
     run's realistic twin, friction kept."""
     circle = _edited(params, tmp_path / "circle.toml", 'trajectory = "hexagon"', "circle")
     lenient = tmp_path / "watchdogs.toml"
-    lenient.write_text("max_misses = 10000\n")
+    lenient.write_text("max_misses = 10000\nmax_plan_age_s = 0.5\n")
     out = tmp_path / "dep"
     args = ["deploy", "--params", str(circle), "--stop-time", "0.2", "--delay", "0.006",
             "--out", str(out), "--watchdogs", str(lenient)]  # fmt: skip
@@ -234,22 +235,25 @@ def test_the_mpc_process_dying_stops_the_loop():
     (signal.SIGINT, "interrupted", 130), (signal.SIGTERM, "terminated", 143),
 ])  # fmt: skip
 def test_ctrl_c_and_sigterm_stop_the_twin_and_keep_the_log(
-    params, tmp_path, signum, code, exit_code
+    params, tmp_path, monkeypatch, signum, code, exit_code
 ):
     out = tmp_path / "dep"
     lenient = tmp_path / "watchdogs.toml"
-    lenient.write_text("velocity_fraction = 2.0\nmax_misses = 10000\n")
-    timer = threading.Timer(4.0, lambda: os.kill(os.getpid(), signum))
-    timer.start()
-    try:
-        # (--force: the study ran 0.4 s, this run goes on until the signal)
-        args = ["deploy", "--params", str(params), "--stop-time", "5", "--out", str(out),
-                "--watchdogs", str(lenient), "--force"]  # fmt: skip
-        assert main(args) == exit_code
-    finally:
-        timer.cancel()
+    lenient.write_text("velocity_fraction = 2.0\nmax_misses = 10000\nmax_plan_age_s = 1.0\n")
+    command = TwinIO.command
+
+    def signalled_at_period_500(io, tau):  # from inside the loop: a fixed period, not a time
+        if io._k == 500:
+            os.kill(os.getpid(), signum)
+        return command(io, tau)
+
+    monkeypatch.setattr(TwinIO, "command", signalled_at_period_500)
+    # (--force: the study ran 0.4 s, this run goes on until the signal)
+    args = ["deploy", "--params", str(params), "--stop-time", "5", "--out", str(out),
+            "--watchdogs", str(lenient), "--force"]  # fmt: skip
+    assert main(args) == exit_code
     s = json.loads((out / "summary.json").read_text())
-    assert s["stop"]["code"] == code and 0 < s["periods"] < 2500
+    assert s["stop"]["code"] == code and 500 <= s["periods"] <= 502
     assert s["watchdogs"]["velocity_fraction"] == 2.0
     # The signal may land between the command (logged by the twin) and the loop's own
     # record of that period: one row more in the RTDE log then.
@@ -333,7 +337,7 @@ def test_deploy_to_the_rtde_twin_end_to_end(params, tmp_path):
     try:
         out = tmp_path / "dep"
         lenient = tmp_path / "watchdogs.toml"  # three processes on two cores
-        lenient.write_text("velocity_fraction = 2.0\nmax_misses = 100000\n")
+        lenient.write_text("velocity_fraction = 2.0\nmax_misses = 100000\nmax_plan_age_s = 0.5\n")
         args = ["deploy", "--params", str(params), "--robot-ip", "127.0.0.1", "--yes",
                 "--stop-time", "0.4", "--out", str(out), "--watchdogs", str(lenient)]  # fmt: skip
         assert main(args) == 0

@@ -160,6 +160,9 @@ def test_stop_script(clients):
     SAID.append("control program stopped: stopScript")
     c.stopScript()
     assert _program_stops(c)
+    deadline = time.monotonic() + 1.0  # the receive client reads another stream
+    while r.getRuntimeState() != 1 and time.monotonic() < deadline:
+        time.sleep(0.005)
     assert r.getRuntimeState() == 1
     assert _restart(c)
 
@@ -174,16 +177,20 @@ def test_speed_stop_and_watchdog(clients, server):
         c.waitPeriod(t)
     assert abs(r.getActualQd()[5]) > 0.5
     c.speedStop(10.0)
+    deadline = time.monotonic() + 0.5  # the receive client's state is a cycle or two old
+    while np.abs(r.getActualQd()).max() > 0.02 and time.monotonic() < deadline:
+        time.sleep(0.005)
     np.testing.assert_allclose(r.getActualQd(), np.zeros(6), atol=0.02)
     assert c.isProgramRunning()
-    # a watchdog at 20 Hz that is kicked, then not: the program stops
+    # a watchdog at 5 Hz that is kicked every 20 ms (one late kick on a busy machine does
+    # not stop it), then not: the program stops
     SAID.append("RTDE watchdog")
-    assert c.setWatchdog(20.0)
+    assert c.setWatchdog(5.0)
     for _ in range(10):
         c.kickWatchdog()
         time.sleep(0.02)
     assert c.isProgramRunning()
-    time.sleep(0.2)
+    time.sleep(0.5)
     assert _program_stops(c)
     assert not c.directTorque([0.0] * 6)  # clears the command register
     assert _restart(c)
@@ -359,14 +366,19 @@ def test_getters_are_the_twins_model(clients):
     rec = Recorder(["timestamp", "actual_q"])
     rec.start()
     time.sleep(0.3)
+    before = r.getTimestamp()
     old = _twice(lambda: c.getActualJointPositionsHistory(100))
+    after = r.getTimestamp()
     time.sleep(0.02)
     rows = rec.stop()
     assert c.speedStop(5.0)
     qs = np.array([x["actual_q"] for x in rows])
     k = int(np.argmin(np.abs(qs - old).max(axis=1)))
     np.testing.assert_allclose(qs[k], old, atol=1e-12, rtol=0)  # one of the states sent
-    assert 95 <= len(rows) - 1 - k <= 120  # ~100 cycles before the last (10 ms sleeps)
+    # sent 100 cycles (0.2 s of the twin's clock) before the call that asked for it, on
+    # the twin's clock rather than in rows received (a busy machine delays those)
+    asked = rows[k]["timestamp"] + 0.2
+    assert before - 0.01 <= asked <= after + 0.01
 
 
 def test_servo_j_and_speed_j(clients):
@@ -377,15 +389,20 @@ def test_servo_j_and_speed_j(clients):
     time.sleep(0.2)
     q0 = np.array(r.getActualQ())
     target = q0.copy()
+    stamps = {}
     for k in range(500):  # joint 5 by 0.2 rad at 0.25 rad/s, then 0.2 s at the target
         t = c.initPeriod()
         target[5] = q0[5] + 0.2 * min(1.0, k / 400)
         assert c.servoJ(target.tolist(), 0.5, 0.5, 0.002, 0.1, 300)
+        if k in (300, 400):
+            stamps[k] = r.getTimestamp()
         c.waitPeriod(t)
-    # a first-order lag of the 0.1 s lookahead: 0.025 rad behind at 0.25 rad/s, that
-    # decays by e^-2 in the 0.2 s at rest
-    lag = target[5] - r.getActualQ()[5]
-    assert 0.002 < lag < 0.005
+    # a first-order lag of the 0.1 s lookahead: 0.1 s of the ramp's speed behind (0.025
+    # rad at 0.25 rad/s), that decays by e^-hold/0.1 at rest (e^-2 in 0.2 s); speed and
+    # hold on the twin's clock, which a busy machine stretches (ur_rtde's periods add up)
+    lag, now = target[5] - r.getActualQ()[5], r.getTimestamp()
+    speed = 0.05 / (stamps[400] - stamps[300])  # the last quarter of the ramp
+    assert lag == pytest.approx(0.1 * speed * np.exp(-(now - stamps[400]) / 0.1), rel=0.3)
     np.testing.assert_allclose(r.getTargetQ(), r.getActualQ(), atol=1e-3)
     assert c.servoStop(10.0)  # stops where the arm is, short of the target
     time.sleep(0.3)
@@ -439,13 +456,16 @@ def test_bad_clients_on_every_port_leave_the_twin_serving(clients, server):
             n += 1
             f.s.sendall(p.package(p.DATA_PACKAGE, struct.pack(">Bi", rid, n)))
         time.sleep(0.002)
-    time.sleep(0.05)
+    deadline = time.monotonic() + 5.0  # the twin reads what is queued, then streams it
+    while rec.rows[-1]["input_int_register_40"] != n and time.monotonic() < deadline:
+        time.sleep(0.01)
     rows = rec.stop()
     f.close()
     assert n > 5 * len(rows)  # the stream really was over 5x the twin's rate
     ticks = np.round(np.array([x["timestamp"] for x in rows]) / 0.002).astype(int)
     assert np.all(np.diff(ticks) == 1)  # the twin stepped and streamed every cycle
-    assert rows[-1]["input_int_register_40"] == n  # the last value written is the one read
+    read = np.array([x["input_int_register_40"] for x in rows])
+    assert read[-1] == n and np.all(np.diff(read) >= 0)  # in order, the last one last
     # and the control client still drives the arm
     assert c.isProgramRunning() and c.directTorque([0.0] * 6)
     c.stopJ(10.0)

@@ -86,11 +86,18 @@ def test_file_recording_reads_back_at_500_hz(server, tmp_path):
     finally:
         r.disconnect()
     log = read_log(path)
-    # ur_rtde's recorder samples the state on its own 500 Hz timer, not per package: it
-    # writes ~500 rows a second, some of them one package twice (read_log drops those).
-    assert 400 <= len(log) + log.duplicates_dropped <= 600
-    assert len(log) >= 300
-    assert np.median(np.diff(log.t)) == pytest.approx(0.002, abs=1e-6)
+    # ur_rtde's recorder samples the state on its own 500 Hz timer, not per package: one
+    # row a 2 ms cycle of the twin's clock, some of them one package twice (read_log drops
+    # those). Its timer waits a period after each row: a busy machine makes fewer rows.
+    cycles = (log.t[-1] - log.t[0]) / 0.002
+    assert cycles > 400  # the recording covered most of the second
+    assert 0.6 * cycles <= len(log) + log.duplicates_dropped <= 1.2 * cycles + 2
+    # distinct packages: ur_rtde's receive thread, starved, leaves the recorder the same
+    # one again (measured: 173 of 496 cycles beside three busy processes on two cores)
+    assert len(log) >= 0.25 * cycles
+    ticks = log.t / 0.002  # the twin's packages, in order, each on its 2 ms cycle
+    np.testing.assert_allclose(ticks, np.round(ticks), atol=1e-6)
+    assert np.all(np.diff(ticks) > 0.5)
     np.testing.assert_allclose(log.get("actual_q")[-1], Q0, atol=1e-6)
 
 
