@@ -203,5 +203,5 @@ def test_help_states_each_default_once_and_never_none(capsys):
     assert "--mpc-latency measured|SECONDS" in run_help
     assert "MPC update rate [Hz] (default 250)" in run_help
     # a default of 0 is a default (0 == False in Python): still printed
-    robustness_help = " ".join(sub.choices["robustness"].format_help().split())
-    assert "on twins it was not tuned on (default: 0)" in robustness_help
+    run_help = " ".join(sub.choices["run"].format_help().split())
+    assert "--seed SEED seed for every random block (default: 0)" in run_help

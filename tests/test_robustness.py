@@ -3,6 +3,7 @@ runs on them, the summary, bad input, Ctrl-C."""
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -21,7 +22,10 @@ from tuning.robustness import (
     LOG_UNIFORM,
     Ranges,
     load_ranges,
+    nominal_twin,
     perturbed_twins,
+    report_markdown,
+    summarize,
 )
 from twin.friction import FrictionParams
 from twin.outcome import InputError
@@ -133,6 +137,32 @@ def test_a_ranges_file_is_checked_strictly(tmp_path, text, message):
         load_ranges(path)
     path.write_text("payload_kg = [1.0, 2.0]\n")
     assert load_ranges(path) == Ranges(payload_kg=(1.0, 2.0))
+
+
+_INPUTS = {"params_file": "p.toml", "n_twins": 2, "seed": 0, "ranges": DEFAULT_RANGES.to_dict(),
+           "plant": "pinocchio", "task": "the hexagon"}  # fmt: skip
+
+
+@pytest.mark.parametrize(("tuned_nominal", "kept"), [(1.0, [0.6, -0.2]), (1.99, None)])
+def test_the_share_kept_is_said_only_of_an_improvement_worth_keeping(tuned_nominal, kept):
+    twins = [nominal_twin(BASE), *perturbed_twins(BASE, 2, 0)]
+    mm = {"nominal": (2.0, tuned_nominal), "twin_01": (3.0, 2.1), "twin_02": (1.0, 1.1)}
+    records = [
+        {"twin": t, "params": ps, "status": "ok", "mean_mm": v, "max_mm": 2 * v}
+        for t, pair in mm.items()
+        for ps, v in zip(("default", "tuned"), pair)
+    ]
+    s = summarize(records, twins, 6)
+    imp = s["improvement"]
+    assert imp["nominal"] == pytest.approx(1 - tuned_nominal / 2.0, abs=1e-12)
+    assert [imp["perturbed"]["median"], imp["perturbed"]["worst"]] == pytest.approx([0.1, -0.1])
+    report = report_markdown({**s, "status": "complete", "inputs": _INPUTS})
+    if kept is None:  # 0.5% better on the nominal twin: a share of it says nothing
+        assert imp["kept"]["median"] is None and all(r["kept"] is None for r in s["twins"])
+        assert "not computed (the tuned parameters improve on the defaults by 0.5%" in report
+    else:  # 50%: twin_01 keeps 30 / 50 of it, twin_02 loses 10 / 50
+        assert [r["kept"] for r in s["twins"][1:]] == pytest.approx(kept)
+        assert imp["kept"]["worst"] == pytest.approx(-0.2)
 
 
 def _cli(args, capsys):
@@ -291,6 +321,7 @@ def test_ctrl_c_keeps_the_finished_runs_in_a_whole_folder(tmp_path, twin_file, s
     _, stderr = proc.communicate(timeout=30)
     assert proc.returncode == code, stderr
     assert "interrupted; partial results in" in stderr
+    assert f"go on with: twin-cosim robustness --resume {out}" in stderr
     s = json.loads((out / "summary.json").read_text())
     assert s["status"] == "interrupted" and s["exit_code"] == code
     assert 1 <= s["runs"]["done"] < s["runs"]["total"] == 42
@@ -298,6 +329,75 @@ def test_ctrl_c_keeps_the_finished_runs_in_a_whole_folder(tmp_path, twin_file, s
     assert len(lines) == s["runs"]["done"] and all(json.loads(x)["status"] for x in lines)
     assert (out / "report.md").exists() and (out / "robustness.png").exists()
     assert not list(tmp_path.glob("rob.partial-*"))
+
+
+def test_a_resumed_check_runs_what_was_left_and_ends_as_an_uninterrupted_one(
+    tmp_path, capsys, twin_file
+):
+    params = tmp_path / "best_params.toml"
+    params.write_text("w_pos = 3e5\nKd = 2.0\n")
+    full = tmp_path / "full"
+    assert _cli([*_tiny(params, twin_file, full), *QUICK], capsys)[0] == 0
+    # What a check killed after two runs leaves: its staging folder, a torn third line.
+    pid = subprocess.Popen(["true"])
+    pid.wait()
+    partial = tmp_path / f"rob.partial-{pid.pid}"
+    shutil.copytree(full, partial)
+    for name in ("summary.json", "report.md", "robustness.png"):
+        (partial / name).unlink()
+    lines = (full / "runs.jsonl").read_text().splitlines()
+    (partial / "runs.jsonl").write_text("\n".join(lines[:2]) + '\n{"twin": "twin_0')
+    rc, stdout, err = _cli(["--resume", str(partial), "--quiet"], capsys)
+    assert rc == 0, err
+    out = tmp_path / "rob"
+    assert not partial.exists() and "results: " + str(out) in stdout
+    again = (out / "runs.jsonl").read_text().splitlines()
+    assert len(again) == 6 and again[:2] == lines[:2]
+    key = [(json.loads(x)["twin"], json.loads(x)["params"]) for x in lines]
+    assert sorted(key) == sorted((json.loads(x)["twin"], json.loads(x)["params"]) for x in again)
+    a, b = (json.loads((f / "summary.json").read_text()) for f in (full, out))
+    assert b["status"] == "complete" and b["runs"] == {"done": 6, "total": 6}
+    for ps in ("default", "tuned"):  # the same simulations: the same numbers
+        for k in ("mean_error_mm", "max_error_mm"):
+            assert b["params"][ps][k] == pytest.approx(a["params"][ps][k], abs=1e-12)
+    assert b["improvement"]["nominal"] == pytest.approx(a["improvement"]["nominal"], abs=1e-12)
+    assert (out / "report.md").exists() and (out / "twins" / "twin_02.toml").exists()
+    # Done: resuming again runs nothing and leaves the folder as it is.
+    before = {f: f.stat().st_mtime_ns for f in out.rglob("*")}
+    rc, stdout, _ = _cli(["--resume", str(out), "--quiet"], capsys)
+    assert rc == 0 and "nothing was left to run" in stdout
+    assert {f: f.stat().st_mtime_ns for f in out.rglob("*")} == before
+
+
+@pytest.mark.parametrize(
+    ("args", "change", "message"),
+    [
+        (["--twins", "4", "--seed", "3"], None, "--twins, --seed cannot apply; leave them out"),
+        (["--delay", "0.006"], None, "--delay cannot apply; leave it out"),
+        ([], "marker", "holds no robustness check (robustness.json)"),
+        ([], "foreign", "line 2: tuned on twin_09 is not a run of this check"),
+        ([], "torn", "line 1 is not a run; it was changed"),
+    ],
+)
+def test_a_resume_that_cannot_go_on_is_one_line_and_writes_nothing(
+    tmp_path, capsys, twin_file, args, change, message
+):
+    params = tmp_path / "p.toml"
+    params.write_text("w_pos = 3e5\n")
+    out = tmp_path / "rob"
+    assert _cli([*_tiny(params, twin_file, out), *QUICK], capsys)[0] == 0
+    runs = out / "runs.jsonl"
+    lines = runs.read_text().splitlines()
+    if change == "marker":
+        (out / "robustness.json").unlink()
+    if change == "foreign":
+        runs.write_text(lines[0] + '\n{"twin": "twin_09", "params": "tuned", "status": "ok"}\n')
+    if change == "torn":
+        runs.write_text('{"twin": \n' + lines[1] + "\n")
+    before = {f: f.stat().st_mtime_ns for f in tmp_path.rglob("*")}
+    rc, stdout, err = _cli(["--resume", str(out), *args], capsys)
+    assert rc == 2 and err.count("\n") == 1 and message in err, err
+    assert {f: f.stat().st_mtime_ns for f in tmp_path.rglob("*")} == before and not stdout
 
 
 @pytest.fixture(scope="module")

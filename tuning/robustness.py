@@ -46,6 +46,8 @@ import math
 import multiprocessing as mp
 import numbers
 import os
+import re
+import shutil
 import signal
 import sys
 from collections.abc import Iterator
@@ -75,6 +77,9 @@ EXAMPLES = {
     "delay_s": "delay_s = [0.002, 0.008]",
     "armature_scale": "armature_scale = [0.5, 2.0]",
 }
+# Below this improvement on the nominal twin, a share of it kept says nothing (a 0.4%
+# gain made a 0.3% loss "-75% kept" and a 1% one "-6235%"): not computed.
+KEPT_MIN_GAIN = 0.05
 MAX_RUN_TRIES = 3  # a run whose worker process dies this often is recorded as an error
 
 
@@ -427,8 +432,9 @@ def summarize(records: list[dict], twins: list[PerturbedTwin], total: int) -> di
     error of the runs that ran to their end. The improvement: on each twin,
     1 - tuned / default mean error; ``kept`` is a twin's improvement over the nominal
     one (1: the tuned gains help as much there as on the nominal twin; 0: not at all;
-    below 0: they are worse than the defaults there). A relative, not a millimetre,
-    measure: a heavier payload raises both errors."""
+    below 0: they are worse than the defaults there), computed only where the nominal
+    improvement is at least ``KEPT_MIN_GAIN``. A relative, not a millimetre, measure: a
+    heavier payload raises both errors."""
     by = {(r["twin"], r["params"]): r for r in records}
     nominal, perturbed = twins[0], twins[1:]
     sets: dict = {}
@@ -449,7 +455,7 @@ def summarize(records: list[dict], twins: list[PerturbedTwin], total: int) -> di
     for t in twins:
         d, tu = by.get((t.name, "default")), by.get((t.name, "tuned"))
         g = _relative_gain(d, tu)
-        k = g / gain_nominal if g is not None and gain_nominal and gain_nominal > 0 else None
+        k = g / gain_nominal if g is not None and (gain_nominal or 0) >= KEPT_MIN_GAIN else None
         if t is not nominal and g is not None:
             gains.append(g)
             if k is not None:
@@ -569,10 +575,11 @@ def report_markdown(summary: dict) -> str:
             f"Share of the nominal improvement kept: median {_pct(k['median'])}, "
             f"worst {_pct(k['worst'])}. "
         )
-    elif imp["nominal"] is not None and imp["nominal"] <= 0:
+    elif imp["nominal"] is not None and imp["nominal"] < KEPT_MIN_GAIN:
         lines[-1] += (
-            "Share of the nominal improvement kept: none to keep (the tuned parameters "
-            "are not better than the defaults on the nominal twin). "
+            "Share of the nominal improvement kept: not computed (the tuned parameters "
+            f"improve on the defaults by {100 * imp['nominal']:.1f}% on the nominal twin, under "
+            f"{_pct(KEPT_MIN_GAIN)}: a share of that says nothing). "
         )
     lines[-1] += (
         f"Failed with the tuned parameters only: {imp['only_tuned_failed']}; "
@@ -724,9 +731,7 @@ def run_robustness(
     nominal = nominal_twin(task.twin)
     all_twins = [nominal, *perturbed_twins(task.twin, twins, seed, ranges)]
     sets = {"default": MpcParams(), "tuned": tuned}
-    jobs = [_Job(t.name, ps, t.run_config(task, sets[ps])) for t in all_twins for ps in sets]
-    for job in jobs:
-        validate(job.config)
+    jobs = _jobs(task, all_twins, sets)
     folder = ResultFolder(out, overwrite, marker=MARKER, what="output folder")
     for t in all_twins[:2]:  # the nominal twin, and one with a payload and an armature
         _check_plant_starts(t.run_config(task))
@@ -772,8 +777,30 @@ def run_robustness(
 
     # From here on the staging folder is kept on any failure: runs.jsonl holds what ran.
     records, interrupted = _run_all(jobs, staging / "runs.jsonl", workers, progress)
+    return _finish(folder, records, interrupted, all_twins, len(jobs), inputs, record)
+
+
+def _jobs(task: RunConfig, twins: list[PerturbedTwin], sets: dict[str, MpcParams]) -> list[_Job]:
+    """Each parameter set on each twin, checked (InputError for the first that is not)."""
+    jobs = [_Job(t.name, ps, t.run_config(task, sets[ps])) for t in twins for ps in sets]
+    for job in jobs:
+        validate(job.config)
+    return jobs
+
+
+def _finish(
+    folder: ResultFolder,
+    records: list[dict],
+    interrupted: BaseException | None,
+    twins: list[PerturbedTwin],
+    total: int,
+    inputs: dict,
+    record: dict,
+) -> dict:
+    """Write the summary, the report and the plot beside the runs; commit the folder."""
+    staging = folder.staging
     with deferred_signals():  # the folder is written whole, also after a Ctrl-C
-        summary = summarize(records, all_twins, len(jobs))
+        summary = summarize(records, twins, total)
         summary = {
             "status": "interrupted" if interrupted is not None else "complete",
             "exit_code": int(interrupt_code(interrupted) if interrupted else ExitCode.OK),
@@ -789,6 +816,138 @@ def run_robustness(
     return summary
 
 
+# Written by _finish from the runs: a resumed check writes them again.
+_DERIVED = ("summary.json", "report.md", "robustness.png")
+
+
+def resume_robustness(
+    out: str | Path, *, workers: int | None = None, progress: bool = True
+) -> dict:
+    """Go on with the robustness check in ``out`` (a folder ``run_robustness`` wrote,
+    interrupted, or the ``OUT.partial-PID`` folder a killed one left): the runs not in
+    its ``runs.jsonl`` are run with what it ran with (``robustness.json``), appended
+    there, and the folder is written again whole, in place of ``OUT`` (a partial folder
+    is removed once it is). A check with every run done runs nothing (its summary is
+    returned, with ``resumed`` 0). ``workers``: default the check's own."""
+    source = Path(out)
+    partial = re.fullmatch(r"(.+)\.partial-(\d+)", source.name)
+    final = source.with_name(partial.group(1)) if partial else source
+    if partial and _alive(int(partial.group(2))):
+        raise InputError(
+            f"{str(source)!r} is being written by process {partial.group(2)}; wait for it "
+            "to end (or stop it) and resume then"
+        )
+    record = _read_record(source)
+    try:
+        task = RunConfig.from_dict(record["run_config"])
+        sets = {ps: MpcParams.from_dict(record["params"][ps], ps) for ps in PARAM_SETS}
+        twins = [
+            PerturbedTwin(t["name"], dict(t["factors"]), TwinConfig.from_dict(t["twin"], t["name"]))
+            for t in record["twins"]
+        ]
+        inputs = {k: record[k] for k in _INPUT_KEYS}
+        inputs["workers"] = int(record["workers"])
+    except InputError:
+        raise
+    except (KeyError, TypeError, ValueError, AttributeError) as e:
+        raise InputError(
+            f"{str(source / MARKER)!r} does not read as a robustness check ({one_line(e)}); "
+            "run the check again with --overwrite"
+        ) from None
+    jobs = _jobs(task, twins, sets)
+    done = _read_runs(source / "runs.jsonl", {(j.twin, j.params) for j in jobs})
+    ran = {(r["twin"], r["params"]) for r in done}
+    left = [j for j in jobs if (j.twin, j.params) not in ran]
+    if workers is not None:
+        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+            raise InputError(f"--workers must be an integer >= 1, got {workers!r}")
+        inputs["workers"] = min(workers, max(len(left), 1))
+    summary_path = source / "summary.json"
+    if not left and not partial and summary_path.is_file():
+        summary = json.loads(summary_path.read_text())
+        if summary.get("status") == "complete":
+            return {**summary, "resumed": 0}
+    if left:
+        _check_plant_starts(left[0].config)
+    folder = ResultFolder(final, overwrite=True, marker=MARKER, what="output folder")
+    staging = folder.open()
+    try:
+        for item in source.iterdir():
+            if item.name not in _DERIVED:
+                copy = shutil.copytree if item.is_dir() else shutil.copy2
+                copy(item, staging / item.name)
+        with open(staging / "runs.jsonl", "w") as f:  # what was read: a torn line dropped
+            f.writelines(json.dumps(r) + "\n" for r in done)
+    except BaseException:
+        folder.discard()
+        raise
+    new, interrupted = _run_all(left, staging / "runs.jsonl", inputs["workers"], progress)
+    summary = _finish(folder, done + new, interrupted, twins, len(jobs), inputs, record)
+    if partial:
+        shutil.rmtree(source, ignore_errors=True)
+    return {**summary, "resumed": len(new)}
+
+
+_INPUT_KEYS = ("params_file", "seed", "n_twins", "ranges", "plant", "task", "mpc_latency",
+               "conditions", "workers")  # fmt: skip
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _read_record(folder: Path) -> dict:
+    if not folder.is_dir():
+        raise InputError(
+            f"{str(folder)!r} is not a folder; give the --out of an earlier robustness check"
+        )
+    path = folder / MARKER
+    if not path.is_file():
+        raise InputError(
+            f"{str(folder)!r} holds no robustness check ({MARKER}); give the --out of an "
+            "earlier twin-cosim robustness"
+        )
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise InputError(f"{str(path)!r} does not read ({one_line(e)})") from None
+    if not isinstance(record, dict):
+        raise InputError(f"{str(path)!r} is not a robustness check's record (not a mapping)")
+    return record
+
+
+def _read_runs(path: Path, keys: set[tuple[str, str]]) -> list[dict]:
+    """The runs recorded, in order; a torn last line (a kill mid-write) is dropped."""
+    if not path.is_file():
+        return []
+    lines = path.read_text().splitlines()
+    runs, seen = [], set()
+    for i, line in enumerate(lines, 1):
+        try:
+            r = json.loads(line)
+            key = (r["twin"], r["params"])
+            if not isinstance(r["status"], str):
+                raise TypeError("status")
+        except (json.JSONDecodeError, KeyError, TypeError):
+            if i == len(lines):
+                break
+            raise InputError(f"{str(path)!r} line {i} is not a run; it was changed") from None
+        if key not in keys or key in seen:
+            raise InputError(
+                f"{str(path)!r} line {i}: {key[1]} on {key[0]} is "
+                f"{'recorded twice' if key in seen else 'not a run of this check'}; it was changed"
+            )
+        seen.add(key)
+        runs.append(r)
+    return runs
+
+
 __all__ = [
     "DEFAULT_RANGES",
     "FACTORS",
@@ -800,6 +959,7 @@ __all__ = [
     "nominal_twin",
     "perturbed_twins",
     "report_markdown",
+    "resume_robustness",
     "run_robustness",
     "summarize",
 ]

@@ -39,29 +39,41 @@ def add_robustness_command(sub: argparse._SubParsersAction) -> None:
             "with), runs.jsonl (each run as it finishes), summary.json, report.md, "
             "robustness.png and twins/*.toml into --out, whole. Exit codes: 0 every run "
             "ran (diverged runs are results: summary.json counts them); 2 bad input "
-            "(nothing written); 130 / 143 Ctrl-C / SIGTERM (the runs that finished kept)."
+            "(nothing written); 130 / 143 Ctrl-C / SIGTERM (the runs that finished kept: "
+            "--resume OUT goes on with the others)."
         ),
         formatter_class=DefaultsHelpFormatter,
     )
     p.add_argument(
-        "--params", type=Path, required=True, help="the parameter file (STUDY/best_params.toml)"
+        "--params", type=Path, default=None, help="the parameter file (STUDY/best_params.toml)"
+    )
+    p.add_argument(
+        "--resume",
+        type=Path,
+        default=None,
+        metavar="OUT",
+        help="go on with the check in OUT (stopped by Ctrl-C, or the OUT.partial-PID folder "
+        "a killed one left): the runs not yet in its runs.jsonl, with what it ran with; "
+        "only --workers and --quiet may be given with it",
     )
     add_task_arguments(p, defaults=False, default_text="default: as tuned")
-    p.add_argument("--twins", type=int, default=16, metavar="N", help="perturbed twins")
+    p.add_argument(
+        "--twins", type=int, default=None, metavar="N", help="perturbed twins (default: 16)"
+    )
     p.add_argument(
         "--seed",
         type=int,
-        default=0,
-        help="seed of the twins' Latin hypercube; a study tuned with tune --robust drew its "
-        "twins the same way from its own --seed: check it with another seed (bench/ uses "
-        "100), on twins it was not tuned on",
+        default=None,
+        help="seed of the twins' Latin hypercube (default: 0); a study tuned with tune "
+        "--robust drew its twins the same way from its own --seed: check it with another "
+        "seed (bench/ uses 100), on twins it was not tuned on",
     )
     p.add_argument(
         "--workers",
         type=int,
-        default=os.cpu_count() or 1,
+        default=None,
         metavar="N",
-        help="runs at a time, one process each",
+        help="runs at a time, one process each (default: every core; a resumed check: its own)",
     )
     p.add_argument(
         "--ranges",
@@ -111,13 +123,23 @@ def cmd_robustness(a: argparse.Namespace) -> int:
     from twin.plants.factory import PLANT_NAMES
     from twin_cosim.cli.run import resolve_mpc_latency
 
+    if a.workers is not None and a.workers < 1:
+        raise InputError(f"--workers must be at least 1, got {a.workers}; e.g. --workers 2")
+    if a.resume is not None:
+        return _resume(a)
+    if a.params is None:
+        raise InputError(
+            "give --params FILE (a study's best_params.toml), or --resume OUT to go on with "
+            "an earlier check"
+        )
+    a.workers = a.workers or os.cpu_count() or 1
+    a.twins = 16 if a.twins is None else a.twins
+    a.seed = 0 if a.seed is None else a.seed
     check_seed(a.seed)
     if not 1 <= a.twins <= MAX_TWINS:
         raise InputError(
             f"--twins must be between 1 and {MAX_TWINS}, got {a.twins}; e.g. --twins 16"
         )
-    if a.workers < 1:
-        raise InputError(f"--workers must be at least 1, got {a.workers}; e.g. --workers 2")
     # What the parameters were tuned on (their provenance) is the nominal run unless a
     # flag changes it: a check on another task or twin would say little about them.
     tuned = None
@@ -175,10 +197,43 @@ def cmd_robustness(a: argparse.Namespace) -> int:
         progress=not a.quiet,
         conditions=conditions,
     )
+    return _said(s)
+
+
+def _said(s: dict) -> int:
+    """Print the summary (and how to go on after an interruption); the exit code."""
     print_summary(s)
     if s["status"] == "interrupted":
-        print(f"twin-cosim robustness: interrupted; partial results in {out}", file=sys.stderr)
+        print(
+            f"twin-cosim robustness: interrupted; partial results in {s['out']}; go on with: "
+            f"twin-cosim robustness --resume {s['out']}",
+            file=sys.stderr,
+        )
     return int(s["exit_code"])
+
+
+def _resume(a: argparse.Namespace) -> int:
+    from tuning.robustness import resume_robustness
+
+    kept = ("command", "func", "resume", "workers", "quiet")  # the rest is in the record
+    given = [
+        f"--{k.replace('_', '-')}"
+        for k, v in vars(a).items()
+        if k not in kept and v not in (None, False, [])
+    ]
+    if given:
+        raise InputError(
+            f"--resume goes on with what the check ran with (its robustness.json): "
+            f"{', '.join(given)} cannot apply; leave {'them' if len(given) > 1 else 'it'} out, "
+            "or start a new check into another --out"
+        )
+    s = resume_robustness(a.resume, workers=a.workers, progress=not a.quiet)
+    if s["resumed"] == 0 and s["status"] == "complete" and s["runs"]["done"] == s["runs"]["total"]:
+        print(f"{a.resume}: every run was done; nothing was left to run")
+    elif s["resumed"]:
+        kept = s["runs"]["done"] - s["resumed"]
+        print(f"resumed {a.resume}: {kept} runs kept, {s['resumed']} run now")
+    return _said(s)
 
 
 def _conditions(tuned, given: dict, latency: str | None) -> str:
@@ -213,10 +268,16 @@ def print_summary(s: dict) -> None:
     imp = s["improvement"]
     if imp["nominal"] is not None:
         line = f"improvement (1 - tuned / default): {100 * imp['nominal']:.0f}% on the nominal twin"
+        p = imp["perturbed"]
+        if p["median"] is not None:
+            line += (
+                f"; on the perturbed twins median {100 * p['median']:.0f}%, "
+                f"worst {100 * p['worst']:.0f}%"
+            )
         if imp["kept"]["median"] is not None:
             line += (
-                f"; kept on the perturbed twins: median {100 * imp['kept']['median']:.0f}%, "
-                f"worst {100 * imp['kept']['worst']:.0f}%"
+                f" (kept: median {100 * imp['kept']['median']:.0f}%, "
+                f"worst {100 * imp['kept']['worst']:.0f}%)"
             )
         lines.append(f"{line}; tuned better on {imp['tuned_better']} of {imp['compared']}")
     latency = s["inputs"].get("mpc_latency")
