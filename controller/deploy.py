@@ -266,7 +266,7 @@ def run_on(io, config: RunConfig, folder: Path, watchdogs: Watchdogs, where: str
 
 
 def _progress(config: RunConfig):
-    total = config.stop_time or config.duration
+    total = config.end_time
 
     def show(t: float) -> None:
         if round(t / PERIOD) % 500 == 0:  # every second

@@ -159,7 +159,7 @@ def run_realtime(
     w = watchdogs or Watchdogs()
     trajectory, robot, _ = prepare(config)
     law = FeedbackLaw(robot, config.params, config.plan_mode)
-    duration = duration if duration is not None else (config.stop_time or config.duration)
+    duration = duration if duration is not None else config.end_time
     n_periods = round(duration / PERIOD)
     rows = np.full((n_periods, len(COLUMNS)), np.nan)
     nq = robot.nq
