@@ -112,6 +112,32 @@ def test_argparse_rejects_an_unsupported_rate(capsys):
     assert "invalid choice" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize(
+    ("args", "line"),
+    [
+        (["run", "--plnat", "pinocchio"], "twin-cosim run: error: unrecognized arguments "
+         "--plnat pinocchio; --plnat: did you mean --plant? (see --help)"),
+        (["fmu", "build", "--outt", "x.fmu"], "twin-cosim fmu build: error: unrecognized "
+         "arguments --outt x.fmu; --outt: did you mean --output? (see --help)"),
+        (["tune", "extra"], "twin-cosim tune: error: unrecognized argument extra (see --help)"),
+    ],
+)  # fmt: skip
+def test_an_unknown_flag_names_the_command_and_the_flag_meant(capsys, args, line):
+    with pytest.raises(SystemExit) as e:
+        main(args)
+    assert e.value.code == 2 and capsys.readouterr().err == line + "\n"
+
+
+def test_a_new_study_into_an_existing_one_is_refused_before_anything_runs(tmp_path, capsys):
+    study = tmp_path / "s"
+    study.mkdir()
+    (study / "study.json").write_text("{}")
+    rc = main(["tune", "--plant", "pinocchio", "--study", str(study), "--quiet"])
+    out, err = capsys.readouterr()
+    assert rc == 2 and not out  # the MPC latency was not measured first (seconds)
+    assert err.startswith(f"twin-cosim tune: error: study {str(study)!r} already exists")
+
+
 def test_divergence_stops_with_exit_3_and_keeps_the_log(tmp_path, capsys):
     params = tmp_path / "wild.toml"
     params.write_text("Kd = 400.0\n")  # far past what a 2 ms loop can damp stably

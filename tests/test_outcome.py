@@ -188,6 +188,36 @@ def test_signals_are_held_while_a_result_is_written():
     assert seen == ["finished writing", "again"]
 
 
+_STOPPING = """
+import os, signal, sys
+from twin.outcome import Terminated, deferred_signals, stop_on_first_interrupt
+with stop_on_first_interrupt():
+    try:
+        os.kill(os.getpid(), signal.SIGTERM)
+    except Terminated:
+        print("stopping", flush=True)
+        if sys.argv[1] == "held":
+            with deferred_signals():  # a second, held while a result is written: then ignored
+                os.kill(os.getpid(), signal.SIGINT)
+        else:
+            os.kill(os.getpid(), signal.SIGINT)  # a second: ignored
+        print("wrote what finished", flush=True)
+        os.kill(os.getpid(), signal.SIGTERM)  # a third abandons at once
+        print("never")
+"""
+
+
+@pytest.mark.parametrize("second", ["held", "direct"])
+def test_a_second_signal_while_stopping_is_ignored_and_a_third_abandons(second):
+    import subprocess
+    import sys
+
+    p = subprocess.run([sys.executable, "-c", _STOPPING, second], capture_output=True, text=True)
+    assert p.returncode == 143  # the first signal's code
+    assert p.stdout.split() == ["stopping", "wrote", "what", "finished"]
+    assert p.stderr.count("twin-cosim: stopping, writing what finished") == 1, p.stderr
+
+
 def test_ctrl_c_inside_a_recorder_write_loses_no_row(tmp_path, monkeypatch):
     """The interrupt lands while a chunk is written (pyarrow's first write): the chunk is
     written whole, then the interrupt is delivered; teardown writes the rest."""

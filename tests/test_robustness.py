@@ -301,8 +301,11 @@ def test_an_earlier_result_is_replaced_only_with_overwrite(tmp_path, capsys):
     assert [p.name for p in out.iterdir()] == ["robustness.json"]
 
 
-@pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
-def test_ctrl_c_keeps_the_finished_runs_in_a_whole_folder(tmp_path, twin_file, sig, code):
+@pytest.mark.parametrize(
+    ("sig", "code", "twice"),
+    [(signal.SIGINT, 130, False), (signal.SIGTERM, 143, False), (signal.SIGTERM, 143, True)],
+)
+def test_ctrl_c_keeps_the_finished_runs_in_a_whole_folder(tmp_path, twin_file, sig, code, twice):
     params = tmp_path / "p.toml"
     params.write_text("w_pos = 3e5\n")
     out = tmp_path / "rob"
@@ -318,7 +321,10 @@ def test_ctrl_c_keeps_the_finished_runs_in_a_whole_folder(tmp_path, twin_file, s
         assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
         time.sleep(0.05)
     os.kill(proc.pid, sig)
-    _, stderr = proc.communicate(timeout=30)
+    if twice:  # as `timeout` does (the process, then its group), or an impatient user
+        time.sleep(0.02)
+        os.kill(proc.pid, sig)
+    _, stderr = proc.communicate(timeout=30)  # a second SIGTERM had hung it, or cut it short
     assert proc.returncode == code, stderr
     assert "interrupted; partial results in" in stderr
     assert f"go on with: twin-cosim robustness --resume {out}" in stderr
@@ -374,9 +380,13 @@ def test_a_resumed_check_runs_what_was_left_and_ends_as_an_uninterrupted_one(
     [
         (["--twins", "4", "--seed", "3"], None, "--twins, --seed cannot apply; leave them out"),
         (["--delay", "0.006"], None, "--delay cannot apply; leave it out"),
+        (["--seed", "0"], None, "--seed cannot apply; leave it out"),  # 0 is given too
         ([], "marker", "holds no robustness check (robustness.json)"),
-        ([], "foreign", "line 2: tuned on twin_09 is not a run of this check"),
-        ([], "torn", "line 1 is not a run; it was changed"),
+        ([], "foreign", "line 2: tuned on twin_09 is not a run of this check; it was changed"),
+        ([], "torn", "line 1 does not read as JSON; it was changed"),
+        ([], "number", "line 2 has a run that ran to its end without a finite 'mean_mm' ('abc')"),
+        ([], "key", "line 1 has no text 'twin'"),
+        ([], "task", "disagrees with itself (its run_config is not the task it names"),
     ],
 )
 def test_a_resume_that_cannot_go_on_is_one_line_and_writes_nothing(
@@ -391,9 +401,21 @@ def test_a_resume_that_cannot_go_on_is_one_line_and_writes_nothing(
     if change == "marker":
         (out / "robustness.json").unlink()
     if change == "foreign":
-        runs.write_text(lines[0] + '\n{"twin": "twin_09", "params": "tuned", "status": "ok"}\n')
+        foreign = {**json.loads(lines[0]), "twin": "twin_09", "params": "tuned"}
+        runs.write_text(lines[0] + "\n" + json.dumps(foreign) + "\n")
     if change == "torn":
         runs.write_text('{"twin": \n' + lines[1] + "\n")
+    if change == "number":  # found before any run is made, not after all of them
+        bad = {**json.loads(lines[1]), "status": "ok", "mean_mm": "abc"}
+        runs.write_text(lines[0] + "\n" + json.dumps(bad) + "\n")
+    if change == "key":
+        runs.write_text(json.dumps({**json.loads(lines[0]), "twin": ["nominal"]}) + "\n")
+    if change == "task":
+        record = json.loads((out / "robustness.json").read_text())
+        record["run_config"]["stop_time"] = 2.0
+        (out / "robustness.json").write_text(json.dumps(record))
+    if change:  # as a check stopped halfway leaves it: runs left to run
+        (out / "runs.jsonl").write_text("\n".join(runs.read_text().splitlines()[:2]) + "\n")
     before = {f: f.stat().st_mtime_ns for f in tmp_path.rglob("*")}
     rc, stdout, err = _cli(["--resume", str(out), *args], capsys)
     assert rc == 2 and err.count("\n") == 1 and message in err, err

@@ -249,6 +249,9 @@ def test_store_torn_last_line_and_corruption(tmp_path):
         StudyStore.open(tmp_path / "s")
     with pytest.raises(StudyError, match="not found"):
         StudyStore.open(tmp_path / "nope")
+    (tmp_path / "p.toml").write_text("w_pos = 3e5\n")  # a params file given as a study
+    with pytest.raises(StudyError, match=r"'.*p\.toml' is a file; give a study folder"):
+        StudyStore.open(tmp_path / "p.toml")
     with pytest.raises(StudyError, match="already exists"):
         StudyStore.create(tmp_path / "s", {})
 

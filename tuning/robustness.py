@@ -634,12 +634,14 @@ def plot_robustness(summary: dict, path: Path) -> Path:
             ax.scatter(i + jitter, vs, s=14, c="C0", zorder=3)
         stars = [nominal[ps][key] for ps in PARAM_SETS if _ok(nominal[ps])]
         top = max([v for vs in finite for v in vs] + stars or [1.0])
+        labelled = False
         for i, ps in enumerate(PARAM_SETS):
             if _ok(nominal[ps]):
                 ax.scatter(
                     [i], [nominal[ps][key]], marker="*", s=140, c="C1", zorder=4,
-                    label="nominal twin" if i == 0 else None,
+                    label=None if labelled else "nominal twin",
                 )  # fmt: skip
+                labelled = True
             failed = sum(r[ps] is not None and r[ps]["status"] != "ok" for r in rows)
             if failed:
                 ax.scatter([i], [top * 1.08], marker="x", s=60, c="C3", zorder=4)
@@ -652,7 +654,8 @@ def plot_robustness(summary: dict, path: Path) -> Path:
         ax.set_ylabel(f"{title} tracking error per run [mm]")
         ax.set_title(f"{title} error, {len(rows)} perturbed twins")
         ax.grid(axis="y", alpha=0.3)
-    axes[0].legend(loc="lower left")
+    if axes[0].get_legend_handles_labels()[1]:  # none when the nominal twin has not run
+        axes[0].legend(loc="lower left")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -854,6 +857,12 @@ def resume_robustness(
             f"{str(source / MARKER)!r} does not read as a robustness check ({one_line(e)}); "
             "run the check again with --overwrite"
         ) from None
+    if _task_text(task) != inputs["task"] or len(twins) != int(record["n_twins"]) + 1:
+        raise InputError(
+            f"{str(source / MARKER)!r} disagrees with itself (its run_config is not the task "
+            "it names, or its twins are not n_twins + 1): it was changed; run the check again "
+            "with --overwrite"
+        )
     jobs = _jobs(task, twins, sets)
     done = _read_runs(source / "runs.jsonl", {(j.twin, j.params) for j in jobs})
     ran = {(r["twin"], r["params"]) for r in done}
@@ -916,36 +925,62 @@ def _read_record(folder: Path) -> dict:
     try:
         record = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise InputError(f"{str(path)!r} does not read ({one_line(e)})") from None
+        raise InputError(
+            f"{str(path)!r} does not read ({one_line(e)}); run the check again with --overwrite"
+        ) from None
     if not isinstance(record, dict):
-        raise InputError(f"{str(path)!r} is not a robustness check's record (not a mapping)")
+        raise InputError(
+            f"{str(path)!r} is not a robustness check's record (not a mapping); run the check "
+            "again with --overwrite"
+        )
     return record
 
 
 def _read_runs(path: Path, keys: set[tuple[str, str]]) -> list[dict]:
-    """The runs recorded, in order; a torn last line (a kill mid-write) is dropped."""
+    """The runs recorded, in order, each checked before anything runs; a torn last line
+    (a kill mid-write) is dropped."""
+    if path.is_dir():
+        raise InputError(f"{str(path)!r} is a folder, not the check's runs file")
     if not path.is_file():
         return []
-    lines = path.read_text().splitlines()
+    try:
+        lines = path.read_text().splitlines()
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"{str(path)!r} does not read ({one_line(e)})") from None
+    fix = "it was changed: restore it, or run the check again with --overwrite"
     runs, seen = [], set()
     for i, line in enumerate(lines, 1):
         try:
             r = json.loads(line)
-            key = (r["twin"], r["params"])
-            if not isinstance(r["status"], str):
-                raise TypeError("status")
-        except (json.JSONDecodeError, KeyError, TypeError):
-            if i == len(lines):
-                break
-            raise InputError(f"{str(path)!r} line {i} is not a run; it was changed") from None
+            problem = _run_problem(r)
+        except json.JSONDecodeError:
+            problem = "does not read as JSON"
+        if problem is not None:
+            if i == len(lines) and not line.rstrip().endswith("}"):
+                break  # torn: the run was being written
+            raise InputError(f"{str(path)!r} line {i} {problem}; {fix}")
+        key = (r["twin"], r["params"])
         if key not in keys or key in seen:
-            raise InputError(
-                f"{str(path)!r} line {i}: {key[1]} on {key[0]} is "
-                f"{'recorded twice' if key in seen else 'not a run of this check'}; it was changed"
-            )
+            what = "recorded twice" if key in seen else "not a run of this check"
+            raise InputError(f"{str(path)!r} line {i}: {key[1]} on {key[0]} is {what}; {fix}")
         seen.add(key)
         runs.append(r)
     return runs
+
+
+def _run_problem(r: object) -> str | None:
+    """What makes a line of runs.jsonl not a run (None: it is one)."""
+    if not isinstance(r, dict):
+        return "is not a run (not a JSON object)"
+    for k in ("twin", "params", "status"):
+        if not isinstance(r.get(k), str):
+            return f"has no text {k!r}"
+    if r["status"] == "ok":
+        for k in ("mean_mm", "max_mm"):
+            v = r.get(k)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                return f"has a run that ran to its end without a finite {k!r} ({v!r})"
+    return None
 
 
 __all__ = [

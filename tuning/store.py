@@ -90,6 +90,10 @@ class StudyStore:
     @classmethod
     def open(cls, folder: str | Path) -> StudyStore:
         store = cls(Path(folder))
+        if store.folder.exists() and not store.folder.is_dir():
+            raise StudyError(
+                f"study {str(folder)!r} is a file; give a study folder (tune --study FOLDER)"
+            )
         if not store.folder.is_dir():
             raise StudyError(f"study {str(folder)!r} not found")
         if not store.settings_path.is_file():

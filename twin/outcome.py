@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import contextlib
 import enum
+import os
 import signal
 import threading
 from collections.abc import Iterator
@@ -55,13 +56,38 @@ class Terminated(KeyboardInterrupt):
     that keeps partial results on Ctrl-C keeps them on SIGTERM too."""
 
 
-def raise_terminated(signum: int, frame: object) -> None:
-    raise Terminated()
+STOPPING_NOTE = b"twin-cosim: stopping, writing what finished (a third signal abandons it)\n"
 
 
-def install_sigterm_handler() -> None:
-    """SIGTERM behaves like Ctrl-C in this process (main thread only)."""
-    signal.signal(signal.SIGTERM, raise_terminated)
+@contextlib.contextmanager
+def stop_on_first_interrupt() -> Iterator[None]:
+    """Inside it, the first Ctrl-C or SIGTERM raises ``KeyboardInterrupt`` / ``Terminated``
+    where the job runs, and the job writes what finished. A second one (a double Ctrl-C;
+    ``timeout`` signals the process and then its group) is ignored, said once on stderr:
+    raised too, it cut that writing short or landed inside a worker pool's shutdown,
+    where a robustness check hung. A third abandons the job at once (exit 130 / 143 by the
+    first signal; a staging folder is left, as after ``kill -9``). Main thread only
+    (elsewhere nothing changes); the previous handlers come back on exit."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    seen: list[int] = []
+
+    def on_signal(signum: int, frame: object) -> None:
+        seen.append(signum)
+        if len(seen) == 1:
+            raise Terminated() if signum == signal.SIGTERM else KeyboardInterrupt()
+        if len(seen) == 2:
+            os.write(2, STOPPING_NOTE)
+            return
+        os._exit(ExitCode.TERMINATED if seen[0] == signal.SIGTERM else ExitCode.INTERRUPTED)
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
 
 
 def interrupt_code(exc: BaseException | None) -> ExitCode:
@@ -101,8 +127,9 @@ def classify(exc: BaseException) -> tuple[ExitCode, str]:
 @contextlib.contextmanager
 def deferred_signals() -> Iterator[None]:
     """Hold Ctrl-C and SIGTERM while a result is written (a result folder, with its
-    plots: about a second), then deliver them: a result is never cut in half by an
-    interrupt."""
+    plots: about a second), then deliver the first to the handler it was held from (which
+    ignores it if the job is stopping already: ``stop_on_first_interrupt``): a result is
+    never cut in half by an interrupt."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -118,4 +145,8 @@ def deferred_signals() -> Iterator[None]:
         for s, handler in old.items():
             signal.signal(s, handler)
     if pending:
-        raise Terminated() if pending[0] == signal.SIGTERM else KeyboardInterrupt()
+        handler = old[pending[0]]
+        if callable(handler):
+            handler(pending[0], None)
+        elif handler == signal.SIG_DFL:
+            raise Terminated() if pending[0] == signal.SIGTERM else KeyboardInterrupt()

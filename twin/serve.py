@@ -74,7 +74,6 @@ from __future__ import annotations
 import ipaddress
 import json
 import math
-import signal
 import sys
 import threading
 import time
@@ -86,7 +85,7 @@ import numpy as np
 import pinocchio as pin
 
 from twin.blocks import DelayBlock, NoiseBlock
-from twin.outcome import InputError, Terminated
+from twin.outcome import InputError, stop_on_first_interrupt
 from twin.rtde import protocol as rtde_protocol
 from twin.rtde.control import CONTROL_OWNER_FIELD, ControlScript
 from twin.rtde.fields import OUTPUT_FIELDS, zero_value
@@ -345,42 +344,37 @@ def serve(
     stats = ServeStats(address=tuple(server.address))
     if control_note:
         stats.notes.append(control_note)
-    previous = None
-    if threading.current_thread() is threading.main_thread():
-        previous = signal.signal(signal.SIGTERM, _raise_terminated)
     cpu0 = time.process_time()
-    try:
-        twin.setup()
-        outputs.update(0.0, twin.q, twin.v, np.asarray(twin.tau_applied))
-        extra = "".join(f", {n} :{x.address[1]}" for n, x in zip(("dashboard", "script"), ports))
-        print(
-            f"twin-cosim serve: RTDE on {server.address[0]}:{server.address[1]}{extra} "
-            f"({plant} plant, 500 Hz; Ctrl-C stops)",
-            file=out,
-            flush=True,
-        )
-        if control_note:
-            print(f"twin-cosim serve: {control_note}", file=out, flush=True)
-        _loop(twin, outputs, server, stats, duration, stop, spin, script)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
-        for x in ports:
-            x.close()
-        server.close()
-        component.teardown()
-        stats.cpu_s = time.process_time() - cpu0
-        stats.clients_accepted = server.accepted
-        stats.clients_dropped = server.dropped
-        if stats_file is not None:
-            Path(stats_file).write_text(json.dumps(asdict(stats), indent=1))
+    # SIGTERM as Ctrl-C; a second signal while stopping does not cut the teardown short
+    with stop_on_first_interrupt():
+        try:
+            twin.setup()
+            outputs.update(0.0, twin.q, twin.v, np.asarray(twin.tau_applied))
+            extra = "".join(
+                f", {n} :{x.address[1]}" for n, x in zip(("dashboard", "script"), ports)
+            )
+            print(
+                f"twin-cosim serve: RTDE on {server.address[0]}:{server.address[1]}{extra} "
+                f"({plant} plant, 500 Hz; Ctrl-C stops)",
+                file=out,
+                flush=True,
+            )
+            if control_note:
+                print(f"twin-cosim serve: {control_note}", file=out, flush=True)
+            _loop(twin, outputs, server, stats, duration, stop, spin, script)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            for x in ports:
+                x.close()
+            server.close()
+            component.teardown()
+            stats.cpu_s = time.process_time() - cpu0
+            stats.clients_accepted = server.accepted
+            stats.clients_dropped = server.dropped
+            if stats_file is not None:
+                Path(stats_file).write_text(json.dumps(asdict(stats), indent=1))
     return stats
-
-
-def _raise_terminated(signum: int, frame: object) -> None:
-    raise Terminated()
 
 
 def _loop(twin, outputs, server, stats, duration, stop, spin, script=None) -> None:

@@ -13,12 +13,12 @@ exit code of ``twin.outcome.ExitCode``.
 from __future__ import annotations
 
 import argparse
+import difflib
 import os
-import signal
 import sys
 import traceback
 
-from twin.outcome import ExitCode, classify, install_sigterm_handler
+from twin.outcome import ExitCode, classify, stop_on_first_interrupt
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -71,27 +71,47 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _command_parser(parser: argparse.ArgumentParser, a: argparse.Namespace):
+    """The (sub)parser of the command ``a`` is for (``fmu build``: two levels down)."""
+    for dest in ("command", "fmu_command"):
+        action = next(
+            (x for x in parser._actions if isinstance(x, argparse._SubParsersAction)), None
+        )
+        if action is None or getattr(a, dest, None) is None:
+            break
+        parser = action.choices[getattr(a, dest)]
+    return parser
+
+
+def _refuse_unrecognized(parser: argparse.ArgumentParser, extra: list[str]) -> None:
+    """One line naming the command, what it does not know, and the flag meant if one is close."""
+    flags = [o for action in parser._actions for o in action.option_strings]
+    hints = []
+    for x in extra:
+        close = difflib.get_close_matches(x.split("=")[0], flags, n=1) if x.startswith("-") else []
+        if close:
+            hints.append(f"{x}: did you mean {close[0]}?")
+    s = "s" if len(extra) > 1 else ""
+    parser.error(f"unrecognized argument{s} {' '.join(extra)}" + "".join(f"; {h}" for h in hints))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    a = parser.parse_args(argv)
+    a, extra = parser.parse_known_args(argv)
+    if extra:
+        _refuse_unrecognized(_command_parser(parser, a), extra)
     name = " ".join(x for x in (a.command, getattr(a, "fmu_command", None)) if x)
-    previous = signal.getsignal(signal.SIGTERM)
-    try:
-        install_sigterm_handler()
-    except ValueError:  # not the main thread: leave SIGTERM alone
-        previous = None
-    try:
-        return int(a.func(a) or 0)
-    except Exception as e:
-        code, msg = classify(e)
-        print(f"twin-cosim {name}: error: {msg}", file=sys.stderr)
-        if os.environ.get("TWIN_COSIM_DEBUG"):
-            traceback.print_exc()
-        return int(code)
-    except KeyboardInterrupt as e:
-        code, msg = classify(e)
-        print(f"twin-cosim {name}: {msg}", file=sys.stderr)
-        return int(code)
-    finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
+    # SIGTERM as Ctrl-C; a second signal while the command stops is ignored, said once
+    with stop_on_first_interrupt():
+        try:
+            return int(a.func(a) or 0)
+        except Exception as e:
+            code, msg = classify(e)
+            print(f"twin-cosim {name}: error: {msg}", file=sys.stderr)
+            if os.environ.get("TWIN_COSIM_DEBUG"):
+                traceback.print_exc()
+            return int(code)
+        except KeyboardInterrupt as e:
+            code, msg = classify(e)
+            print(f"twin-cosim {name}: {msg}", file=sys.stderr)
+            return int(code)

@@ -219,7 +219,7 @@ def _resume(a: argparse.Namespace) -> int:
     given = [
         f"--{k.replace('_', '-')}"
         for k, v in vars(a).items()
-        if k not in kept and v not in (None, False, [])
+        if k not in kept and not (v is None or v is False or v == [])  # 0 is given
     ]
     if given:
         raise InputError(
@@ -258,10 +258,13 @@ def print_summary(s: dict) -> None:
     ]
     for ps, p in s["params"].items():
         nominal = p["nominal"]
-        nom = mm(nominal["mean_mm"]) if nominal and nominal["status"] == "ok" else "failed"
+        if nominal is None:
+            nom = "not run"
+        else:
+            nom = f"{mm(nominal['mean_mm'])} mm" if nominal["status"] == "ok" else nominal["status"]
         e = p["mean_error_mm"]
         lines.append(
-            f"{ps:>7}: nominal {nom} mm; perturbed mean error median {mm(e['median'])}, "
+            f"{ps:>7}: nominal {nom}; perturbed mean error median {mm(e['median'])}, "
             f"worst {mm(e['worst'])} mm, max {mm(p['max_error_mm']['worst'])} mm; "
             f"{p['failed']} of {p['runs']} failed ({p['diverged']} diverged)"
         )

@@ -330,12 +330,13 @@ def cmd_tune(a: argparse.Namespace) -> int:
         settings = StudySettings(**given)
         _refuse_inapplicable(given, settings.to_dict())
         _refuse_twin_flags_at_ideal(a, settings.fidelity)
+        folder = a.study or Path("studies") / f"{settings.method}-seed{settings.seed}"
+        tuning.StudyStore.check_new(folder)  # before the latency is measured (seconds)
         problem = new_problem(a, settings.seed)
         if a.problem != "synthetic":
             problem = _with_latency(problem, a.mpc_latency or "measured")
         if a.problem != "synthetic":
             _check_fidelity_fmus(problem, FIDELITY_POLICIES[settings.fidelity])
-        folder = a.study or Path("studies") / f"{settings.method}-seed{settings.seed}"
         with _resume_hint(folder):
             result = tuning.run_study(settings, problem, folder, progress=not a.quiet)
     _print_result(result, Path(folder), problem)
