@@ -20,7 +20,11 @@ def add_report_command(sub: argparse._SubParsersAction) -> None:
     )
     r.add_argument("studies", type=Path, nargs="+", help="study folders")
     r.add_argument(
-        "--out", type=Path, default=None, help="output folder (default: the first study)"
+        "--out",
+        type=Path,
+        default=None,
+        help="output folder (default: the first study); report.md and the plots there are "
+        "rewritten each time (a view of the studies, redrawn as they grow)",
     )
     r.add_argument(
         "--no-runs",
