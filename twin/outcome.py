@@ -59,6 +59,24 @@ class Terminated(KeyboardInterrupt):
 STOPPING_NOTE = b"twin-cosim: stopping, writing what finished (a third signal abandons it)\n"
 
 
+_INTERRUPTS = (signal.SIGINT, signal.SIGTERM)
+
+
+@contextlib.contextmanager
+def _handling_interrupts(handler) -> Iterator[dict]:
+    """Ctrl-C and SIGTERM go to ``handler`` inside; yields the handlers they had, which
+    come back on exit. Main thread only (Python's rule): elsewhere nothing changes."""
+    if threading.current_thread() is not threading.main_thread():
+        yield {}
+        return
+    old = {s: signal.signal(s, handler) for s in _INTERRUPTS}
+    try:
+        yield old
+    finally:
+        for s, previous in old.items():
+            signal.signal(s, previous)
+
+
 @contextlib.contextmanager
 def stop_on_first_interrupt() -> Iterator[None]:
     """Inside it, the first Ctrl-C or SIGTERM raises ``KeyboardInterrupt`` / ``Terminated``
@@ -68,9 +86,6 @@ def stop_on_first_interrupt() -> Iterator[None]:
     where a robustness check hung. A third abandons the job at once (exit 130 / 143 by the
     first signal; a staging folder is left, as after ``kill -9``). Main thread only
     (elsewhere nothing changes); the previous handlers come back on exit."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
     seen: list[int] = []
 
     def on_signal(signum: int, frame: object) -> None:
@@ -82,12 +97,8 @@ def stop_on_first_interrupt() -> Iterator[None]:
             return
         os._exit(ExitCode.TERMINATED if seen[0] == signal.SIGTERM else ExitCode.INTERRUPTED)
 
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
+    with _handling_interrupts(on_signal):
         yield
-    finally:
-        for s, handler in old.items():
-            signal.signal(s, handler)
 
 
 def interrupt_code(exc: BaseException | None) -> ExitCode:
@@ -130,20 +141,13 @@ def deferred_signals() -> Iterator[None]:
     plots: about a second), then deliver the first to the handler it was held from (which
     ignores it if the job is stopping already: ``stop_on_first_interrupt``): a result is
     never cut in half by an interrupt."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
     pending: list[int] = []
 
     def hold(signum: int, frame: object) -> None:
         pending.append(signum)
 
-    old = {s: signal.signal(s, hold) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
+    with _handling_interrupts(hold) as old:
         yield
-    finally:
-        for s, handler in old.items():
-            signal.signal(s, handler)
     if pending:
         handler = old[pending[0]]
         if callable(handler):
