@@ -58,7 +58,7 @@ def summarize(
     error = tracking_error(ts, columns)
     err = error * 1e3
     solve = calls[:, 1] * 1e3 if len(calls) else np.zeros(0)
-    t_end = outcome.t_end_ns * 1e-9
+    t_end = outcome.t_end_ns / 1e9  # exact for whole ns: 12.292, not 12.292000000000002
     status, code = run_status(outcome)
 
     def stat(x: np.ndarray, f) -> float | None:
