@@ -422,6 +422,28 @@ def test_a_resume_that_cannot_go_on_is_one_line_and_writes_nothing(
     assert {f: f.stat().st_mtime_ns for f in tmp_path.rglob("*")} == before and not stdout
 
 
+def test_a_signal_while_the_folder_is_written_changes_nothing(
+    tmp_path, capsys, twin_file, monkeypatch
+):
+    import tuning.robustness as rb
+
+    plot = rb.plot_robustness
+
+    def signalled(summary, path):  # SIGTERM lands while the folder is being written
+        os.kill(os.getpid(), signal.SIGTERM)
+        return plot(summary, path)
+
+    monkeypatch.setattr(rb, "plot_robustness", signalled)
+    params = tmp_path / "p.toml"
+    params.write_text("w_pos = 3e5\n")
+    out = tmp_path / "rob"
+    rc, stdout, err = _cli([*_tiny(params, twin_file, out), *QUICK], capsys)
+    assert rc == 0 and "results: " + str(out) in stdout, err  # had been 143, no summary
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "complete" and s["runs"]["done"] == 6
+    assert (out / "robustness.png").stat().st_size > 10_000
+
+
 @pytest.fixture(scope="module")
 def tuned_file(tmp_path_factory):
     """best_params.toml of a tiny study on a task and twin unlike the defaults: a circle

@@ -800,9 +800,11 @@ def _finish(
     inputs: dict,
     record: dict,
 ) -> dict:
-    """Write the summary, the report and the plot beside the runs; commit the folder."""
+    """Write the summary, the report and the plot beside the runs; commit the folder. A
+    Ctrl-C or SIGTERM while it does is held, then dropped: the folder is whole by then, and
+    every run that was to run has (it said only "interrupted", and no folder, before)."""
     staging = folder.staging
-    with deferred_signals():  # the folder is written whole, also after a Ctrl-C
+    with contextlib.suppress(KeyboardInterrupt), deferred_signals():
         summary = summarize(records, twins, total)
         summary = {
             "status": "interrupted" if interrupted is not None else "complete",
