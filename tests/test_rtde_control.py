@@ -71,12 +71,18 @@ def _offline(tau, n):
     return np.array(qs), np.array(vs)
 
 
+def _until(condition, within: float) -> None:
+    """Poll ``condition`` until it holds or ``within`` s have passed (the caller asserts):
+    a client's state arrives on its own RTDE stream, some cycles after the twin's step."""
+    deadline = time.monotonic() + within
+    while not condition() and time.monotonic() < deadline:
+        time.sleep(0.005)
+
+
 def _program_stops(c, within: float = 1.0) -> bool:
     """The control client sees the program stopped within ``within`` s: its state comes
     from its own RTDE stream, a few cycles after the receive client's."""
-    deadline = time.monotonic() + within
-    while c.isProgramRunning() and time.monotonic() < deadline:
-        time.sleep(0.005)
+    _until(lambda: not c.isProgramRunning(), within)
     return not c.isProgramRunning()
 
 
@@ -85,9 +91,7 @@ def _restart(c) -> bool:
     (``reuploadScript`` does not wait for it)."""
     if not c.reuploadScript():
         return False
-    deadline = time.monotonic() + 2.0
-    while not c.isProgramRunning() and time.monotonic() < deadline:
-        time.sleep(0.005)
+    _until(lambda: c.isProgramRunning(), 2.0)
     return c.isProgramRunning()
 
 
@@ -160,9 +164,7 @@ def test_stop_script(clients):
     SAID.append("control program stopped: stopScript")
     c.stopScript()
     assert _program_stops(c)
-    deadline = time.monotonic() + 1.0  # the receive client reads another stream
-    while r.getRuntimeState() != 1 and time.monotonic() < deadline:
-        time.sleep(0.005)
+    _until(lambda: r.getRuntimeState() == 1, 1.0)  # the receive client reads another stream
     assert r.getRuntimeState() == 1
     assert _restart(c)
 
@@ -177,9 +179,8 @@ def test_speed_stop_and_watchdog(clients, server):
         c.waitPeriod(t)
     assert abs(r.getActualQd()[5]) > 0.5
     c.speedStop(10.0)
-    deadline = time.monotonic() + 0.5  # the receive client's state is a cycle or two old
-    while np.abs(r.getActualQd()).max() > 0.02 and time.monotonic() < deadline:
-        time.sleep(0.005)
+    # the receive client's state is a cycle or two old
+    _until(lambda: np.abs(r.getActualQd()).max() <= 0.02, 0.5)
     np.testing.assert_allclose(r.getActualQd(), np.zeros(6), atol=0.02)
     assert c.isProgramRunning()
     # a watchdog at 5 Hz that is kicked every 20 ms (one late kick on a busy machine does
@@ -218,13 +219,9 @@ def test_a_joint_over_its_speed_limit_is_a_protective_stop(clients):
         if not c.directTorque([0.0, 0.0, 0.0, 0.0, 1.0, 0.0]):
             break
         c.waitPeriod(t)
-    deadline = time.monotonic() + 1.0
-    while not r.isProtectiveStopped() and time.monotonic() < deadline:
-        time.sleep(0.01)
+    _until(lambda: r.isProtectiveStopped(), 1.0)
     assert r.isProtectiveStopped() and _program_stops(c)
-    deadline = time.monotonic() + 3.0  # it decelerates, then holds
-    while np.abs(r.getActualQd()).max() > 0.01 and time.monotonic() < deadline:
-        time.sleep(0.02)
+    _until(lambda: np.abs(r.getActualQd()).max() <= 0.01, 3.0)  # it decelerates, then holds
     np.testing.assert_allclose(r.getActualQd(), np.zeros(6), atol=0.02)
     _unlock(r)
     assert not c.directTorque([0.0] * 6)  # clears the command register (see below)
@@ -240,9 +237,7 @@ def test_torque_beyond_the_limit_is_a_protective_stop(clients):
     t = c.initPeriod()
     c.directTorque([0.0, 0.0, 0.0, 0.0, 0.0, 80.0])  # the wrist's limit: 54 N m
     c.waitPeriod(t)
-    deadline = time.monotonic() + 1.0
-    while not r.isProtectiveStopped() and time.monotonic() < deadline:
-        time.sleep(0.01)
+    _until(lambda: r.isProtectiveStopped(), 1.0)
     assert r.isProtectiveStopped()
     assert r.getSafetyMode() == 3
     assert _program_stops(c)
@@ -456,9 +451,8 @@ def test_bad_clients_on_every_port_leave_the_twin_serving(clients, server):
             n += 1
             f.s.sendall(p.package(p.DATA_PACKAGE, struct.pack(">Bi", rid, n)))
         time.sleep(0.002)
-    deadline = time.monotonic() + 5.0  # the twin reads what is queued, then streams it
-    while rec.rows[-1]["input_int_register_40"] != n and time.monotonic() < deadline:
-        time.sleep(0.01)
+    # the twin reads what is queued, then streams it
+    _until(lambda: rec.rows[-1]["input_int_register_40"] == n, 5.0)
     rows = rec.stop()
     f.close()
     assert n > 5 * len(rows)  # the stream really was over 5x the twin's rate
@@ -483,9 +477,7 @@ def test_a_client_gone_mid_motion_stops_the_program(clients):
     time.sleep(0.3)
     assert np.abs(r.getActualQd()).max() > 0.1  # moving
     c.disconnect()
-    deadline = time.monotonic() + 2.0
-    while r.getRuntimeState() != 1 and time.monotonic() < deadline:
-        time.sleep(0.01)
+    _until(lambda: r.getRuntimeState() == 1, 2.0)
     assert r.getRuntimeState() == 1  # STOPPED
     time.sleep(0.5)
     np.testing.assert_allclose(r.getActualQd(), np.zeros(6), atol=0.01)
