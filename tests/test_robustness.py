@@ -384,6 +384,7 @@ def test_a_resumed_check_runs_what_was_left_and_ends_as_an_uninterrupted_one(
         ([], "marker", "holds no robustness check (robustness.json)"),
         ([], "foreign", "line 2: tuned on twin_09 is not a run of this check; it was changed"),
         ([], "torn", "line 1 does not read as JSON; it was changed"),
+        ([], "garbage", "line 2 does not read as JSON; it was changed"),  # whole: not torn
         ([], "number", "line 2 has a run that ran to its end without a finite 'mean_mm' ('abc')"),
         ([], "key", "line 1 has no text 'twin'"),
         ([], "task", "disagrees with itself (its run_config is not the task it names"),
@@ -405,6 +406,8 @@ def test_a_resume_that_cannot_go_on_is_one_line_and_writes_nothing(
         runs.write_text(lines[0] + "\n" + json.dumps(foreign) + "\n")
     if change == "torn":
         runs.write_text('{"twin": \n' + lines[1] + "\n")
+    if change == "garbage":
+        runs.write_text(lines[0] + "\nnot a run\n")
     if change == "number":  # found before any run is made, not after all of them
         bad = {**json.loads(lines[1]), "status": "ok", "mean_mm": "abc"}
         runs.write_text(lines[0] + "\n" + json.dumps(bad) + "\n")

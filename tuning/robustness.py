@@ -58,6 +58,7 @@ import numpy as np
 
 from controller.params import MpcParams, load_params_with_provenance
 from controller.run_config import FEEDBACK_RATE, RunConfig, check_delay_period, validate
+from tuning.store import jsonl_lines
 from twin.config_files import describe, is_number, read_mapping
 from twin.model import Ur10eDescription
 from twin.outcome import ExitCode, InputError, deferred_signals, interrupt_code, one_line
@@ -729,8 +730,7 @@ def run_robustness(
     params_text = params_file.read_text()
     if workers is None:
         workers = os.cpu_count() or 1
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise InputError(f"--workers must be an integer >= 1, got {workers!r}; e.g. --workers 2")
+    _check_workers(workers)
     nominal = nominal_twin(task.twin)
     all_twins = [nominal, *perturbed_twins(task.twin, twins, seed, ranges)]
     sets = {"default": MpcParams(), "tuned": tuned}
@@ -781,6 +781,11 @@ def run_robustness(
     # From here on the staging folder is kept on any failure: runs.jsonl holds what ran.
     records, interrupted = _run_all(jobs, staging / "runs.jsonl", workers, progress)
     return _finish(folder, records, interrupted, all_twins, len(jobs), inputs, record)
+
+
+def _check_workers(workers: object) -> None:
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise InputError(f"--workers must be an integer >= 1, got {workers!r}; e.g. --workers 2")
 
 
 def _jobs(task: RunConfig, twins: list[PerturbedTwin], sets: dict[str, MpcParams]) -> list[_Job]:
@@ -870,8 +875,7 @@ def resume_robustness(
     ran = {(r["twin"], r["params"]) for r in done}
     left = [j for j in jobs if (j.twin, j.params) not in ran]
     if workers is not None:
-        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-            raise InputError(f"--workers must be an integer >= 1, got {workers!r}")
+        _check_workers(workers)
         inputs["workers"] = min(workers, max(len(left), 1))
     summary_path = source / "summary.json"
     if not left and not partial and summary_path.is_file():
@@ -946,20 +950,20 @@ def _read_runs(path: Path, keys: set[tuple[str, str]]) -> list[dict]:
     if not path.is_file():
         return []
     try:
-        lines = path.read_text().splitlines()
+        raw = path.read_text()
     except (OSError, UnicodeDecodeError) as e:
         raise InputError(f"{str(path)!r} does not read ({one_line(e)})") from None
     fix = "it was changed: restore it, or run the check again with --overwrite"
     runs, seen = [], set()
-    for i, line in enumerate(lines, 1):
+    for i, line, torn in jsonl_lines(raw):
         try:
             r = json.loads(line)
             problem = _run_problem(r)
         except json.JSONDecodeError:
+            if torn:  # the run was being written
+                break
             problem = "does not read as JSON"
         if problem is not None:
-            if i == len(lines) and not line.rstrip().endswith("}"):
-                break  # torn: the run was being written
             raise InputError(f"{str(path)!r} line {i} {problem}; {fix}")
         key = (r["twin"], r["params"])
         if key not in keys or key in seen:

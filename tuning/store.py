@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Iterator
 from pathlib import Path
 
 from twin.outcome import InputError
@@ -134,20 +135,17 @@ class StudyStore:
             raise StudyError(
                 f"study {str(self.folder)!r} is corrupt: trials.jsonl is not UTF-8 text"
             ) from None
-        lines = raw.split("\n")
         out = []
-        for i, line in enumerate(lines):
-            if not line.strip():
-                continue
+        for number, line, torn in jsonl_lines(raw):
             try:
                 out.append(json.loads(line))
             except json.JSONDecodeError:
-                if i == len(lines) - 1:  # torn last write: the trial was in flight
+                if torn:  # the trial was in flight
                     if self._lock_file is not None:  # only the study's runner repairs it;
                         self._truncate_to(raw.rfind("\n") + 1)  # a reader may see a
                     break  # line being written
                 raise StudyError(
-                    f"study {str(self.folder)!r} is corrupt: trials.jsonl line {i + 1} is not JSON"
+                    f"study {str(self.folder)!r} is corrupt: trials.jsonl line {number} is not JSON"
                 ) from None
         return out
 
@@ -164,6 +162,16 @@ class StudyStore:
 
     def write_json(self, name: str, obj: dict) -> Path:
         return write_atomic(self.folder / name, json.dumps(obj, indent=2) + "\n", "study file")
+
+
+def jsonl_lines(raw: str) -> Iterator[tuple[int, str, bool]]:
+    """(line number, text, torn) for each non-blank line of a JSON-lines file's text;
+    torn: the text after its last newline, a write a kill cut short (each record is
+    written whole with its newline, so only that one can be)."""
+    lines = raw.split("\n")
+    for i, line in enumerate(lines):
+        if line.strip():
+            yield i + 1, line, i == len(lines) - 1
 
 
 def differences(a: object, b: object, key: str) -> list[tuple[str, object, object]]:
