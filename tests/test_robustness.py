@@ -363,6 +363,7 @@ def test_a_resumed_check_runs_what_was_left_and_ends_as_an_uninterrupted_one(
     assert sorted(key) == sorted((json.loads(x)["twin"], json.loads(x)["params"]) for x in again)
     a, b = (json.loads((f / "summary.json").read_text()) for f in (full, out))
     assert b["status"] == "complete" and b["runs"] == {"done": 6, "total": 6}
+    assert b["inputs"] == a["inputs"]  # what it ran with, read back whole
     for ps in ("default", "tuned"):  # the same simulations: the same numbers
         for k in ("mean_error_mm", "max_error_mm"):
             assert b["params"][ps][k] == pytest.approx(a["params"][ps][k], abs=1e-12)

@@ -228,7 +228,7 @@ def _resume(a: argparse.Namespace) -> int:
             "or start a new check into another --out"
         )
     s = resume_robustness(a.resume, workers=a.workers, progress=not a.quiet)
-    if s["resumed"] == 0 and s["status"] == "complete" and s["runs"]["done"] == s["runs"]["total"]:
+    if s["resumed"] == 0 and s["status"] == "complete":  # nothing was left
         print(f"{a.resume}: every run was done; nothing was left to run")
     elif s["resumed"]:
         kept = s["runs"]["done"] - s["resumed"]
