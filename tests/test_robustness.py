@@ -383,6 +383,7 @@ def test_a_resumed_check_runs_what_was_left_and_ends_as_an_uninterrupted_one(
         (["--delay", "0.006"], None, "--delay cannot apply; leave it out"),
         (["--seed", "0"], None, "--seed cannot apply; leave it out"),  # 0 is given too
         ([], "marker", "holds no robustness check (robustness.json)"),
+        ([], "missing", "rob-gone' does not exist; give the --out of an earlier robustness"),
         ([], "foreign", "line 2: tuned on twin_09 is not a run of this check; it was changed"),
         ([], "torn", "line 1 does not read as JSON; it was changed"),
         ([], "garbage", "line 2 does not read as JSON; it was changed"),  # whole: not torn
@@ -421,7 +422,8 @@ def test_a_resume_that_cannot_go_on_is_one_line_and_writes_nothing(
     if change:  # as a check stopped halfway leaves it: runs left to run
         (out / "runs.jsonl").write_text("\n".join(runs.read_text().splitlines()[:2]) + "\n")
     before = {f: f.stat().st_mtime_ns for f in tmp_path.rglob("*")}
-    rc, stdout, err = _cli(["--resume", str(out), *args], capsys)
+    target = tmp_path / "rob-gone" if change == "missing" else out
+    rc, stdout, err = _cli(["--resume", str(target), *args], capsys)
     assert rc == 2 and err.count("\n") == 1 and message in err, err
     assert {f: f.stat().st_mtime_ns for f in tmp_path.rglob("*")} == before and not stdout
 

@@ -919,9 +919,8 @@ def _alive(pid: int) -> bool:
 
 def _read_record(folder: Path) -> dict:
     if not folder.is_dir():
-        raise InputError(
-            f"{str(folder)!r} is not a folder; give the --out of an earlier robustness check"
-        )
+        what = "is not a folder" if folder.exists() else "does not exist"
+        raise InputError(f"{str(folder)!r} {what}; give the --out of an earlier robustness check")
     path = folder / MARKER
     if not path.is_file():
         raise InputError(
