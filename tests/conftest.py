@@ -1,4 +1,7 @@
+import os
+import shutil
 import signal
+import tempfile
 
 import pytest
 
@@ -9,6 +12,29 @@ if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
 
 from twin.model import Ur10eDescription
+
+
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def pytest_configure(config):
+    """Set up, in the run's first process, what its workers (and the commands the tests
+    start) inherit: one JAX compilation cache for the whole run, in a temporary folder,
+    not the user's cache (NUTS fits of the same size in different tests compile their
+    set-up once); and, under pytest-xdist, each worker's share of the cores for torch's
+    and BLAS's threads (two workers of two threads on two cores spin-wait on each other:
+    tuning.runtime.torch_threads)."""
+    if "PYTEST_XDIST_WORKER" in os.environ:
+        return
+    workers = config.getoption("numprocesses", None)
+    if isinstance(workers, int) and workers > 0:
+        share = str(max(1, (os.cpu_count() or 1) // workers))
+        for name in THREAD_VARIABLES:
+            os.environ.setdefault(name, share)
+    if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        folder = tempfile.mkdtemp(prefix="twin-cosim-jax-")
+        os.environ["JAX_COMPILATION_CACHE_DIR"] = folder
+        config.add_cleanup(lambda: shutil.rmtree(folder, ignore_errors=True))
 
 
 def pytest_collection_modifyitems(config, items):

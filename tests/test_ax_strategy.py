@@ -11,6 +11,9 @@ from tuning.ax_strategy import ax_propose
 from tuning.objective import FAILED_J, SyntheticProblem
 from tuning.space import latin_hypercube
 
+# One worker runs the module: its module fixtures are computed once, not on each worker.
+pytestmark = pytest.mark.xdist_group("ax_strategy")
+
 D, N, SEED = 12, 10, 0
 TINY = {"nuts_warmup": 16, "nuts_samples": 16, "nuts_thinning": 2}
 CHEAP_ACQ = {"acq_optimizer_kwargs": {"num_restarts": 2, "raw_samples": 32}}

@@ -27,6 +27,9 @@ from validation.kinematics_fit import (
 )
 from validation.logs import RobotLog
 
+# One worker runs the module: its module fixtures are computed once, not on each worker.
+pytestmark = pytest.mark.xdist_group("kinematics_calibration")
+
 TCP = (0.01, -0.02, 0.12)  # m, tool0: a pendant TCP 12 cm out
 # Independent noise on the logged pose, the size of ur_rtde's 6-decimal rounding: the
 # controller computes the pose from the same encoders as actual_q, so there is no more.

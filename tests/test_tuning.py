@@ -5,6 +5,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -131,18 +132,26 @@ def test_saas_finds_the_active_dimensions_and_the_optimum(tmp_path):
 
 
 @pytest.mark.parametrize("method", ["saasbo", "saasbo-map"])
-def test_saas_surrogates_find_the_two_active_dimensions(method):
+def test_saas_surrogates_find_the_two_active_dimensions(method, monkeypatch):
+    """Also: each NUTS fit compiles a new JAX program, and JAX keeps every one (~200 MB a
+    fit: a long Ax SAASBO process died of it; bench/README.md measured the process's
+    memory with and without the release): a fit drops them once it has its samples."""
+    import jax
     import torch
 
     from tuning.surrogates import make_surrogate
 
+    cleared = []
+    clear = jax.clear_caches
+    monkeypatch.setattr(jax, "clear_caches", lambda: (cleared.append(True), clear()))
     problem = SyntheticProblem(fail_above=1.0)
     X = latin_hypercube(30, 12, 0)
     y = -np.log([problem.evaluate(x, "low")["L"] for x in X])
     y = (y - y.mean()) / y.std(ddof=1)
-    s = make_surrogate(method, warmup=128, samples=128, thinning=8)
+    s = make_surrogate(method, warmup=64, samples=64, thinning=4)
     s.fit(torch.tensor(X), torch.tensor(y).unsqueeze(-1))
-    ls = s.lengthscales()
+    assert cleared == ([True] if method == "saasbo" else [])  # released after NUTS
+    ls = s.lengthscales()  # which outlive the release
     order = np.argsort(ls)
     assert set(order[:2]) == {4, 8}
     assert ls[order[2]] > 3 * ls[order[1]]  # the inactive ones are clearly longer
@@ -162,7 +171,7 @@ def test_nuts_saas_and_vanilla_share_the_design(tmp_path):
         tmp_path,
         "nuts",
         method="saasbo",
-        iterations=3,
+        iterations=2,
         nuts_warmup=32,
         nuts_samples=32,
         nuts_thinning=4,
@@ -170,7 +179,7 @@ def test_nuts_saas_and_vanilla_share_the_design(tmp_path):
         workers=1,
         propose_ahead=False,
     )
-    run_study(tmp_path, "van", method="vanilla", iterations=3)
+    run_study(tmp_path, "van", method="vanilla", iterations=1)
     design = lambda folder: {  # noqa: E731
         t["key"]: t["x"]
         for t in StudyStore.open(tmp_path / folder).trials()
@@ -178,8 +187,9 @@ def test_nuts_saas_and_vanilla_share_the_design(tmp_path):
     }
     assert design("nuts") == design("van") and len(design("van")) == 16
     fits = nuts["fit_seconds"]
-    # One worker: one fit per BO trial, NUTS on the 1st and 3rd only (refit every 2).
-    assert [f[2] for f in fits] == [True, False, True]
+    # One worker: one fit per BO trial, NUTS on the 1st, held on the 2nd (refit every 2;
+    # the schedule itself: test_refit_schedule_holds_hyperparameters_between_fits).
+    assert [f[2] for f in fits] == [True, False]
     assert fits[1][1] < fits[0][1]  # holding the samples is cheaper than NUTS
 
 
@@ -704,25 +714,6 @@ def test_robust_is_checked_before_anything_is_measured_or_written(tmp_path, caps
     assert not out and list(tmp_path.iterdir()) == []  # no latency measured, nothing written
 
 
-def test_every_nuts_fit_releases_the_programs_jax_compiled(monkeypatch):
-    """Each NUTS fit compiles a new JAX program, and JAX keeps every one (~200 MB a fit:
-    a long Ax SAASBO process died of it; bench/README.md measured the process's memory
-    with and without the release): each fit must drop them once it has its samples."""
-    import jax
-    import torch
-
-    from tuning.surrogates import SaasNuts
-
-    cleared = []
-    clear = jax.clear_caches
-    monkeypatch.setattr(jax, "clear_caches", lambda: (cleared.append(True), clear()))
-    rng = np.random.default_rng(0)
-    s = SaasNuts(warmup=4, samples=4, thinning=2)
-    s.fit(torch.tensor(rng.random((8, 12))), torch.tensor(rng.standard_normal((8, 1))))
-    assert cleared == [True]  # released once the fit had its samples
-    assert s.model is not None and s.lengthscales().shape == (12,)  # which outlive them
-
-
 def test_raw_points_are_evaluated_in_chunks_that_bound_memory_not_the_candidate(monkeypatch):
     import math
 
@@ -873,3 +864,36 @@ def test_an_archived_study_is_not_resumed_and_two_logs_are_refused(tmp_path, cap
     assert main(["report", str(study), "--no-runs", "--out", str(tmp_path / "rep")]) == 2
     assert "ambiguous" in capsys.readouterr().err
     assert not (tmp_path / "rep").exists()
+
+
+JAX_CACHE_PROBE = """
+import jax, jax.numpy as jnp
+from tuning.runtime import use_jax_compilation_cache
+print(use_jax_compilation_cache())
+jax.jit(lambda x: 2.0 * x)(jnp.ones(3)).block_until_ready()
+"""
+
+
+@pytest.mark.parametrize(
+    ("env", "folder"),
+    [
+        ({"JAX_COMPILATION_CACHE_DIR": "{tmp}/mine"}, "{tmp}/mine"),
+        ({"XDG_CACHE_HOME": "{tmp}/home"}, "{tmp}/home/twin-cosim/jax"),
+        ({"JAX_ENABLE_COMPILATION_CACHE": "false", "XDG_CACHE_HOME": "{tmp}/home"}, None),
+    ],
+)
+def test_jax_keeps_what_it_compiles_where_the_user_says(tmp_path, env, folder):
+    """The cache is the user's own folder, else the user cache; however quick a program
+    is to compile, it is kept; turned off, nothing is written."""
+    env = {k: v.format(tmp=tmp_path) for k, v in env.items()}
+    base = {k: v for k, v in os.environ.items() if not k.startswith("JAX_")}
+    out = subprocess.run(
+        [sys.executable, "-c", JAX_CACHE_PROBE], env={**base, **env},
+        capture_output=True, text=True, timeout=120, check=True,
+    ).stdout.split()  # fmt: skip
+    if folder is None:
+        assert out == ["None"] and not (tmp_path / "home").exists()
+    else:
+        folder = folder.format(tmp=tmp_path)
+        assert out == [folder]
+        assert any(p.name.endswith("-cache") for p in Path(folder).iterdir())

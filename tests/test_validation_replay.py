@@ -27,6 +27,9 @@ from validation.generator import LogSpec, RobotTruth, generate, write_ur_rtde
 from validation.logs import RobotLog, read_log
 from validation.replay import replay, replay_plot
 
+# One worker runs the module: its module fixtures are computed once, not on each worker.
+pytestmark = pytest.mark.xdist_group("validation_replay")
+
 DURATION = 6.0  # s
 ARMATURE = (0.1,) * 6  # the twin's default (Ur10eDescription), so the truth matches it
 VISCOUS = (8.0, 8.0, 4.0, 1.5, 1.5, 1.5)

@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from tuning.runtime import release_jax_programs
+from tuning.runtime import release_jax_programs, use_jax_compilation_cache
 
 METRIC = "log_J"
 GENERATORS = ("saasbo", "default")
@@ -273,6 +273,7 @@ def ax_propose(
     nuts = (int(nuts_warmup), int(nuts_samples), int(nuts_thinning))
     X, J, P = _check(X, J, pending, generator, nuts, log_objective)
     t_start = time.perf_counter()
+    use_jax_compilation_cache()  # before ax loads JAX
     with _quiet_ax():
         import ax
         import botorch

@@ -1,6 +1,6 @@
 """What the tuner's processes need of their runtime, kept apart from the methods: torch's
-thread count beside the workers, JAX's compiled programs released after NUTS, and
-workers that die with their parent."""
+thread count beside the workers, JAX's compiled programs kept on disk and released from
+memory after NUTS, and workers that die with their parent."""
 
 from __future__ import annotations
 
@@ -10,6 +10,9 @@ import os
 import signal
 import time
 from collections.abc import Iterator
+from pathlib import Path
+
+from twin.fmu.locations import user_cache_dir
 
 
 @contextlib.contextmanager
@@ -28,6 +31,42 @@ def torch_threads(workers_here: int) -> Iterator[int]:
         yield threads
     finally:
         torch.set_num_threads(before)
+
+
+# JAX's on-disk cache of compiled programs, beside the FMU's user cache. NUTS's set-up
+# compiles a few hundred small programs (~35 ms each) that are the same in every fit of
+# the same size: kept, a second fit skips most of that (bench/README.md). Bounded: JAX
+# evicts the least recently used beyond this.
+JAX_CACHE_MAX_BYTES = 512 * 2**20
+
+
+def use_jax_compilation_cache() -> Path | None:
+    """Point JAX's persistent compilation cache at ``$JAX_COMPILATION_CACHE_DIR``, else
+    ``<user cache>/twin-cosim/jax``, caching every program however quick to compile.
+    Call before the first JAX computation; returns the folder, or None where the user
+    turned the cache off (``JAX_ENABLE_COMPILATION_CACHE=false``). A cached program is
+    the one a compile would give: results do not change. JAX's C++ side warns of every
+    program read back ("Assume version compatibility"): where JAX is not loaded yet,
+    its log is set to errors, unless ``TF_CPP_MIN_LOG_LEVEL`` says otherwise."""
+    import sys
+
+    if "jax" not in sys.modules:
+        os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+    import jax
+
+    if not jax.config.jax_enable_compilation_cache:
+        return None
+    folder = os.environ.get("JAX_COMPILATION_CACHE_DIR") or str(user_cache_dir() / "jax")
+    wanted = {
+        "jax_compilation_cache_dir": folder,
+        "jax_persistent_cache_min_compile_time_secs": 0.0,
+        "jax_persistent_cache_min_entry_size_bytes": 0,
+        "jax_compilation_cache_max_size": JAX_CACHE_MAX_BYTES,
+    }
+    for name, value in wanted.items():
+        if getattr(jax.config, name) != value:
+            jax.config.update(name, value)
+    return Path(folder)
 
 
 def release_jax_programs() -> None:

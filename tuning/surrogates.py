@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tuning.runtime import release_jax_programs
+from tuning.runtime import release_jax_programs, use_jax_compilation_cache
 
 NOISE = 1e-6
 
@@ -159,6 +159,7 @@ class SaasNuts:
     _fitted_on: int | None = None
 
     def fit(self, X, y, seed: int = 0):
+        use_jax_compilation_cache()  # before JAX loads (botorch's fully_bayesian loads it)
         import jax
         from botorch.models.fully_bayesian import SaasFullyBayesianSingleTaskGP
         from numpyro.infer import MCMC, NUTS

@@ -412,10 +412,16 @@ def write_ur_rtde(df: pd.DataFrame, path: str | Path, decimals: int | None = Non
     of the column names, no index; gzip when the name ends in .gz. ur_rtde itself writes
     fixed 6 decimals (``decimals=6``); the default writes every digit (round trip)."""
     fmt = "%.17g" if decimals is None else f"%.{decimals}f"
-    df.to_csv(path, sep=",", index=False, float_format=fmt, compression="infer")
+    df.to_csv(path, sep=",", index=False, float_format=fmt, compression=_compression(path))
+
+
+def _compression(path: str | Path) -> dict | str:
+    """As the name's suffix says (pandas' "infer"), gzip at level 1: pandas' default (9)
+    took 7 s more for a 60 s log of 17-digit numbers, for a file 7% smaller."""
+    return {"method": "gzip", "compresslevel": 1} if str(path).endswith(".gz") else "infer"
 
 
 def write_record_py(df: pd.DataFrame, path: str | Path) -> None:
     """As UR's RTDE_Python_Client_Library examples/record.py (rtde.csv_writer): space
     separated, header name_0..name_5 for vectors; Python's str of each float (round trip)."""
-    df.to_csv(path, sep=" ", index=False, float_format=None, compression="infer")
+    df.to_csv(path, sep=" ", index=False, float_format=None, compression=_compression(path))
