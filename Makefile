@@ -21,7 +21,7 @@ $(VENV)/.installed: pyproject.toml constraints.txt
 	touch $@
 
 fmu: setup
-	@if $(BIN)/python -c "import twin.fmu_build" 2>/dev/null; then \
+	@if $(BIN)/python -c "import twin_cosim.twin.fmu_build" 2>/dev/null; then \
 		$(BIN)/twin-cosim fmu build --output fmus/ur10e.fmu; fi
 
 run: setup fmu

@@ -21,14 +21,13 @@ from pathlib import Path
 
 import numpy as np
 from _entry import run
-
-from twin.fmu.locations import DEFAULT_OUTPUT
-from twin.model import DhDeltas, Ur10eDescription
-from validation.calibration import calibrate
-from validation.generator import LogSpec, RobotTruth, generate, write_ur_rtde
-from validation.kinematics_fit import description_with, fit_kinematics
-from validation.logs import read_log
-from validation.replay import replay
+from twin_cosim.twin.fmu.locations import DEFAULT_OUTPUT
+from twin_cosim.twin.model import DhDeltas, Ur10eDescription
+from twin_cosim.validation.calibration import calibrate
+from twin_cosim.validation.generator import LogSpec, RobotTruth, generate, write_ur_rtde
+from twin_cosim.validation.kinematics_fit import description_with, fit_kinematics
+from twin_cosim.validation.logs import read_log
+from twin_cosim.validation.replay import replay
 
 TRUTH = RobotTruth(
     payload_mass=3.0,

@@ -19,14 +19,13 @@ from pathlib import Path
 
 import numpy as np
 from _entry import run, stop_if_interrupted
-
-from controller.closed_loop import simulate
-from controller.deploy import summarize
-from controller.params import load_params
-from controller.realtime import prepare, run_realtime
-from controller.run_config import RunConfig, realistic_twin
-from controller.twin_io import TwinIO
-from controller.watchdogs import Watchdogs
+from twin_cosim.controller.closed_loop import simulate
+from twin_cosim.controller.deploy import summarize
+from twin_cosim.controller.params import load_params
+from twin_cosim.controller.realtime import prepare, run_realtime
+from twin_cosim.controller.run_config import RunConfig, realistic_twin
+from twin_cosim.controller.twin_io import TwinIO
+from twin_cosim.controller.watchdogs import Watchdogs
 
 TUNED = Path(__file__).parent / "results" / "issue12-gp" / "seed0" / "best_params.toml"
 

@@ -26,11 +26,10 @@ from pathlib import Path
 import numpy as np
 from _entry import run
 from scipy.stats import spearmanr
-
-from controller.run_config import RunConfig
-from tuning.executors import LocalExecutor
-from tuning.objective import FIDELITIES, Fidelity, TwinProblem, objective
-from tuning.space import latin_hypercube
+from twin_cosim.controller.run_config import RunConfig
+from twin_cosim.tuning.executors import LocalExecutor
+from twin_cosim.tuning.objective import FIDELITIES, Fidelity, TwinProblem, objective
+from twin_cosim.tuning.space import latin_hypercube
 
 ALPHA = 0.8
 

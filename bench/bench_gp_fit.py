@@ -29,10 +29,9 @@ import time
 import numpy as np
 import torch
 from _entry import run
-
-from tuning.objective import SyntheticProblem
-from tuning.space import latin_hypercube
-from tuning.surrogates import make_surrogate
+from twin_cosim.tuning.objective import SyntheticProblem
+from twin_cosim.tuning.space import latin_hypercube
+from twin_cosim.tuning.surrogates import make_surrogate
 
 
 def data(n: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -44,7 +43,7 @@ def data(n: int) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def schedule(sizes: list[int], repeats: int) -> None:
-    from tuning.acquisition import propose
+    from twin_cosim.tuning.acquisition import propose
 
     print(f"MAP-SAAS, per BO trial [s], median of {repeats}")
     ks = (1, 5, 10, 20)
@@ -74,7 +73,7 @@ def threads_under_load(surrogate, X, y, repeats: int) -> None:
     import subprocess
     import sys
 
-    from tuning.acquisition import propose
+    from twin_cosim.tuning.acquisition import propose
 
     print(f"\none proposal at n = {len(X)} [s], median of {repeats}")
     print(f"{'cores busy':>10} {'threads':>8} {'wall':>6} {'cpu':>6}")

@@ -34,10 +34,10 @@ PLANTS = {"pinocchio": "pinocchio", "exudyn": "exudyn", "fmu": str(ROOT / "fmus"
 
 ONE_RUN = """
 import json, os, sys
-import controller
+from twin_cosim import controller
 assert controller.__file__.startswith(os.getcwd()), controller.__file__  # the tree asked for
-from controller.closed_loop import RunConfig, simulate
-from controller.mpc_config import MpcConfig
+from twin_cosim.controller.closed_loop import RunConfig, simulate
+from twin_cosim.controller.mpc_config import MpcConfig
 plant, threads, duration = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
 cfg = RunConfig(plant=plant, stop_time=duration, mpc=MpcConfig(nthreads=threads))
 r = simulate(cfg, progress=False)

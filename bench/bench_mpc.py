@@ -11,9 +11,8 @@ import argparse
 from dataclasses import replace
 
 from _entry import run, stop_if_interrupted
-
-from controller.closed_loop import RunConfig, simulate
-from controller.mpc_config import MpcConfig
+from twin_cosim.controller.closed_loop import RunConfig, simulate
+from twin_cosim.controller.mpc_config import MpcConfig
 
 
 def main() -> None:

@@ -23,15 +23,14 @@ from pathlib import Path
 
 import numpy as np
 from _entry import run
-
-from twin.fmu_build import build_fmu
-from twin.friction import FrictionParams
-from twin.integrators import INTEGRATORS
-from twin.model import Ur10eDescription
-from twin.plants.exudyn_plant import ExudynPlant
-from twin.plants.factory import friction_start_values
-from twin.plants.fmu_plant import FmuPlant
-from twin.plants.pinocchio_plant import PinocchioPlant
+from twin_cosim.twin.fmu_build import build_fmu
+from twin_cosim.twin.friction import FrictionParams
+from twin_cosim.twin.integrators import INTEGRATORS
+from twin_cosim.twin.model import Ur10eDescription
+from twin_cosim.twin.plants.exudyn_plant import ExudynPlant
+from twin_cosim.twin.plants.factory import friction_start_values
+from twin_cosim.twin.plants.fmu_plant import FmuPlant
+from twin_cosim.twin.plants.pinocchio_plant import PinocchioPlant
 
 Q0 = np.array([-0.0070411, -1.66363038, 2.06674712, -1.97391307, -1.57079633, -0.0070411])
 DT_NS = 2_000_000

@@ -9,10 +9,9 @@ import argparse
 from dataclasses import replace
 
 from _entry import run, stop_if_interrupted
-
-from controller.closed_loop import RunConfig, simulate
-from twin.friction import FrictionParams
-from twin.twin_config import TwinConfig
+from twin_cosim.controller.closed_loop import RunConfig, simulate
+from twin_cosim.twin.friction import FrictionParams
+from twin_cosim.twin.twin_config import TwinConfig
 
 
 def main() -> None:

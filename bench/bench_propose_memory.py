@@ -26,7 +26,7 @@ import json, math, resource, sys, time, warnings
 warnings.simplefilter("ignore")
 import torch
 from botorch.models.fully_bayesian import SaasFullyBayesianSingleTaskGP
-import tuning.acquisition as acquisition
+import twin_cosim.tuning.acquisition as acquisition
 n, S, chunked = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3] == "1"
 if not chunked:
     acquisition.CHUNK_BYTES = math.inf
@@ -68,7 +68,7 @@ def main() -> None:
     a = ap.parse_args()
     if a.n < 2 or a.samples < 1 or a.repeats < 1:
         ap.error("--n needs >= 2, --samples and --repeats >= 1")
-    from tuning.acquisition import init_batch_limit
+    from twin_cosim.tuning.acquisition import init_batch_limit
 
     limit = init_batch_limit(a.samples, a.n, 256)
     runs = {True: [], False: []}

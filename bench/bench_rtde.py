@@ -38,12 +38,13 @@ sys.path.insert(0, str(ROOT))
 
 
 from _entry import run  # noqa: E402
-
-from twin.rtde import protocol as p  # noqa: E402
+from twin_cosim.twin.rtde import protocol as p  # noqa: E402
 
 
 def start_server(stats: Path, spin: float) -> subprocess.Popen:
-    code = f"from twin.serve import serve; serve(stats_file={str(stats)!r}, spin={spin!r})"
+    code = (
+        f"from twin_cosim.twin.serve import serve; serve(stats_file={str(stats)!r}, spin={spin!r})"
+    )
     proc = subprocess.Popen(
         [sys.executable, "-c", code], cwd=ROOT, stdout=subprocess.PIPE, text=True
     )

@@ -19,8 +19,7 @@ import tempfile
 from pathlib import Path
 
 from _entry import run
-
-from tuning import StudySettings, SyntheticProblem, run_study
+from twin_cosim.tuning import StudySettings, SyntheticProblem, run_study
 
 SCHEDULES = {
     "every-trial refit, no ahead": {"refit_every": 1, "propose_ahead": False},

@@ -84,9 +84,8 @@ def our_proposer(method: str, refit_every: int | str):
     """The tuner's proposal as ``tuning.proposers.SurrogateProposer`` makes it, on
     standardised -f."""
     import torch
-
-    from tuning.acquisition import propose
-    from tuning.surrogates import make_surrogate
+    from twin_cosim.tuning.acquisition import propose
+    from twin_cosim.tuning.surrogates import make_surrogate
 
     surrogate = make_surrogate(method, refit_every=refit_every)
 
@@ -101,7 +100,7 @@ def our_proposer(method: str, refit_every: int | str):
 
 
 def ax_proposer(generator: str, nuts: tuple[int, int, int]):
-    from tuning.ax_strategy import ax_propose
+    from twin_cosim.tuning.ax_strategy import ax_propose
 
     def next_x(X: np.ndarray, f: np.ndarray, seed: int) -> np.ndarray:
         x, _ = ax_propose(X, f, None, seed, *nuts, generator, log_objective=False)
@@ -113,8 +112,8 @@ def ax_proposer(generator: str, nuts: tuple[int, int, int]):
 def run_one(fn: EmbeddedFunction, method: str, seed: int, args) -> dict:
     from importlib.metadata import version
 
-    from tuning.space import latin_hypercube
-    from twin.versions import versions
+    from twin_cosim.tuning.space import latin_hypercube
+    from twin_cosim.twin.versions import versions
 
     if method.startswith("ax-"):
         next_x = ax_proposer(method[3:], tuple(args.nuts))

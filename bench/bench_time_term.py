@@ -21,10 +21,9 @@ import time
 
 import numpy as np
 from _entry import run, stop_if_interrupted
-
-from controller.run_config import RunConfig
-from tuning.objective import TwinProblem
-from tuning.space import latin_hypercube
+from twin_cosim.controller.run_config import RunConfig
+from twin_cosim.tuning.objective import TwinProblem
+from twin_cosim.tuning.space import latin_hypercube
 
 
 def _spin(stop) -> None:

@@ -18,9 +18,8 @@ import sys
 from pathlib import Path
 
 from _entry import run
-
-from tuning.report import busy_seconds
-from tuning.store import StudyStore
+from twin_cosim.tuning.report import busy_seconds
+from twin_cosim.tuning.store import StudyStore
 
 
 def _row(folder: Path) -> dict | None:

@@ -19,13 +19,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-
-from controller.components import FeedbackComponent, MpcComponent
-from controller.feedback import FeedbackLaw
-from controller.metrics import summarize, tool_positions, tracking_error
-from controller.mpc import TorqueMpc
-from controller.preflight import start_configuration
-from controller.run_config import (
+from twin_cosim.controller.components import FeedbackComponent, MpcComponent
+from twin_cosim.controller.feedback import FeedbackLaw
+from twin_cosim.controller.metrics import summarize, tool_positions, tracking_error
+from twin_cosim.controller.mpc import TorqueMpc
+from twin_cosim.controller.preflight import start_configuration
+from twin_cosim.controller.run_config import (
     BASE_STEP,
     FEEDBACK_RATE,
     MAX_MPC_LATENCY,
@@ -33,17 +32,17 @@ from controller.run_config import (
     RunConfig,
     validate,
 )
-from controller.trajectories import Trajectory
-from twin.blocks import DelayBlock, NoiseBlock
-from twin.component import Component, StopSimulation
-from twin.master import Execution
-from twin.model import RobotModel
-from twin.observers import DivergenceMonitor, TimeSeriesRecorder
-from twin.outcome import InputError, deferred_signals
-from twin.outputs import ResultFolder
-from twin.plants.factory import make_plant
-from twin.ur10e_params import JOINTS
-from twin.versions import versions
+from twin_cosim.controller.trajectories import Trajectory
+from twin_cosim.twin.blocks import DelayBlock, NoiseBlock
+from twin_cosim.twin.component import Component, StopSimulation
+from twin_cosim.twin.master import Execution
+from twin_cosim.twin.model import RobotModel
+from twin_cosim.twin.observers import DivergenceMonitor, TimeSeriesRecorder
+from twin_cosim.twin.outcome import InputError, deferred_signals
+from twin_cosim.twin.outputs import ResultFolder
+from twin_cosim.twin.plants.factory import make_plant
+from twin_cosim.twin.ur10e_params import JOINTS
+from twin_cosim.twin.versions import versions
 
 __all__ = [
     "BASE_STEP",
@@ -282,7 +281,7 @@ def _results(loop: ClosedLoop, outcome, folder: Path | None) -> RunResult:
         write_calls(folder / "mpc_calls.parquet", calls)
         (folder / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         if len(ts) > 1:
-            from controller.plots import plot_run
+            from twin_cosim.controller.plots import plot_run
 
             i = cols.index("p_x")
             plot_run(folder, loop.trajectory, ts[:, 0], ts[:, i : i + 3], err, calls)

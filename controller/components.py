@@ -12,10 +12,9 @@ import collections
 import math
 
 import numpy as np
-
-from controller.feedback import FeedbackLaw
-from controller.mpc import MpcSolution, TorqueMpc
-from twin.component import Component, ComponentError, StopSimulation
+from twin_cosim.controller.feedback import FeedbackLaw
+from twin_cosim.controller.mpc import MpcSolution, TorqueMpc
+from twin_cosim.twin.component import Component, ComponentError, StopSimulation
 
 
 class PlanHolder:

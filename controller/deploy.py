@@ -41,13 +41,12 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
-
-from controller.realtime import RealtimeResult, prepare, run_realtime
-from controller.robot_io import PERIOD
-from controller.run_config import RunConfig, describe_task, realistic_twin
-from controller.watchdogs import Watchdogs
-from twin.outcome import InputError, classify, deferred_signals, one_line, status_code
-from twin.twin_config import TwinConfig
+from twin_cosim.controller.realtime import RealtimeResult, prepare, run_realtime
+from twin_cosim.controller.robot_io import PERIOD
+from twin_cosim.controller.run_config import RunConfig, describe_task, realistic_twin
+from twin_cosim.controller.watchdogs import Watchdogs
+from twin_cosim.twin.outcome import InputError, classify, deferred_signals, one_line, status_code
+from twin_cosim.twin.twin_config import TwinConfig
 
 START_TOLERANCE_RAD = 0.01  # farther than this from the start pose: an approach first
 APPROACH_SPEED = 0.2  # rad/s, moveJ to the start pose
@@ -80,7 +79,7 @@ class DeployConfig:
 def task_to_deploy(c: DeployConfig, provenance: dict | None) -> tuple[RunConfig, str]:
     """(``c.task``, else the task the file was tuned for, else the default task; where
     it came from)."""
-    from controller.provenance import recorded_task
+    from twin_cosim.controller.provenance import recorded_task
 
     if c.task is not None:
         return c.task, c.task_source or "given"
@@ -90,7 +89,7 @@ def task_to_deploy(c: DeployConfig, provenance: dict | None) -> tuple[RunConfig,
 def task_source(provenance: dict | None, flags: list[str]) -> str:
     """Where a task comes from: the file's provenance (or the defaults, where it records
     none that can be read), changed by ``flags``."""
-    from controller.provenance import recorded_task, unrecorded_task_fields
+    from twin_cosim.controller.provenance import recorded_task, unrecorded_task_fields
 
     changed = f", changed by {', '.join(flags)}" if flags else ""
     if recorded_task(provenance) is None:
@@ -113,8 +112,7 @@ def static_checks(config: RunConfig) -> list[str]:
     and the joint speeds and torques (RNEA, gravity and payload included) the path itself
     needs within ``STATIC_MARGIN`` of the limits. Returns what was checked."""
     import pinocchio as pin
-
-    from controller.ik import UnreachableError, solve_ik
+    from twin_cosim.controller.ik import UnreachableError, solve_ik
 
     trajectory, robot, q0 = prepare(config)
     if trajectory.duration > MAX_DURATION_S:
@@ -217,9 +215,8 @@ def _write(folder: Path, result: RealtimeResult, config: RunConfig, summary: dic
     the least to lose)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
-
-    from controller.plots import plot_run
-    from twin.versions import versions
+    from twin_cosim.controller.plots import plot_run
+    from twin_cosim.twin.versions import versions
 
     rows = result.rows
     pq.write_table(pa.table({c: rows[:, i] for i, c in enumerate(result.columns)}),
@@ -286,7 +283,7 @@ def dry_run(
     extra: dict | None = None,
 ) -> dict:
     """The task in real time on the twin of ``config`` into ``folder``; its summary."""
-    from controller.twin_io import TwinIO
+    from twin_cosim.controller.twin_io import TwinIO
 
     _, robot, q0 = prepare(config)
     io = TwinIO(config, robot, q0)
@@ -308,9 +305,9 @@ def deploy(c: DeployConfig, confirm=input) -> dict:
     (``interrupted_while_writing``, exit code 130 / 143) and the summary returned; an
     exception after something was recorded commits it too, with a summary naming it,
     and goes on up."""
-    from controller.params import load_params_with_provenance
-    from controller.provenance import check_provenance
-    from twin.outputs import ResultFolder
+    from twin_cosim.controller.params import load_params_with_provenance
+    from twin_cosim.controller.provenance import check_provenance
+    from twin_cosim.twin.outputs import ResultFolder
 
     if c.skip_dry_run and c.robot_ip is None:
         raise InputError("--skip-dry-run without --robot-ip leaves nothing to run; drop it")
@@ -331,7 +328,7 @@ def deploy(c: DeployConfig, confirm=input) -> dict:
     folder = ResultFolder(c.out, c.overwrite, marker="summary.json", what="deploy folder")
     robot_io = None
     if c.robot_ip is not None:
-        from controller.ur_rtde_io import UrRtdeIO
+        from twin_cosim.controller.ur_rtde_io import UrRtdeIO
 
         robot_io = UrRtdeIO(c.robot_ip)  # its arguments checked before anything is written
     gates = {

@@ -18,10 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
-
-from controller.mpc import MpcSolution
-from controller.params import MpcParams
-from twin.model import RobotModel
+from twin_cosim.controller.mpc import MpcSolution
+from twin_cosim.controller.params import MpcParams
+from twin_cosim.twin.model import RobotModel
 
 PLAN_MODES = ("interpolate", "hold")
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED

@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pinocchio as pin
-
-from twin.model import RobotModel
+from twin_cosim.twin.model import RobotModel
 
 # Elbow up, tool down: the UR10e's usual working posture.
 Q_SEED = np.array([0.0, -np.pi / 2, np.pi / 2, -np.pi / 2, -np.pi / 2, 0.0])

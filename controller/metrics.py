@@ -9,14 +9,13 @@ from __future__ import annotations
 
 import numpy as np
 import pinocchio as pin
-
-from controller.run_config import FEEDBACK_RATE, RunConfig
-from controller.trajectories import Trajectory
-from twin.master import RunOutcome
-from twin.model import RobotModel
-from twin.outcome import ExitCode, classify
-from twin.plants import describe_plant
-from twin.versions import versions
+from twin_cosim.controller.run_config import FEEDBACK_RATE, RunConfig
+from twin_cosim.controller.trajectories import Trajectory
+from twin_cosim.twin.master import RunOutcome
+from twin_cosim.twin.model import RobotModel
+from twin_cosim.twin.outcome import ExitCode, classify
+from twin_cosim.twin.plants import describe_plant
+from twin_cosim.twin.versions import versions
 
 
 def run_status(outcome: RunOutcome) -> tuple[str, ExitCode]:

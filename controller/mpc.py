@@ -20,11 +20,10 @@ from dataclasses import dataclass
 
 import crocoddyl
 import numpy as np
-
-from controller.mpc_config import MpcConfig
-from controller.params import MpcParams
-from controller.trajectories import Trajectory
-from twin.model import RobotModel
+from twin_cosim.controller.mpc_config import MpcConfig
+from twin_cosim.controller.params import MpcParams
+from twin_cosim.controller.trajectories import Trajectory
+from twin_cosim.twin.model import RobotModel
 
 _StdVec = crocoddyl.StdVec_VectorXs
 

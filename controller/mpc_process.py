@@ -24,8 +24,7 @@ import time
 import traceback
 
 import numpy as np
-
-from controller.mpc import MpcSolution
+from twin_cosim.controller.mpc import MpcSolution
 
 # flags: what the two processes tell each other, one float64 each.
 STOP, READY, FAILED, CALLS = range(4)
@@ -129,9 +128,9 @@ class SharedBlock:
 def _serve(raw, config_dict: dict, nq: int, horizon: int, calls: int) -> None:
     """The MPC process: the same TorqueMpc as ``run`` on the same RunConfig, called at
     each MPC tick from the loop's state at that tick (or the first one after it)."""
-    from controller.closed_loop import validate
-    from controller.mpc import TorqueMpc
-    from controller.run_config import RunConfig
+    from twin_cosim.controller.closed_loop import validate
+    from twin_cosim.controller.mpc import TorqueMpc
+    from twin_cosim.controller.run_config import RunConfig
 
     block = SharedBlock(raw, nq, horizon, calls)
     try:

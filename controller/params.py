@@ -48,10 +48,9 @@ from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
-
-from twin.config_files import describe, is_number, read_mapping, toml_dumps
-from twin.outcome import InputError
-from twin.outputs import write_atomic
+from twin_cosim.twin.config_files import describe, is_number, read_mapping, toml_dumps
+from twin_cosim.twin.outcome import InputError
+from twin_cosim.twin.outputs import write_atomic
 
 TUNED_KEYS = ("w_pos", "w_rot", "w_tau", "w_v", "Kp", "Kd", "Kp_c", "Kd_c")
 FIXED_KEYS = ("w_lim_tau", "w_lim_x")

@@ -9,8 +9,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
-
-from controller.trajectories import PLANES, Trajectory
+from twin_cosim.controller.trajectories import PLANES, Trajectory
 
 
 def plot_run(

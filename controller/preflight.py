@@ -4,11 +4,10 @@ reachability (inverse kinematics)."""
 from __future__ import annotations
 
 import numpy as np
-
-from controller.ik import UnreachableError, solve_ik
-from controller.trajectories import Trajectory
-from twin.model import RobotModel
-from twin.outcome import InputError
+from twin_cosim.controller.ik import UnreachableError, solve_ik
+from twin_cosim.controller.trajectories import Trajectory
+from twin_cosim.twin.model import RobotModel
+from twin_cosim.twin.outcome import InputError
 
 
 def start_configuration(robot: RobotModel, traj: Trajectory) -> np.ndarray:

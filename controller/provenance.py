@@ -56,11 +56,11 @@ from dataclasses import replace
 from pathlib import Path
 from typing import NamedTuple
 
-from controller.params import MpcParams
-from controller.run_config import RunConfig, validate
-from twin.config_files import is_number
-from twin.outcome import InputError
-from twin.twin_config import TwinConfig
+from twin_cosim.controller.params import MpcParams
+from twin_cosim.controller.run_config import RunConfig, validate
+from twin_cosim.twin.config_files import is_number
+from twin_cosim.twin.outcome import InputError
+from twin_cosim.twin.twin_config import TwinConfig
 
 # Largest share of the control periods in which the torque command may have hit a limit:
 # 1% (0.3 s of a 30 s run). A controller that leans on the limits tracks by luck of the

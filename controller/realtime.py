@@ -36,15 +36,14 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-
-from controller.closed_loop import start_configuration, validate
-from controller.feedback import FeedbackLaw
-from controller.mpc_process import MpcProcess
-from controller.robot_io import PERIOD, RobotIO
-from controller.watchdogs import Watchdogs
-from twin.limits import JointLimits, joint_label
-from twin.outcome import Terminated, deferred_signals
-from twin.ur10e_params import JOINTS
+from twin_cosim.controller.closed_loop import start_configuration, validate
+from twin_cosim.controller.feedback import FeedbackLaw
+from twin_cosim.controller.mpc_process import MpcProcess
+from twin_cosim.controller.robot_io import PERIOD, RobotIO
+from twin_cosim.controller.watchdogs import Watchdogs
+from twin_cosim.twin.limits import JointLimits, joint_label
+from twin_cosim.twin.outcome import Terminated, deferred_signals
+from twin_cosim.twin.ur10e_params import JOINTS
 
 FIRST_PLAN_TIMEOUT_S = 60.0  # the MPC process starts (imports, model) and solves once
 PROBLEM_EVERY = 25  # periods between two calls of io.problem() (50 ms): it costs RTDE reads

@@ -10,19 +10,19 @@ import math
 from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING
 
-from controller.mpc_config import MpcConfig
-from controller.params import MpcParams
-from controller.trajectories import DEFAULT_CENTER, Trajectory, make_trajectory
-from twin.config_files import is_number
-from twin.friction import FrictionParams
-from twin.outcome import InputError
-from twin.plants import check_plant_spec
-from twin.timebase import MAX_STOP_TIME, period_steps, to_ns
-from twin.twin_config import TwinConfig
-from twin.ur10e_params import CONTROL_PERIOD
+from twin_cosim.controller.mpc_config import MpcConfig
+from twin_cosim.controller.params import MpcParams
+from twin_cosim.controller.trajectories import DEFAULT_CENTER, Trajectory, make_trajectory
+from twin_cosim.twin.config_files import is_number
+from twin_cosim.twin.friction import FrictionParams
+from twin_cosim.twin.outcome import InputError
+from twin_cosim.twin.plants import check_plant_spec
+from twin_cosim.twin.timebase import MAX_STOP_TIME, period_steps, to_ns
+from twin_cosim.twin.twin_config import TwinConfig
+from twin_cosim.twin.ur10e_params import CONTROL_PERIOD
 
 if TYPE_CHECKING:  # pinocchio is loaded where a robot is built, not with a configuration
-    from twin.model import Ur10eDescription
+    from twin_cosim.twin.model import Ur10eDescription
 
 MPC_RATES = (125.0, 250.0, 500.0)
 # The realistic twin the tuner's high fidelity and deploy's dry run use by default:
@@ -34,7 +34,7 @@ def realistic_twin() -> tuple[str, TwinConfig]:
     """The realistic twin's plant and twin (tune's fidelities, deploy's dry run,
     robustness's nominal twin): the built FMU (``twin-cosim fmu build``), else Pinocchio,
     whose dynamics it equals (tests/test_plants_agree.py), with ``REALISTIC_TWIN``."""
-    from twin.fmu.locations import DEFAULT_OUTPUT
+    from twin_cosim.twin.fmu.locations import DEFAULT_OUTPUT
 
     plant = str(DEFAULT_OUTPUT) if DEFAULT_OUTPUT.is_file() else "pinocchio"
     return plant, REALISTIC_TWIN
@@ -79,7 +79,7 @@ class RunConfig:
     def robot_description(self) -> Ur10eDescription:
         """The robot the plant simulates and the controller's model carries: the
         published UR10e with the payload and the twin file's payload and armature."""
-        from twin.model import Ur10eDescription
+        from twin_cosim.twin.model import Ur10eDescription
 
         return self.twin.robot_description(Ur10eDescription(payload_mass=self.payload_mass))
 
@@ -183,8 +183,8 @@ def _check_types(config: RunConfig) -> None:
 
 
 def _validate(config: RunConfig) -> Trajectory:
-    from controller.feedback import PLAN_MODES
-    from twin.integrators import find_integrator
+    from twin_cosim.controller.feedback import PLAN_MODES
+    from twin_cosim.twin.integrators import find_integrator
 
     _check_types(config)
     if config.plan_mode not in PLAN_MODES:

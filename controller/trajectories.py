@@ -13,8 +13,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-
-from twin.outcome import InputError
+from twin_cosim.twin.outcome import InputError
 
 # tool0 z axis pointing down, x along base y: the UR10e's usual "tool down" pose.
 TOOL_DOWN = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])

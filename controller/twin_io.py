@@ -20,12 +20,11 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 from scipy.spatial.transform import Rotation
-
-from controller.robot_io import PERIOD
-from twin.model import RobotModel
-from twin.outcome import InputError
-from twin.plants.factory import make_plant
-from twin.realtime import Pacer, RealtimeTwin
+from twin_cosim.controller.robot_io import PERIOD
+from twin_cosim.twin.model import RobotModel
+from twin_cosim.twin.outcome import InputError
+from twin_cosim.twin.plants.factory import make_plant
+from twin_cosim.twin.realtime import Pacer, RealtimeTwin
 
 
 class TwinIO:

@@ -43,9 +43,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
-
-from twin.friction import UR_COULOMB_SCALE, UR_VISCOUS_SCALE
-from twin.outcome import InputError, one_line
+from twin_cosim.twin.friction import UR_COULOMB_SCALE, UR_VISCOUS_SCALE
+from twin_cosim.twin.outcome import InputError, one_line
 
 # rad/s^2: the deceleration of the leading joint in ``stop``. Not ``stopJ``'s default of
 # 2.0: a wrist at 3 rad/s (the default task's, the dry run shows) would travel 2.25 rad

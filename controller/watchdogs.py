@@ -9,7 +9,7 @@ import math
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
-from twin.outcome import InputError
+from twin_cosim.twin.outcome import InputError
 
 # Each bound's sensible range: (low, high, low included, high included, what it is).
 _RANGES: dict[str, tuple[float, float, bool, bool, str]] = {
@@ -62,7 +62,7 @@ class Watchdogs:
     def load(cls, path: str | Path | None) -> Watchdogs:
         """The defaults, replaced by the keys of a TOML / YAML / JSON file (None: the
         defaults); an unknown key or a value outside its range is an ``InputError``."""
-        from twin.config_files import number, read_mapping
+        from twin_cosim.twin.config_files import number, read_mapping
 
         if path is None:
             return cls()

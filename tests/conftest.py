@@ -11,8 +11,7 @@ import pytest
 if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
 
-from twin.model import Ur10eDescription
-
+from twin_cosim.twin.model import Ur10eDescription
 
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
@@ -55,6 +54,6 @@ def robot():
 @pytest.fixture(scope="session")
 def fmu_path(tmp_path_factory):
     """The product FMU, built once per session from the sources."""
-    from twin.fmu_build import build_fmu
+    from twin_cosim.twin.fmu_build import build_fmu
 
     return build_fmu(tmp_path_factory.mktemp("fmu") / "ur10e.fmu")

@@ -7,7 +7,7 @@ import socket
 import struct
 import threading
 
-from twin.rtde import protocol as p
+from twin_cosim.twin.rtde import protocol as p
 
 
 class Raw:

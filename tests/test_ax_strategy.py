@@ -6,10 +6,9 @@ anew for every new number of trials: each new n pays that, ~5-15 s."""
 
 import numpy as np
 import pytest
-
-from tuning.ax_strategy import ax_propose
-from tuning.objective import FAILED_J, SyntheticProblem
-from tuning.space import latin_hypercube
+from twin_cosim.tuning.ax_strategy import ax_propose
+from twin_cosim.tuning.objective import FAILED_J, SyntheticProblem
+from twin_cosim.tuning.space import latin_hypercube
 
 # One worker runs the module: its module fixtures are computed once, not on each worker.
 pytestmark = pytest.mark.xdist_group("ax_strategy")
@@ -124,7 +123,8 @@ def test_a_study_proposes_with_axs_saasbo(tmp_path, capsys):
     """tune --method ax-saasbo: the study's design, store and executor, Ax's proposals."""
     import json
 
-    from tuning import StudyStore
+    from twin_cosim.tuning import StudyStore
+
     from twin_cosim.cli import main
 
     args = ["tune", "--problem", "synthetic", "--method", "ax-saasbo", "--init", "6",

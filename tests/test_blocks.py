@@ -2,16 +2,16 @@ import json
 
 import numpy as np
 import pytest
+from twin_cosim.twin.blocks import DelayBlock, NoiseBlock
+from twin_cosim.twin.component import Component
+from twin_cosim.twin.friction import FrictionParams
+from twin_cosim.twin.master import Execution
+from twin_cosim.twin.plants.factory import friction_start_values
+from twin_cosim.twin.plants.fmu_plant import FmuPlant
+from twin_cosim.twin.plants.pinocchio_plant import PinocchioPlant
+from twin_cosim.twin.twin_config import TwinConfig, load_twin_config
 from twin_support import Q_START
 
-from twin.blocks import DelayBlock, NoiseBlock
-from twin.component import Component
-from twin.friction import FrictionParams
-from twin.master import Execution
-from twin.plants.factory import friction_start_values
-from twin.plants.fmu_plant import FmuPlant
-from twin.plants.pinocchio_plant import PinocchioPlant
-from twin.twin_config import TwinConfig, load_twin_config
 from twin_cosim.cli import main
 
 
@@ -202,8 +202,7 @@ def test_fmu_delay_means_what_the_delay_block_means(robot, fmu_path, delay):
 def test_noise_defaults_are_one_set(fmu_path):
     """The FMU's noise_q_std / noise_v_std start values are twin.twin_config.NoiseParams'."""
     from fmpy import read_model_description
-
-    from twin.twin_config import NoiseParams
+    from twin_cosim.twin.twin_config import NoiseParams
 
     start = {v.name: v.start for v in read_model_description(str(fmu_path)).modelVariables}
     assert float(start["noise_q_std"]) == NoiseParams().q_std

@@ -198,7 +198,7 @@ def test_ctrl_c_and_sigterm_keep_partial_results(tmp_path, sig, code):
 def test_mpc_latency_holds_the_previous_plan(tmp_path):
     """--mpc-latency: each plan acts from its state's time + the latency, the previous
     one until then (the first at once); 0 is the run without it, bit for bit."""
-    from controller.components import PlanHolder
+    from twin_cosim.controller.components import PlanHolder
 
     h = PlanHolder()
     h.publish("plan0", 4_000_000)

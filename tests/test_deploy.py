@@ -15,16 +15,16 @@ from typing import ClassVar
 
 import numpy as np
 import pytest
+from twin_cosim.controller.deploy import DeployConfig, deploy
+from twin_cosim.controller.realtime import _Guard, prepare, run_realtime
+from twin_cosim.controller.run_config import RunConfig
+from twin_cosim.controller.twin_io import TwinIO
+from twin_cosim.controller.watchdogs import Watchdogs
+from twin_cosim.tuning import StudySettings, TwinProblem, run_study
+from twin_cosim.twin.outcome import InputError
+from twin_cosim.validation.logs import read_log
 
-from controller.deploy import DeployConfig, deploy
-from controller.realtime import _Guard, prepare, run_realtime
-from controller.run_config import RunConfig
-from controller.twin_io import TwinIO
-from controller.watchdogs import Watchdogs
-from tuning import StudySettings, TwinProblem, run_study
-from twin.outcome import InputError
 from twin_cosim.cli import main
-from validation.logs import read_log
 
 TASK = RunConfig(stop_time=0.4)
 # This machine runs the tests beside the loop: watchdogs that let the other triggers be
@@ -85,7 +85,7 @@ def test_the_dry_run_writes_what_validate_reads(params, tmp_path, capsys):
 
 def test_one_core_is_said_before_the_run_and_kept(params, tmp_path, capsys, monkeypatch):
     """On one core the MPC's process and the 500 Hz loop share it: said, and recorded."""
-    import controller.deploy as deploy_module
+    import twin_cosim.controller.deploy as deploy_module
 
     monkeypatch.setattr(deploy_module.os, "sched_getaffinity", lambda pid: {0})
     out = tmp_path / "dep"
@@ -185,7 +185,7 @@ def test_each_watchdog_stops_the_twin(watchdogs, code, reason):
 
 
 def test_saturation_and_non_finite_trip_the_guard():
-    from twin.model import Ur10eDescription
+    from twin_cosim.twin.model import Ur10eDescription
 
     g = _Guard(Watchdogs(max_saturated_s=0.01), Ur10eDescription().build())
     z = np.zeros(6)
@@ -216,7 +216,7 @@ class _LosesConnection(TwinIO):
 @pytest.fixture(scope="module")
 def tuned_task(params):
     """TASK with the tuned file's values: within the speed watchdog over its 0.4 s."""
-    from controller.params import load_params_with_provenance
+    from twin_cosim.controller.params import load_params_with_provenance
 
     return replace(TASK, params=load_params_with_provenance(params)[0])
 
@@ -309,7 +309,7 @@ class _ArmOnTheTwin(TwinIO):
         _ArmOnTheTwin.instances.append(self)
 
     def connect(self):
-        from controller.run_config import realistic_twin
+        from twin_cosim.controller.run_config import realistic_twin
 
         config = replace(TASK, twin=realistic_twin()[1])
         _, robot, q0 = prepare(config)
@@ -326,9 +326,9 @@ class _ArmOnTheTwin(TwinIO):
 def test_the_robot_path_after_the_dry_run(params, tmp_path, monkeypatch):
     """deploy --robot-ip: the dry run first (its files in out/dry_run), the approach only
     when confirmed, then the run on the 'robot' (a twin behind the same interface)."""
-    import controller.ur_rtde_io
+    import twin_cosim.controller.ur_rtde_io as ur_rtde_io
 
-    monkeypatch.setattr(controller.ur_rtde_io, "UrRtdeIO", _ArmOnTheTwin)
+    monkeypatch.setattr(ur_rtde_io, "UrRtdeIO", _ArmOnTheTwin)
     c = DeployConfig(params=params, task=TASK, robot_ip="10.0.0.9", out=tmp_path / "no",
                      watchdogs=LENIENT)  # fmt: skip
     with pytest.raises(InputError, match="approach to the start pose was declined"):
@@ -392,7 +392,7 @@ def test_deploy_to_the_rtde_twin_end_to_end(params, tmp_path):
 def test_the_guard_names_a_joint_as_serve_does():
     """One joint, one name: UR's (serve's protective stop says the same), never a number
     that one reader counts from 0 and another from 1."""
-    from twin.model import Ur10eDescription
+    from twin_cosim.twin.model import Ur10eDescription
 
     g = _Guard(Watchdogs(), Ur10eDescription().build())
     z = np.zeros(6)
@@ -437,9 +437,9 @@ def test_a_watchdog_bound_outside_its_range_is_refused(params, tmp_path, capsys,
 
 def _signalled_plots(monkeypatch, signum=None, raises=None):
     """plot_run that signals this process (held: the plots go on) or raises."""
-    import controller.plots
+    import twin_cosim.controller.plots as controller_plots
 
-    plot_run = controller.plots.plot_run
+    plot_run = controller_plots.plot_run
 
     def plots(*args, **kwargs):
         if raises is not None:
@@ -447,7 +447,7 @@ def _signalled_plots(monkeypatch, signum=None, raises=None):
         os.kill(os.getpid(), signum)
         return plot_run(*args, **kwargs)
 
-    monkeypatch.setattr(controller.plots, "plot_run", plots)
+    monkeypatch.setattr(controller_plots, "plot_run", plots)
 
 
 def _short_dry_run(params, tmp_path):
@@ -533,10 +533,9 @@ def test_a_robot_that_disappears_is_a_stop_within_a_few_periods(params, tmp_path
     import subprocess
     import sys
 
+    from twin_cosim.controller.robot_io import PERIOD
+    from twin_cosim.controller.ur_rtde_io import STALE_STATE_S
     from twin_support import skip_unless_free, start_serve
-
-    from controller.robot_io import PERIOD
-    from controller.ur_rtde_io import STALE_STATE_S
 
     skip_unless_free(29999, 30003, 30004)
     serve = start_serve(["-m", "twin_cosim", "serve"], "RTDE on 127.0.0.1:30004", 30.0)
@@ -549,7 +548,7 @@ def test_a_robot_that_disappears_is_a_stop_within_a_few_periods(params, tmp_path
             "--watchdogs", str(lenient)]  # fmt: skip
     script = (
         "import os, signal, sys\n"
-        "import controller.ur_rtde_io as m\n"
+        "import twin_cosim.controller.ur_rtde_io as m\n"
         "from twin_cosim.cli import main\n"
         "command, n = m.UrRtdeIO.command, [0]\n"
         "def killing(io, tau):\n"

@@ -5,12 +5,11 @@ import math
 import numpy as np
 import pinocchio as pin
 import pytest
-
-from twin.component import ComponentError
-from twin.friction import FrictionParams
-from twin.model import Ur10eDescription
-from twin.plants.exudyn_plant import ExudynPlant
-from twin.plants.pinocchio_plant import PinocchioPlant
+from twin_cosim.twin.component import ComponentError
+from twin_cosim.twin.friction import FrictionParams
+from twin_cosim.twin.model import Ur10eDescription
+from twin_cosim.twin.plants.exudyn_plant import ExudynPlant
+from twin_cosim.twin.plants.pinocchio_plant import PinocchioPlant
 
 Q0 = np.array([-0.0070411, -1.66363038, 2.06674712, -1.97391307, -1.57079633, -0.0070411])
 DT_NS = 2_000_000  # 2 ms communication step

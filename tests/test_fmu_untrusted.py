@@ -15,13 +15,13 @@ import numpy as np
 import pytest
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
+from twin_cosim.twin.fmu import locations
+from twin_cosim.twin.fmu.binary import _probe_in_child, probe_binary
+from twin_cosim.twin.fmu.inspection import validate_fmu
+from twin_cosim.twin.outcome import ExitCode
+from twin_cosim.twin.plants import check_plant_spec
+from twin_cosim.twin.plants.fmu_plant import FmuError, FmuPlant
 
-from twin.fmu import locations
-from twin.fmu.binary import _probe_in_child, probe_binary
-from twin.fmu.inspection import validate_fmu
-from twin.outcome import ExitCode
-from twin.plants import check_plant_spec
-from twin.plants.fmu_plant import FmuError, FmuPlant
 from twin_cosim.cli import main
 
 BINARY = "binaries/linux64/ur10e.so"
@@ -351,7 +351,7 @@ def test_locations_do_not_depend_on_the_working_folder(tmp_path, monkeypatch):
     assert set(locations.read_sources()) == {"ur10e_fmu.c", "ur10e_dynamics.c", "ur10e_dynamics.h"}
     assert locations.in_checkout() and locations.default_fmu_path() == root / "fmus" / "ur10e.fmu"
     # an installed copy (site-packages: no pyproject.toml) builds into the user cache
-    site = tmp_path / "site-packages"
+    site = tmp_path / "site-packages" / "twin_cosim"
     (site / "fmus" / "src").mkdir(parents=True)
     assert not locations.in_checkout(site)
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
@@ -359,12 +359,13 @@ def test_locations_do_not_depend_on_the_working_folder(tmp_path, monkeypatch):
 
 
 def test_the_wheel_carries_the_c_sources():
-    """pyproject's package discovery (as setuptools expands it) finds the namespace
-    package fmus.src, whose package data are the C files, so `pip install .` ships them
-    beside twin/ (checked by hand: wheel -> fresh venv -> `fmu build` from /tmp)."""
+    """pyproject maps the namespace package twin_cosim.fmus.src onto fmus/src, whose
+    package data are the C files, so `pip install .` ships them beside twin_cosim/twin
+    (checked by hand: wheel -> fresh venv -> `fmu build` from /tmp)."""
     from setuptools.config.pyprojecttoml import read_configuration
 
     root = Path(__file__).resolve().parents[1]
     st = read_configuration(root / "pyproject.toml")["tool"]["setuptools"]
-    assert "fmus.src" in st["packages"] and "fmus" not in st["packages"]
+    assert "twin_cosim.fmus.src" in st["packages"] and st["package-dir"]["twin_cosim.fmus.src"]
+    assert (root / st["package-dir"]["twin_cosim.fmus.src"]) == locations.SRC_DIR
     assert {"*.c", "*.h"} <= set(st["package-data"][""])  # "" = every package

@@ -6,12 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
-
-from twin.friction import FrictionParams, implicit_velocity
-from twin.plants.exudyn_plant import ExudynPlant
-from twin.plants.factory import friction_start_values
-from twin.plants.fmu_plant import FmuPlant
-from twin.plants.pinocchio_plant import PinocchioPlant
+from twin_cosim.twin.friction import FrictionParams, implicit_velocity
+from twin_cosim.twin.plants.exudyn_plant import ExudynPlant
+from twin_cosim.twin.plants.factory import friction_start_values
+from twin_cosim.twin.plants.fmu_plant import FmuPlant
+from twin_cosim.twin.plants.pinocchio_plant import PinocchioPlant
 
 Q0 = np.array([-0.0070411, -1.66363038, 2.06674712, -1.97391307, -1.57079633, -0.0070411])
 DT_NS = 2_000_000

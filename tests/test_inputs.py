@@ -7,10 +7,10 @@ import tomllib
 from pathlib import Path
 
 import pytest
+from twin_cosim.controller.trajectories import make_trajectory
+from twin_cosim.twin.outcome import InputError
+from twin_cosim.twin.twin_config import TwinConfig, load_twin_config
 
-from controller.trajectories import make_trajectory
-from twin.outcome import InputError
-from twin.twin_config import TwinConfig, load_twin_config
 from twin_cosim.cli import main
 
 # Short enough that a case the checks let through would end quickly (and then fail).

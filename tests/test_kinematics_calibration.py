@@ -10,12 +10,11 @@ import numpy as np
 import pinocchio as pin
 import pytest
 from scipy.spatial.transform import Rotation
-
-from twin import ur10e_params as ur
-from twin.model import DhDeltas, Ur10eDescription, _joint_origin, dh_forward_kinematics
-from twin.outcome import InputError
-from validation.generator import LogSpec, RobotTruth, generate
-from validation.kinematics_fit import (
+from twin_cosim.twin import ur10e_params as ur
+from twin_cosim.twin.model import DhDeltas, Ur10eDescription, _joint_origin, dh_forward_kinematics
+from twin_cosim.twin.outcome import InputError
+from twin_cosim.validation.generator import LogSpec, RobotTruth, generate
+from twin_cosim.validation.kinematics_fit import (
     N_PARAMS,
     _frames,
     _jacobian,
@@ -25,7 +24,7 @@ from validation.kinematics_fit import (
     description_with,
     fit_kinematics,
 )
-from validation.logs import RobotLog
+from twin_cosim.validation.logs import RobotLog
 
 # One worker runs the module: its module fixtures are computed once, not on each worker.
 pytestmark = pytest.mark.xdist_group("kinematics_calibration")

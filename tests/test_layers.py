@@ -1,13 +1,17 @@
 """Imports flow one way (the README's layout): twin <- controller <- tuning; validation
-uses twin and controller; the CLI (twin_cosim) imports every layer and nothing imports it."""
+uses twin and controller; the CLI (twin_cosim.cli) imports every layer and nothing
+imports it. Every layer is imported under the one name twin_cosim (twin_cosim.twin, ...),
+never by its folder's bare name."""
 
 import ast
+import re
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-LAYERS = ("twin", "controller", "tuning", "validation", "twin_cosim")
+FOLDERS = ("twin", "controller", "tuning", "validation")  # installed as twin_cosim.<folder>
+LAYERS = (*FOLDERS, "twin_cosim")
 # package -> the project packages it may import
 ALLOWED = {
     "twin": {"twin"},
@@ -18,18 +22,40 @@ ALLOWED = {
 }
 
 
+def layer_of(module: str) -> str | None:
+    """The layer a dotted module name belongs to: "twin" for twin_cosim.twin.model,
+    "twin_cosim" for the CLI and the package itself, "bare twin" for twin.model (the
+    folder's name, which an installed twin-cosim does not have), None outside."""
+    parts = module.split(".")
+    if parts[0] in FOLDERS:
+        return f"bare {parts[0]}"
+    if parts[0] != "twin_cosim":
+        return None
+    return parts[1] if len(parts) > 1 and parts[1] in FOLDERS else "twin_cosim"
+
+
 def imported_packages(path: Path) -> set[str]:
-    """Top-level project packages imported anywhere in a module (function bodies too)."""
+    """Layers imported anywhere in a module (function bodies too)."""
     found = set()
     for node in ast.walk(ast.parse(path.read_text(), str(path))):
         if isinstance(node, ast.Import):
             names = [a.name for a in node.names]
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
             names = [node.module]
+            if node.module == "twin_cosim":  # from twin_cosim import tuning
+                names += [f"twin_cosim.{a.name}" for a in node.names]
         else:
             continue
-        found |= {n.split(".")[0] for n in names} & set(LAYERS)
+        found |= {layer for n in names if (layer := layer_of(n)) is not None}
     return found
+
+
+def module_name(path: Path) -> str:
+    """The dotted name a project file is imported by: twin/model.py is twin_cosim.twin.model."""
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts if parts[0] == "twin_cosim" else ["twin_cosim", *parts])
 
 
 @pytest.mark.parametrize("package", LAYERS)
@@ -44,20 +70,47 @@ def test_imports_flow_one_way(package):
 
 def test_the_checker_sees_a_violation(tmp_path):
     module = tmp_path / "m.py"
-    module.write_text("def f():\n    from tuning.study import Study\n")
+    module.write_text("def f():\n    from twin_cosim.tuning.study import Study\n")
     assert imported_packages(module) == {"tuning"}
+    module.write_text("from twin_cosim import tuning\nimport twin.model\n")
+    assert imported_packages(module) == {"tuning", "twin_cosim", "bare twin"}
+
+
+def test_no_file_imports_a_layer_by_its_folders_name():
+    """From a checkout `import twin` would find the folder and load a second copy of
+    every module beside twin_cosim.twin's; installed, there is no `twin` at all."""
+    files = [p for d in (*LAYERS, "tests", "bench") for p in sorted((ROOT / d).rglob("*.py"))]
+    bare = {
+        str(p.relative_to(ROOT)): sorted(x for x in imported_packages(p) if x.startswith("bare"))
+        for p in files
+    }
+    assert {k: v for k, v in bare.items() if v} == {}
+    # nor in the code the tests and benchmarks hand to another interpreter (strings)
+    spoken = re.compile(rf"(?<!twin_cosim )\b(from|import) ({'|'.join(FOLDERS)})[. \n]")
+    quoted = {
+        str(p.relative_to(ROOT)): [
+            n.value[:60]
+            for n in ast.walk(ast.parse(p.read_text()))
+            if isinstance(n, ast.Constant) and isinstance(n.value, str) and spoken.search(n.value)
+        ]
+        for p in files
+        if p.name != "test_layers.py"
+    }
+    assert {k: v for k, v in quoted.items() if v} == {}
+
+
+def test_every_package_folder_is_installed_under_twin_cosim():
+    from setuptools.config.pyprojecttoml import read_configuration
+
+    st = read_configuration(ROOT / "pyproject.toml")["tool"]["setuptools"]
+    folders = {module_name(p.parent) for d in LAYERS for p in (ROOT / d).rglob("__init__.py")}
+    assert folders <= set(st["packages"])
+    assert {f: st["package-dir"][f"twin_cosim.{f}"] for f in FOLDERS} == {f: f for f in FOLDERS}
 
 
 def project_modules() -> dict[str, Path]:
     """Dotted name -> file, for every module of the project's packages."""
-    modules = {}
-    for package in LAYERS:
-        for path in sorted((ROOT / package).rglob("*.py")):
-            parts = list(path.relative_to(ROOT).with_suffix("").parts)
-            if parts[-1] == "__init__":
-                parts.pop()
-            modules[".".join(parts)] = path
-    return modules
+    return {module_name(p): p for d in LAYERS for p in sorted((ROOT / d).rglob("*.py"))}
 
 
 def import_graph(modules: dict[str, Path]) -> dict[str, set[str]]:

@@ -2,8 +2,7 @@
 protective stops), and the one way joints are named in what they say."""
 
 import numpy as np
-
-from twin.limits import JointLimits, joint_label
+from twin_cosim.twin.limits import JointLimits, joint_label
 
 
 def test_each_bound_is_judged_once_with_its_margins(robot):

@@ -1,11 +1,10 @@
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-
-from twin.component import Component, StopSimulation
-from twin.master import Execution
-from twin.observers import DivergenceMonitor, TimeSeriesRecorder
-from twin.timebase import period_steps
+from twin_cosim.twin.component import Component, StopSimulation
+from twin_cosim.twin.master import Execution
+from twin_cosim.twin.observers import DivergenceMonitor, TimeSeriesRecorder
+from twin_cosim.twin.timebase import period_steps
 
 
 class Counter(Component):

@@ -1,9 +1,8 @@
 import numpy as np
 import pinocchio as pin
 import pytest
-
-from twin import ur10e_params as ur
-from twin.model import Ur10eDescription, dh_forward_kinematics
+from twin_cosim.twin import ur10e_params as ur
+from twin_cosim.twin.model import Ur10eDescription, dh_forward_kinematics
 
 
 def test_forward_kinematics_equals_ur_dh_closed_form(robot):

@@ -10,16 +10,16 @@ import numpy as np
 import pinocchio as pin
 import pyarrow.parquet as pq
 import pytest
+from twin_cosim.controller.closed_loop import RunConfig, simulate
+from twin_cosim.twin.component import Component, ComponentError
+from twin_cosim.twin.friction import FrictionParams
+from twin_cosim.twin.master import Execution, Observer
+from twin_cosim.twin.model import Ur10eDescription
+from twin_cosim.twin.outcome import ExitCode, InputError, Terminated, classify, deferred_signals
+from twin_cosim.twin.outputs import ResultFolder
+from twin_cosim.twin.plants.pinocchio_plant import PinocchioPlant
+from twin_cosim.twin.twin_config import NoiseParams, TwinConfig
 
-from controller.closed_loop import RunConfig, simulate
-from twin.component import Component, ComponentError
-from twin.friction import FrictionParams
-from twin.master import Execution, Observer
-from twin.model import Ur10eDescription
-from twin.outcome import ExitCode, InputError, Terminated, classify, deferred_signals
-from twin.outputs import ResultFolder
-from twin.plants.pinocchio_plant import PinocchioPlant
-from twin.twin_config import NoiseParams, TwinConfig
 from twin_cosim.cli import main
 
 QUICK = ["--stop-time", "0.2", "--quiet"]
@@ -163,7 +163,7 @@ def test_rows_hold_the_state_of_their_own_time_and_the_reference(tmp_path):
         np.testing.assert_allclose(
             row[ip : ip + 3], data.oMf[robot.tool_id].translation, atol=1e-12
         )
-    from controller.trajectories import make_trajectory
+    from twin_cosim.controller.trajectories import make_trajectory
 
     traj = make_trajectory("hexagon", 0.10, cfg.center, 30.0, "xy", 0.0)
     np.testing.assert_allclose(ts[:, ides : ides + 3], traj.sample(ts[:, 0])[0], atol=1e-15)
@@ -191,7 +191,7 @@ def test_signals_are_held_while_a_result_is_written():
 
 _STOPPING = """
 import os, signal, sys
-from twin.outcome import Terminated, deferred_signals, stop_on_first_interrupt
+from twin_cosim.twin.outcome import Terminated, deferred_signals, stop_on_first_interrupt
 with stop_on_first_interrupt():
     try:
         os.kill(os.getpid(), signal.SIGTERM)
@@ -223,8 +223,7 @@ def test_ctrl_c_inside_a_recorder_write_loses_no_row(tmp_path, monkeypatch):
     """The interrupt lands while a chunk is written (pyarrow's first write): the chunk is
     written whole, then the interrupt is delivered; teardown writes the rest."""
     import pyarrow.parquet as pq_module
-
-    from twin.observers import TimeSeriesRecorder
+    from twin_cosim.twin.observers import TimeSeriesRecorder
 
     x = np.zeros(2)
     rec = TimeSeriesRecorder({"x": (x, ["a", "b"])}, path=tmp_path / "ts.parquet", chunk_rows=3)
@@ -314,7 +313,7 @@ def test_an_interrupt_a_callback_swallowed_is_raised_again_at_the_next_safe_poin
     again where the job looks (the study's loop), and only while it is in force."""
     import gc
 
-    from twin.outcome import raise_if_interrupted, stop_on_first_interrupt
+    from twin_cosim.twin.outcome import raise_if_interrupted, stop_on_first_interrupt
 
     swallowed = []
 
@@ -337,7 +336,7 @@ def test_an_interrupt_a_callback_swallowed_is_raised_again_at_the_next_safe_poin
 
 
 def test_every_end_a_summary_names_has_one_exit_code():
-    from twin.outcome import status_code
+    from twin_cosim.twin.outcome import status_code
 
     ends = {"ok": 0, "completed": 0, "diverged": 3, "error": 4, "interrupted": 130,
             "terminated": 143, "limits": 6, "robot": 6, "plan_age": 6}  # fmt: skip

@@ -6,9 +6,9 @@ import sys
 import time
 
 import pytest
+from twin_cosim.twin.outcome import InputError
+from twin_cosim.twin.outputs import STAMP, DestinationTakenError, ResultFolder
 
-from twin.outcome import InputError
-from twin.outputs import STAMP, DestinationTakenError, ResultFolder
 from twin_cosim.cli import main
 
 RUN = ["run", "--plant", "pinocchio", "--quiet"]

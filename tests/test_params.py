@@ -2,8 +2,7 @@ import re
 
 import numpy as np
 import pytest
-
-from controller.params import MpcParams, ParamsError, load_params
+from twin_cosim.controller.params import MpcParams, ParamsError, load_params
 
 
 @pytest.mark.parametrize("suffix", [".toml", ".yaml", ".json"])
@@ -59,7 +58,7 @@ def test_missing_file(tmp_path):
 
 def test_params_error_is_bad_input():
     # The CLI maps InputError to exit code 2 with one line; a ParamsError must be one.
-    from twin.outcome import InputError
+    from twin_cosim.twin.outcome import InputError
 
     assert issubclass(ParamsError, InputError)
 
@@ -76,7 +75,7 @@ def test_yaml_reads_exponents_without_a_dot_as_numbers(tmp_path, text):
 
 def test_yaml_keeps_strings_and_special_floats(tmp_path):
     # The 1.2 float rule must not turn words into numbers, nor lose .inf/.nan.
-    from twin.config_files import read_mapping
+    from twin_cosim.twin.config_files import read_mapping
 
     path = tmp_path / "x.yaml"
     path.write_text("a: e5\nb: 1e\nc: .inf\nd: -.5\ne: '1e5'\n")
@@ -119,7 +118,7 @@ def test_binary_file_names_the_file(tmp_path):
     ],
 )
 def test_values_outside_their_range_are_refused_naming_key_value_and_range(tmp_path, text, message):
-    from controller.params import MAX_WEIGHT
+    from twin_cosim.controller.params import MAX_WEIGHT
 
     path = tmp_path / "p.toml"
     path.write_text(text)

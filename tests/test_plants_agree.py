@@ -4,11 +4,10 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from twin_cosim.controller.closed_loop import RunConfig, simulate
+from twin_cosim.twin.integrators import DEFAULT_INTEGRATOR, INTEGRATORS, find_integrator
+from twin_cosim.twin.plants.factory import make_plant
 from twin_support import Q_START
-
-from controller.closed_loop import RunConfig, simulate
-from twin.integrators import DEFAULT_INTEGRATOR, INTEGRATORS, find_integrator
-from twin.plants.factory import make_plant
 
 TASK = RunConfig(stop_time=2.0)
 
@@ -81,7 +80,7 @@ def test_default_integrators_and_refusals(robot):
 def test_the_fmu_carries_the_payload_the_run_is_given(fmu_path):
     """--payload reaches every plant: the FMU's payload_mass is set, not left at 0 while
     the MPC and the other plants carry the mass (found: the FMU ran without it)."""
-    from twin.outcome import InputError
+    from twin_cosim.twin.outcome import InputError
 
     task = replace(TASK, stop_time=0.5, payload_mass=10.0)
     pin_run = simulate(task, progress=False)

@@ -7,22 +7,22 @@ from datetime import datetime
 
 import numpy as np
 import pytest
-
-from controller.params import (
+from twin_cosim.controller.params import (
     MpcParams,
     ParamsError,
     load_params,
     load_params_with_provenance,
     portable,
 )
-from controller.provenance import RETUNE, SATURATED_MAX, check_provenance, recorded_task
-from controller.run_config import RunConfig
-from tuning import StudySettings, TwinProblem, run_study
-from tuning.objective import FIDELITIES
-from tuning.study import Study
-from twin.outcome import InputError
-from twin.twin_config import TwinConfig
-from twin.versions import versions
+from twin_cosim.controller.provenance import RETUNE, SATURATED_MAX, check_provenance, recorded_task
+from twin_cosim.controller.run_config import RunConfig
+from twin_cosim.tuning import StudySettings, TwinProblem, run_study
+from twin_cosim.tuning.objective import FIDELITIES
+from twin_cosim.tuning.study import Study
+from twin_cosim.twin.outcome import InputError
+from twin_cosim.twin.twin_config import TwinConfig
+from twin_cosim.twin.versions import versions
+
 from twin_cosim.cli import main
 
 STOP = 0.5  # simulated seconds per trial: a 3-trial study takes ~3 s here
@@ -85,7 +85,7 @@ def test_a_trial_stored_without_its_saturation_gets_it_from_one_rerun(high):
     """A study stored before the objective recorded ``saturated_fraction`` (resumed, or
     finished again): the provenance re-runs the best parameters at the trial's fidelity,
     and the deterministic twin gives the share the trial itself would have recorded."""
-    from tuning.store import StudyStore
+    from twin_cosim.tuning.store import StudyStore
 
     folder, result, problem = high
     settings = StudySettings(method="vanilla", n_init=2, iterations=0, workers=2, seed=0)

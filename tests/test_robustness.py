@@ -13,10 +13,9 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 import pytest
-
-from controller.closed_loop import simulate
-from controller.run_config import RunConfig
-from tuning.robustness import (
+from twin_cosim.controller.closed_loop import simulate
+from twin_cosim.controller.run_config import RunConfig
+from twin_cosim.tuning.robustness import (
     DEFAULT_RANGES,
     FACTORS,
     LOG_UNIFORM,
@@ -27,9 +26,15 @@ from tuning.robustness import (
     report_markdown,
     summarize,
 )
-from twin.friction import FrictionParams
-from twin.outcome import InputError
-from twin.twin_config import PayloadParams, TwinConfig, check_delay_period, load_twin_config
+from twin_cosim.twin.friction import FrictionParams
+from twin_cosim.twin.outcome import InputError
+from twin_cosim.twin.twin_config import (
+    PayloadParams,
+    TwinConfig,
+    check_delay_period,
+    load_twin_config,
+)
+
 from twin_cosim.cli import main
 
 BASE = TwinConfig(friction=FrictionParams(), delay=0.004)  # the realistic twin
@@ -475,7 +480,7 @@ def test_a_resume_refuses_the_runs_of_another_check_and_finds_a_killed_ones_fold
 def test_a_signal_while_the_folder_is_written_changes_nothing(
     tmp_path, capsys, twin_file, monkeypatch
 ):
-    import tuning.robustness as rb
+    import twin_cosim.tuning.robustness as rb
 
     plot = rb.plot_robustness
 
@@ -498,9 +503,9 @@ def test_a_signal_while_the_folder_is_written_changes_nothing(
 def tuned_file(tmp_path_factory):
     """best_params.toml of a tiny study on a task and twin unlike the defaults: a circle
     for 0.3 s, Pinocchio with friction and a 6 ms delay, 0.4 ms MPC latency."""
-    from tuning import StudySettings
-    from tuning.api import run_study
-    from tuning.objective import Fidelity, TwinProblem
+    from twin_cosim.tuning import StudySettings
+    from twin_cosim.tuning.api import run_study
+    from twin_cosim.tuning.objective import Fidelity, TwinProblem
 
     folder = tmp_path_factory.mktemp("study") / "s"
     twin = TwinConfig(friction=FrictionParams(), delay=0.006)

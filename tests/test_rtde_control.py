@@ -32,7 +32,7 @@ SAID: list[str] = ["the control client's RTDE connection closed"]  # the fixture
 @pytest.fixture(scope="module")
 def server():
     skip_unless_free(*PORTS)
-    code = f"from twin.serve import serve; serve(q0={Q0!r}, duration=120)"
+    code = f"from twin_cosim.twin.serve import serve; serve(q0={Q0!r}, duration=120)"
     proc = start_serve(["-c", code], "dashboard :29999, script :30003")
     yield proc
     proc.send_signal(signal.SIGTERM)
@@ -58,8 +58,8 @@ def clients(server):
 
 def _offline(tau, n):
     """(q, v) after each of n 2 ms steps of the same plant under a constant torque."""
-    from twin.model import Ur10eDescription
-    from twin.plants.factory import make_plant
+    from twin_cosim.twin.model import Ur10eDescription
+    from twin_cosim.twin.plants.factory import make_plant
 
     plant = make_plant("pinocchio", Ur10eDescription().build(), np.array(Q0))
     plant.setup(0)
@@ -122,8 +122,8 @@ def test_direct_torque_moves_the_twin_as_runs_plant_does(clients):
     moved = np.abs(q[:, 4] - Q0[4]).max()
     assert moved > 0.05 and len(rows) > 1000  # the torque acted, for ~2 s
 
-    from twin.model import Ur10eDescription
-    from twin.plants.factory import make_plant
+    from twin_cosim.twin.model import Ur10eDescription
+    from twin_cosim.twin.plants.factory import make_plant
 
     robot = Ur10eDescription().build()
     data = robot.create_data()
@@ -268,11 +268,11 @@ def test_control_script_offline_friction_and_version():
     """No sockets: the emulation itself, on a plant with friction."""
     import io
 
-    from twin.friction import FrictionParams
-    from twin.model import Ur10eDescription
-    from twin.plants.factory import make_plant
-    from twin.rtde.control import ControlScript
-    from twin.rtde.state import RtdeState
+    from twin_cosim.twin.friction import FrictionParams
+    from twin_cosim.twin.model import Ur10eDescription
+    from twin_cosim.twin.plants.factory import make_plant
+    from twin_cosim.twin.rtde.control import ControlScript
+    from twin_cosim.twin.rtde.state import RtdeState
 
     robot = Ur10eDescription().build()
     fp = FrictionParams()
@@ -328,7 +328,7 @@ def test_getters_are_the_twins_model(clients):
         assert _restart(c)
     c.stopJ(20.0)
     time.sleep(0.3)
-    from twin.model import Ur10eDescription
+    from twin_cosim.twin.model import Ur10eDescription
 
     # held, q still settles into the hold's PD under gravity by micro-radians: each model
     # getter must be the model at one of the states the twin streamed meanwhile
@@ -424,8 +424,7 @@ def test_bad_clients_on_every_port_leave_the_twin_serving(clients, server):
     import struct
 
     from rtde_raw import Raw, negotiate_v2
-
-    from twin.rtde import protocol as p
+    from twin_cosim.twin.rtde import protocol as p
 
     c, _ = clients
     if not c.isProgramRunning():
@@ -496,12 +495,12 @@ def test_a_client_gone_mid_motion_stops_the_program(clients):
 def test_the_served_twin_has_the_twin_files_delay_and_noise():
     """serve's plant under a twin file with [delay] and [noise]: the torque reaches the
     plant round(delay / 2 ms) periods late, the clients see the state with noise."""
-    from twin.model import Ur10eDescription
-    from twin.outcome import InputError
-    from twin.plants.factory import make_plant
-    from twin.realtime import RealtimeTwin
-    from twin.serve import serve
-    from twin.twin_config import NoiseParams, TwinConfig
+    from twin_cosim.twin.model import Ur10eDescription
+    from twin_cosim.twin.outcome import InputError
+    from twin_cosim.twin.plants.factory import make_plant
+    from twin_cosim.twin.realtime import RealtimeTwin
+    from twin_cosim.twin.serve import serve
+    from twin_cosim.twin.twin_config import NoiseParams, TwinConfig
 
     robot = Ur10eDescription().build()
     tau = np.array([0.0, 0.0, 0.0, 0.0, 0.3, 0.0])

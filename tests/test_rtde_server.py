@@ -22,10 +22,9 @@ import pytest
 rtde_receive = pytest.importorskip("rtde_receive")
 
 from rtde_raw import Raw, negotiate_v2  # noqa: E402
+from twin_cosim.twin.model import Ur10eDescription  # noqa: E402
+from twin_cosim.twin.rtde import protocol as p  # noqa: E402
 from twin_support import skip_unless_free, start_serve  # noqa: E402
-
-from twin.model import Ur10eDescription  # noqa: E402
-from twin.rtde import protocol as p  # noqa: E402
 
 pytestmark = pytest.mark.robot_ports
 
@@ -38,7 +37,8 @@ def server(tmp_path_factory):
     skip_unless_free(PORT)
     stats = tmp_path_factory.mktemp("serve") / "stats.json"
     code = (
-        f"from twin.serve import serve; serve(q0={Q0!r}, duration=120, stats_file={str(stats)!r})"
+        "from twin_cosim.twin.serve import serve; "
+        f"serve(q0={Q0!r}, duration=120, stats_file={str(stats)!r})"
     )
     proc = start_serve(["-c", code], "RTDE on 127.0.0.1:30004")
     yield proc, stats
@@ -78,7 +78,7 @@ def test_ur_rtde_reads_the_twin(server):
 
 
 def test_file_recording_reads_back_at_500_hz(server, tmp_path):
-    from validation.logs import read_log
+    from twin_cosim.validation.logs import read_log
 
     path = tmp_path / "rec.csv"
     r = rtde_receive.RTDEReceiveInterface("127.0.0.1", 500.0)

@@ -41,12 +41,12 @@ def test_a_signal_ends_serve_with_its_exit_code_after_a_clean_shutdown(signum, c
 
 def test_a_port_that_is_taken_is_exit_2_naming_it_and_its_holder(capsys, monkeypatch):
     skip_unless_free(*PORTS)
-    import twin.serve
+    import twin_cosim.twin.serve as serve
 
     def served(*args, **kwargs):
         raise AssertionError("serve ran with a port missing")
 
-    monkeypatch.setattr(twin.serve, "_loop", served)
+    monkeypatch.setattr(serve, "_loop", served)
     with socket.socket() as taken:
         # a test before may leave connections in TIME_WAIT, which refuse a plain bind
         taken.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -62,9 +62,9 @@ def test_a_port_that_is_taken_is_exit_2_naming_it_and_its_holder(capsys, monkeyp
 
 def _script():
     """A control program just started on the twin's model; what it says goes to ``said``."""
-    from twin.model import Ur10eDescription
-    from twin.rtde.control import ControlScript
-    from twin.rtde.state import RtdeState
+    from twin_cosim.twin.model import Ur10eDescription
+    from twin_cosim.twin.rtde.control import ControlScript
+    from twin_cosim.twin.rtde.state import RtdeState
 
     robot = Ur10eDescription().build()
     outputs = RtdeState(robot, (0.0,) * 6)

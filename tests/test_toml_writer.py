@@ -9,13 +9,12 @@ import tomllib
 
 import numpy as np
 import pytest
-
-from controller.params import MpcParams, load_params_with_provenance
-from twin.config_files import toml_dumps
-from twin.friction import FrictionParams
-from twin.model import DhDeltas
-from twin.outcome import InputError
-from twin.twin_config import NoiseParams, PayloadParams, TwinConfig
+from twin_cosim.controller.params import MpcParams, load_params_with_provenance
+from twin_cosim.twin.config_files import toml_dumps
+from twin_cosim.twin.friction import FrictionParams
+from twin_cosim.twin.model import DhDeltas
+from twin_cosim.twin.outcome import InputError
+from twin_cosim.twin.twin_config import NoiseParams, PayloadParams, TwinConfig
 
 FLOATS = [1e-05, 0.1, 1e308, -0.0, 0.0, 5e-324, 2.2250738585072014e-308, 1.7976931348623157e308]
 FLOATS += [-1.5e-7, 1e16, 123456789.125, 0.30000000000000004, math.inf, -math.inf]

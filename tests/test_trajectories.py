@@ -2,8 +2,7 @@ import math
 
 import numpy as np
 import pytest
-
-from controller.trajectories import DEFAULT_CENTER, log_so3, make_trajectory
+from twin_cosim.controller.trajectories import DEFAULT_CENTER, log_so3, make_trajectory
 
 
 def test_hexagon_vertices_side_and_perimeter():

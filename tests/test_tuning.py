@@ -9,14 +9,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from twin_cosim.controller.params import MpcParams, load_params
+from twin_cosim.tuning.executors import LocalExecutor
+from twin_cosim.tuning.objective import FAILED_J, SyntheticProblem, objective
+from twin_cosim.tuning.space import ParameterSpace, SpaceError, latin_hypercube, load_space
+from twin_cosim.tuning.store import StudyError, StudyStore
+from twin_cosim.tuning.study import Study, StudySettings
+from twin_cosim.twin.outcome import InputError
 
-from controller.params import MpcParams, load_params
-from tuning.executors import LocalExecutor
-from tuning.objective import FAILED_J, SyntheticProblem, objective
-from tuning.space import ParameterSpace, SpaceError, latin_hypercube, load_space
-from tuning.store import StudyError, StudyStore
-from tuning.study import Study, StudySettings
-from twin.outcome import InputError
 from twin_cosim.cli import main
 
 PAPER = {  # the paper's Tables I and II
@@ -138,8 +138,7 @@ def test_saas_surrogates_find_the_two_active_dimensions(method, monkeypatch):
     memory with and without the release): a fit drops them once it has its samples."""
     import jax
     import torch
-
-    from tuning.surrogates import make_surrogate
+    from twin_cosim.tuning.surrogates import make_surrogate
 
     cleared = []
     clear = jax.clear_caches
@@ -369,7 +368,7 @@ def test_sigterm_says_what_was_kept_and_how_to_go_on(tmp_path, capsys):
 
 def test_ray_executor(tmp_path):
     pytest.importorskip("ray")
-    from tuning.executors import RayExecutor
+    from twin_cosim.tuning.executors import RayExecutor
 
     with RayExecutor(2) as ex:  # the same study, local processes against Ray
         settings = StudySettings(
@@ -481,8 +480,9 @@ def test_a_study_at_the_cheap_fidelity_reports_its_best_over_the_whole_task(tmp_
 def test_tune_ends_with_the_robustness_check_on_twins_it_was_not_tuned_on(
     tmp_path, capsys, robust, seed, flag
 ):
-    from controller.run_config import RunConfig
-    from tuning import TwinProblem
+    from twin_cosim.controller.run_config import RunConfig
+    from twin_cosim.tuning import TwinProblem
+
     from twin_cosim.cli.tune import _print_result
 
     (tmp_path / "best_params.toml").write_text("")
@@ -497,7 +497,12 @@ def test_tune_ends_with_the_robustness_check_on_twins_it_was_not_tuned_on(
 
 
 def test_report_compares_methods_over_seeds(tmp_path):
-    from tuning.report import busy_seconds, make_report, trial_seconds, trials_to_fraction
+    from twin_cosim.tuning.report import (
+        busy_seconds,
+        make_report,
+        trial_seconds,
+        trials_to_fraction,
+    )
 
     # best so far 1, 0.6, 0.6, 0.2, 0.19 at trials 0, 3, 5, 8, 9: the final gain is 0.81,
     # 95% of it (0.7695) is first reached at trial 8
@@ -556,8 +561,7 @@ def test_report_compares_methods_over_seeds(tmp_path):
 @pytest.mark.parametrize("method", ["vanilla", "saasbo-map"])
 def test_refit_schedule_holds_hyperparameters_between_fits(method):
     import torch
-
-    from tuning.surrogates import make_surrogate
+    from twin_cosim.tuning.surrogates import make_surrogate
 
     problem = SyntheticProblem(fail_above=1.0)
     X = latin_hypercube(25, 12, 1)
@@ -579,7 +583,7 @@ def test_refit_schedule_holds_hyperparameters_between_fits(method):
 
 
 def test_auto_refit_schedule_refits_every_fit_below_100_points():
-    from tuning.surrogates import full_fit_due
+    from twin_cosim.tuning.surrogates import full_fit_due
 
     def fulls(n0: int, calls: int, k: int | str = "auto") -> list[int]:
         """Which of ``calls`` fits, one more point each from n0, are full ones."""
@@ -601,8 +605,8 @@ def test_auto_refit_schedule_refits_every_fit_below_100_points():
 
 
 def test_cost_with_the_maximum_and_the_cpu_time_term():
-    from controller.run_config import RunConfig
-    from tuning.objective import TwinProblem, objective
+    from twin_cosim.controller.run_config import RunConfig
+    from twin_cosim.tuning.objective import TwinProblem, objective
 
     ref = {"status": "ok", "L": 2.0, "L_max": 4.0, "S": 1.0}
     half_max = {**ref, "L_max": 2.0}
@@ -639,8 +643,9 @@ def test_a_flag_that_contradicts_the_preset_is_refused(tmp_path, capsys, flags, 
 
 def test_preset_paper_is_the_papers_settings(tmp_path, monkeypatch):
     """The preset is the library's (``StudySettings.preset``); the CLI maps the flag."""
-    import tuning
-    from tuning.study import PRESETS
+    from twin_cosim.tuning.study import PRESETS
+
+    from twin_cosim import tuning
 
     s = StudySettings.preset("paper")
     assert (s.method, s.nuts_warmup, s.nuts_samples, s.nuts_thinning) == ("saasbo", 1024, 1024, 16)
@@ -666,12 +671,12 @@ def test_preset_paper_is_the_papers_settings(tmp_path, monkeypatch):
 def test_robust_trials_run_on_the_perturbed_twins(tmp_path):
     """tune --robust N: a trial's metrics are the mean over N perturbed twins (the ones
     `robustness` draws from the same seed), the worst with --robust-stat worst."""
-    from controller.closed_loop import simulate
-    from controller.run_config import RunConfig
-    from tuning.objective import Fidelity, TwinProblem
-    from tuning.robustness import perturbed_twins
-    from twin.friction import FrictionParams
-    from twin.twin_config import TwinConfig
+    from twin_cosim.controller.closed_loop import simulate
+    from twin_cosim.controller.run_config import RunConfig
+    from twin_cosim.tuning.objective import Fidelity, TwinProblem
+    from twin_cosim.tuning.robustness import perturbed_twins
+    from twin_cosim.twin.friction import FrictionParams
+    from twin_cosim.twin.twin_config import TwinConfig
 
     twin = TwinConfig(friction=FrictionParams(), delay=0.004)
     fid = (Fidelity("high", "pinocchio", twin),)
@@ -718,9 +723,8 @@ def test_raw_points_are_evaluated_in_chunks_that_bound_memory_not_the_candidate(
     import math
 
     import torch
+    import twin_cosim.tuning.acquisition as acquisition
     from botorch.models.fully_bayesian import SaasFullyBayesianSingleTaskGP
-
-    import tuning.acquisition as acquisition
 
     # The paper's 64 NUTS draws at n = 240: unchunked, 256 raw points peaked at 8.1 GB
     # (bench/bench_propose_memory.py); chunks of 8 keep one chunk's covariances at 256 MB.
@@ -762,7 +766,7 @@ def test_raw_points_are_evaluated_in_chunks_that_bound_memory_not_the_candidate(
 
 
 def test_best_cost_plot_has_one_entry_per_study_and_takes_any_fidelity(tmp_path, monkeypatch):
-    import tuning.report as report
+    import twin_cosim.tuning.report as report
 
     run_study(tmp_path, "ideal", fidelity="ideal", n_init=4, iterations=1)  # was a ValueError
     run_study(tmp_path, "two", fidelity="low-high", n_init=6, iterations=4, promote_after=1)
@@ -779,7 +783,7 @@ def test_best_cost_plot_has_one_entry_per_study_and_takes_any_fidelity(tmp_path,
 
 
 def test_report_refuses_a_study_json_without_a_setting_before_writing(tmp_path):
-    from tuning.report import make_report
+    from twin_cosim.tuning.report import make_report
 
     run_study(tmp_path, "a", n_init=4, iterations=1)
     run_study(tmp_path, "b", n_init=4, iterations=1)
@@ -808,7 +812,7 @@ def _synthetic_study(folder):
 
 
 def test_an_archived_study_reads_and_reports_as_its_plain_copy(tmp_path, capsys):
-    from tuning.report import make_report
+    from twin_cosim.tuning.report import make_report
 
     _synthetic_study(tmp_path / "plain")
     (tmp_path / "plain" / "result.json").unlink()  # unfinished: its row comes from the trials
@@ -868,7 +872,7 @@ def test_an_archived_study_is_not_resumed_and_two_logs_are_refused(tmp_path, cap
 
 JAX_CACHE_PROBE = """
 import jax, jax.numpy as jnp
-from tuning.runtime import use_jax_compilation_cache
+from twin_cosim.tuning.runtime import use_jax_compilation_cache
 print(use_jax_compilation_cache())
 jax.jit(lambda x: 2.0 * x)(jnp.ones(3)).block_until_ready()
 """

@@ -16,11 +16,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from twin_cosim.controller.run_config import RunConfig
+from twin_cosim.tuning import StudySettings, SyntheticProblem, resume_study, run_study
+from twin_cosim.twin.outcome import ExitCode, classify
 
-import tuning
-from controller.run_config import RunConfig
-from tuning import StudySettings, SyntheticProblem, resume_study, run_study
-from twin.outcome import ExitCode, classify
+from twin_cosim import tuning
 from twin_cosim.cli import build_parser, main
 from twin_cosim.cli.tune import new_problem
 
@@ -93,9 +93,9 @@ def test_resume_refuses_changed_settings_in_one_line(tmp_path, capsys):
 
 
 def test_resume_names_the_task_key_that_differs(tmp_path):
-    from controller.closed_loop import RunConfig
-    from tuning.objective import TwinProblem
-    from tuning.store import StudyStore
+    from twin_cosim.controller.closed_loop import RunConfig
+    from twin_cosim.tuning.objective import TwinProblem
+    from twin_cosim.tuning.store import StudyStore
 
     problem = TwinProblem(task=RunConfig(duration=20.0))
     settings = StudySettings(**SMALL)
@@ -156,9 +156,9 @@ def test_refused_flags_leave_no_study_folder(tmp_path, capsys, args, message):
 def test_resume_with_bounds_is_checked_not_ignored(tmp_path, capsys):
     study = tmp_path / "s"
     settings = StudySettings(**SMALL)
-    from controller.closed_loop import RunConfig
-    from tuning.objective import TwinProblem
-    from tuning.store import StudyStore
+    from twin_cosim.controller.closed_loop import RunConfig
+    from twin_cosim.tuning.objective import TwinProblem
+    from twin_cosim.tuning.store import StudyStore
 
     StudyStore.create(study, tuning.study_record(settings, TwinProblem(task=RunConfig())))
     assert main(["tune", "--resume", str(study), "--bounds", str(tmp_path / "none.toml")]) == 2
@@ -345,7 +345,7 @@ _RAY_STUDY = """
 import json, os, sys
 from pathlib import Path
 from tests.test_tuning_api import SMALL, WorkerProblem
-from tuning import StudySettings, run_study
+from twin_cosim.tuning import StudySettings, run_study
 address, folder = sys.argv[1:3]
 settings = StudySettings(**{**SMALL, "n_init": 4, "iterations": 1, "executor": address})
 result = run_study(settings, WorkerProblem(), Path(folder))
@@ -432,9 +432,9 @@ def test_a_study_reports_where_its_wall_time_went(tmp_path, capsys):
     ],
 )
 def test_resume_refuses_a_study_json_task_no_run_can_use(tmp_path, capsys, key, value, message):
-    from tuning.api import study_record
-    from tuning.objective import TwinProblem
-    from tuning.store import StudyStore
+    from twin_cosim.tuning.api import study_record
+    from twin_cosim.tuning.objective import TwinProblem
+    from twin_cosim.tuning.store import StudyStore
 
     settings = StudySettings(method="vanilla", n_init=2, iterations=0, workers=1,
                              fidelity="ideal")  # fmt: skip
@@ -450,9 +450,9 @@ def test_resume_refuses_a_study_json_task_no_run_can_use(tmp_path, capsys, key, 
 
 
 def test_a_problem_given_task_and_twin_fields_keeps_the_realistic_twin_where_not_given():
-    from controller.run_config import REALISTIC_TWIN, realistic_twin
-    from tuning.objective import DEFAULT_FIDELITIES, TwinProblem
-    from twin.twin_config import TwinConfig
+    from twin_cosim.controller.run_config import REALISTIC_TWIN, realistic_twin
+    from twin_cosim.tuning.objective import DEFAULT_FIDELITIES, TwinProblem
+    from twin_cosim.twin.twin_config import TwinConfig
 
     base = TwinProblem(task=RunConfig(stop_time=1.0))
     shorter = base.given({"duration": 10.0})

@@ -8,13 +8,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from fmpy import read_model_description
+from twin_cosim.controller.closed_loop import RunConfig, simulate
+from twin_cosim.twin.outcome import InputError
+from twin_cosim.twin.plants.factory import make_plant
+from twin_cosim.twin.timebase import to_ns
+from twin_cosim.twin.twin_config import PayloadParams, TwinConfig, load_twin_config
 from twin_support import Q_START
 
-from controller.closed_loop import RunConfig, simulate
-from twin.outcome import InputError
-from twin.plants.factory import make_plant
-from twin.timebase import to_ns
-from twin.twin_config import PayloadParams, TwinConfig, load_twin_config
 from twin_cosim.cli import main
 
 CALIBRATED = TwinConfig(
@@ -107,8 +107,8 @@ def test_run_uses_the_twin_files_payload_and_refuses_it_twice(tmp_path):
 
 
 def test_calibrated_twin_file_keeps_what_the_log_cannot_identify():
-    from twin.model import Ur10eDescription
-    from validation.validate import calibrated_twin
+    from twin_cosim.twin.model import Ur10eDescription
+    from twin_cosim.validation.validate import calibrated_twin
 
     def est(value, ok=True):
         return {"value": value, "std_error": 0.01, "identifiable": ok}
@@ -139,8 +139,8 @@ def test_the_ideal_twins_file_reads_back(tmp_path):
 def test_calibrated_kinematics_need_an_fmu_built_from_them(tmp_path, fmu_path):
     """The FMU's geometry is compiled in: with a twin's [kinematics], the default FMU is
     refused (its tool0 is elsewhere), and one built from that twin agrees with Pinocchio."""
-    from twin.model import DhDeltas
-    from twin.plants.fmu_plant import FmuError
+    from twin_cosim.twin.model import DhDeltas
+    from twin_cosim.twin.plants.fmu_plant import FmuError
 
     kinematics = TwinConfig(kinematics=DhDeltas(a=(0.0, 4e-4, -3e-4, 0.0, 0.0, 0.0)))
     twin = tmp_path / "twin.toml"
@@ -157,7 +157,7 @@ def test_calibrated_kinematics_need_an_fmu_built_from_them(tmp_path, fmu_path):
     ):
         _open_loop(make_plant(str(fmu_path), robot, Q_START))
     # A study is refused before its first trial, not failed trial by trial.
-    from tuning.objective import TwinProblem, twin_fidelities
+    from twin_cosim.tuning.objective import TwinProblem, twin_fidelities
 
     problem = TwinProblem(RunConfig(), fidelities=twin_fidelities(str(fmu_path), kinematics))
     with pytest.raises(InputError, match=r"fidelity 'low': FMU .* is another geometry"):
@@ -173,12 +173,12 @@ GRID = "whole number of 2 ms control periods"
 
 def _refuse_serving(monkeypatch) -> None:
     """serve must refuse its input before it binds a port: binding fails the test."""
-    import twin.serve
+    import twin_cosim.twin.serve as serve
 
     def bound(*args):
         raise AssertionError("serve bound its ports before refusing the input")
 
-    monkeypatch.setattr(twin.serve, "listen_on", bound)
+    monkeypatch.setattr(serve, "listen_on", bound)
 
 
 def test_a_delay_off_the_control_period_is_refused_by_every_command(tmp_path, capsys, monkeypatch):
@@ -207,7 +207,7 @@ def test_a_delay_off_the_control_period_is_refused_by_every_command(tmp_path, ca
 
 
 def test_one_payload_bound_for_the_twin_file_serve_and_validate(tmp_path, capsys, monkeypatch):
-    from twin.twin_config import MAX_PAYLOAD_KG
+    from twin_cosim.twin.twin_config import MAX_PAYLOAD_KG
 
     assert TwinConfig.from_dict({"payload": {"mass": MAX_PAYLOAD_KG}}).payload.mass == 25.0
     twin = tmp_path / "twin.toml"
@@ -225,9 +225,8 @@ def test_the_payload_bound_is_what_the_arm_cannot_hold_stretched_out():
     """The reason MAX_PAYLOAD_KG gives: the rated 12.5 kg is held with the arm stretched
     out horizontally, twice it is beyond the shoulder's torque limit from gravity alone."""
     import pinocchio as pin
-
-    from twin.model import Ur10eDescription
-    from twin.twin_config import MAX_PAYLOAD_KG
+    from twin_cosim.twin.model import Ur10eDescription
+    from twin_cosim.twin.twin_config import MAX_PAYLOAD_KG
 
     def shoulder_share(kg: float) -> float:
         robot = Ur10eDescription(payload_mass=kg).build()

@@ -23,12 +23,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-import controller.ur_rtde_io as ur_rtde_io
-from controller.robot_io import RobotIO
-from controller.ur_rtde_io import STOP_DECELERATION, UrRtdeIO
-from twin.friction import UR_COULOMB_SCALE, UR_VISCOUS_SCALE
-from twin.outcome import InputError
+import twin_cosim.controller.ur_rtde_io as ur_rtde_io
+from twin_cosim.controller.robot_io import RobotIO
+from twin_cosim.controller.ur_rtde_io import STOP_DECELERATION, UrRtdeIO
+from twin_cosim.twin.friction import UR_COULOMB_SCALE, UR_VISCOUS_SCALE
+from twin_cosim.twin.outcome import InputError
 
 HOST = "192.168.56.101"
 Q = [0.1, -1.6, 2.0, -1.9, -1.57, 0.0]

@@ -8,9 +8,15 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from twin_cosim.validation.generator import (
+    LogSpec,
+    RobotTruth,
+    generate,
+    write_record_py,
+    write_ur_rtde,
+)
 
 from twin_cosim.cli import main
-from validation.generator import LogSpec, RobotTruth, generate, write_record_py, write_ur_rtde
 
 OFFSET = (0.01, -0.02, 0.15)  # m, tool0 frame: a TCP set on the teach pendant
 
@@ -238,7 +244,7 @@ def test_calibration_recovers_the_robot_from_a_60_s_noisy_log(tmp_path, capsys):
     """Issue 9's acceptance: payload mass within 5%, centre of mass within 1 cm, delay
     within one 2 ms sample, viscous friction within 10%, armature within 15%; the
     held-back residual at least halves; the twin file reads back."""
-    from twin.twin_config import load_twin_config
+    from twin_cosim.twin.twin_config import load_twin_config
 
     spec = LogSpec(
         duration=60.0, seed=1, truth=TRUTH, q_noise=1e-5, qd_noise=1e-4,
@@ -308,7 +314,7 @@ def test_calibration_of_the_delay_alone_and_of_a_robot_without_friction(tmp_path
     """Review findings: the delay alone has no linear parameter; noise around zero
     friction gives negative estimates, written as 0 so that the twin file reads back; no
     payload has no centre of mass."""
-    from twin.twin_config import load_twin_config
+    from twin_cosim.twin.twin_config import load_twin_config
 
     truth = RobotTruth(armature=ARMATURE, delay=0.004)
     log = tmp_path / "log.csv"
@@ -353,7 +359,7 @@ def test_the_motor_current_times_torque_constants_as_the_torque(tmp_path, capsys
     """--torque actual_current: the current acts now (no delay to shift it), so the twin
     with the right friction meets it; the current check finds the torque constants and
     the command-to-current lag from target_moment; flags that cannot apply are refused."""
-    from validation.generator import TORQUE_CONSTANTS
+    from twin_cosim.validation.generator import TORQUE_CONSTANTS
 
     truth = RobotTruth(armature=ARMATURE, viscous=TRUTH.viscous, delay=0.004)
     log = tmp_path / "robot.csv"
@@ -401,9 +407,9 @@ def test_the_motor_current_times_torque_constants_as_the_torque(tmp_path, capsys
 def test_a_run_folders_task_is_rerun_on_the_twin(tmp_path):
     """The closed-loop check: the run's own twin reproduces its path exactly (the same
     simulate); a twin without the friction and delay the run had parts from it."""
-    from controller.closed_loop import RunConfig, simulate
-    from twin.friction import FrictionParams
-    from twin.twin_config import TwinConfig
+    from twin_cosim.controller.closed_loop import RunConfig, simulate
+    from twin_cosim.twin.friction import FrictionParams
+    from twin_cosim.twin.twin_config import TwinConfig
 
     twin = TwinConfig(friction=FrictionParams(), delay=0.004)
     simulate(RunConfig(stop_time=1.0, twin=twin), tmp_path / "run", progress=False)
@@ -426,7 +432,7 @@ def test_the_rerun_covers_the_task_not_what_the_log_holds_after_it(tmp_path, cap
     """A log that goes on after the task's stop (the robot's recording: the stop
     sequence) is compared up to the stop only; a config.json whose task does not read is
     refused in one line before anything is written."""
-    from controller.closed_loop import RunConfig, simulate
+    from twin_cosim.controller.closed_loop import RunConfig, simulate
 
     simulate(RunConfig(stop_time=0.6), tmp_path / "run", progress=False)
     config = tmp_path / "run" / "config.json"
@@ -454,7 +460,7 @@ def test_the_rerun_covers_the_task_not_what_the_log_holds_after_it(tmp_path, cap
 def test_fitted_kinematics_go_into_the_twin_file_and_the_twin_then_meets_the_pose(tmp_path):
     """--calibrate kinematics: the DH deltas of a calibrated arm are fitted, written as
     [kinematics], and the kinematic check with that twin file meets the log's pose."""
-    from twin.model import DhDeltas
+    from twin_cosim.twin.model import DhDeltas
 
     deltas = DhDeltas(
         a=(0.0, 4e-4, -3e-4, 0.0, 0.0, 0.0),
@@ -522,7 +528,7 @@ def test_a_log_too_short_to_check_is_bad_input(tmp_path, robot_log, capsys, cut,
 
 def _mpc_calls(tmp_path, df: pd.DataFrame):
     """A run's mpc_calls.parquet: a time column t, and nothing of the robot."""
-    from controller.closed_loop import RunConfig, simulate
+    from twin_cosim.controller.closed_loop import RunConfig, simulate
 
     simulate(RunConfig(stop_time=0.05), tmp_path / "run", progress=False)
     return tmp_path / "run" / "mpc_calls.parquet"
@@ -611,8 +617,8 @@ def test_a_clock_jump_is_a_named_warning(tmp_path, robot_log, capsys):
 
 def test_the_current_check_of_a_one_row_log_is_skipped():
     """Had raised ValueError (a NaN sample period) when called as a library function."""
-    from validation.checks import motor_current
-    from validation.logs import RobotLog
+    from twin_cosim.validation.checks import motor_current
+    from twin_cosim.validation.logs import RobotLog
 
     six = np.ones((1, 6))
     log = RobotLog(

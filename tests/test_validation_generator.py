@@ -13,11 +13,10 @@ import numpy as np
 import pandas as pd
 import pinocchio as pin
 import pytest
-
-from twin import ur10e_params as ur
-from twin.model import Ur10eDescription, dh_forward_kinematics
-from validation import generator as gen
-from validation.generator import LogSpec, RobotTruth, generate, simulate
+from twin_cosim.twin import ur10e_params as ur
+from twin_cosim.twin.model import Ur10eDescription, dh_forward_kinematics
+from twin_cosim.validation import generator as gen
+from twin_cosim.validation.generator import LogSpec, RobotTruth, generate, simulate
 
 PERIOD = 0.002  # s, the 500 Hz log
 # A realistic truth: a 3 kg tool 5 cm off the flange, armature, friction of the twin's
@@ -238,17 +237,18 @@ def test_generator_does_not_share_the_twin_plants_code_path():
         elif isinstance(node, ast.ImportFrom):
             imported.add(node.module or "")
     assert not any(
-        m.startswith(("twin.plants", "twin.friction", "twin.integrators")) for m in imported
+        m.startswith(tuple(f"twin_cosim.twin.{m}" for m in ("plants", "friction", "integrators")))
+        for m in imported
     )
     # Nor does anything it imports pull the plants in.
     probe = (
-        "import sys, validation.generator; "
-        "print(any(m.startswith('twin.plants') for m in sys.modules))"
+        "import sys, twin_cosim.validation.generator; "
+        "print(any(m.startswith('twin_cosim.twin.plants') for m in sys.modules))"
     )
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
 
-    from twin.plants.pinocchio_plant import PinocchioPlant
+    from twin_cosim.twin.plants.pinocchio_plant import PinocchioPlant
 
     twin_step = inspect.signature(PinocchioPlant).parameters["internal_step"].default
     assert gen.INTEGRATION_STEP == 0.25e-3 and twin_step != gen.INTEGRATION_STEP

@@ -8,9 +8,8 @@ import re
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-
-from twin.outcome import InputError
-from validation.logs import RUN_JOINTS, RobotLog, read_log
+from twin_cosim.twin.outcome import InputError
+from twin_cosim.validation.logs import RUN_JOINTS, RobotLog, read_log
 
 Q = np.array(
     [
@@ -118,8 +117,8 @@ def test_exact_duplicates_are_dropped(tmp_path):
 
 @pytest.fixture(scope="module")
 def run_folder(tmp_path_factory):
-    from controller.closed_loop import simulate
-    from controller.run_config import RunConfig
+    from twin_cosim.controller.closed_loop import simulate
+    from twin_cosim.controller.run_config import RunConfig
 
     out = tmp_path_factory.mktemp("run") / "run"
     simulate(RunConfig(stop_time=0.05), out_dir=out, progress=False)

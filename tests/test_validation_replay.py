@@ -19,13 +19,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from twin.friction import FrictionParams
-from twin.model import Ur10eDescription
-from twin.twin_config import NoiseParams, TwinConfig
-from validation.generator import LogSpec, RobotTruth, generate, write_ur_rtde
-from validation.logs import RobotLog, read_log
-from validation.replay import replay, replay_plot
+from twin_cosim.twin.friction import FrictionParams
+from twin_cosim.twin.model import Ur10eDescription
+from twin_cosim.twin.twin_config import NoiseParams, TwinConfig
+from twin_cosim.validation.generator import LogSpec, RobotTruth, generate, write_ur_rtde
+from twin_cosim.validation.logs import RobotLog, read_log
+from twin_cosim.validation.replay import replay, replay_plot
 
 # One worker runs the module: its module fixtures are computed once, not on each worker.
 pytestmark = pytest.mark.xdist_group("validation_replay")

@@ -3,8 +3,8 @@
 Every ``twin-cosim tune`` run is one call of ``run_study`` (a new study) or
 ``resume_study`` (continue one); the CLI only parses. A study in ten lines::
 
-    from controller.closed_loop import RunConfig
-    from tuning import StudySettings, TwinProblem, resume_study, run_study
+    from twin_cosim.controller.closed_loop import RunConfig
+    from twin_cosim.tuning import StudySettings, TwinProblem, resume_study, run_study
 
     settings = StudySettings(method="vanilla", n_init=20, iterations=30, workers=2, seed=1)
     problem = TwinProblem(task=RunConfig(stop_time=5.0))  # the default fidelities
@@ -20,16 +20,16 @@ a study already, or settings a resume refuses), ``ReferenceFailed`` (the default
 parameters fail: the folder keeps the trials that ran).
 """
 
-from tuning.api import resume_study, run_study, study_record
-from tuning.objective import (
+from twin_cosim.tuning.api import resume_study, run_study, study_record
+from twin_cosim.tuning.objective import (
     Fidelity,
     SyntheticProblem,
     TwinProblem,
     problem_from_description,
     twin_fidelities,
 )
-from tuning.store import StudyError, StudyStore
-from tuning.study import ReferenceFailed, StudySettings
+from twin_cosim.tuning.store import StudyError, StudyStore
+from twin_cosim.tuning.study import ReferenceFailed, StudySettings
 
 __all__ = [
     "Fidelity",

@@ -10,11 +10,11 @@ from __future__ import annotations
 from dataclasses import fields
 from pathlib import Path
 
-from tuning.executors import make_executor
-from tuning.objective import problem_from_description
-from tuning.store import StudyError, StudyStore
-from tuning.study import FIDELITY_POLICIES, Study, StudySettings
-from twin.outcome import InputError
+from twin_cosim.tuning.executors import make_executor
+from twin_cosim.tuning.objective import problem_from_description
+from twin_cosim.tuning.store import StudyError, StudyStore
+from twin_cosim.tuning.study import FIDELITY_POLICIES, Study, StudySettings
+from twin_cosim.twin.outcome import InputError
 
 # Settings added after studies were stored: the value a study without them ran with.
 BEFORE_THE_SETTING = {"propose_ahead": False}
@@ -23,7 +23,7 @@ FIELDS = frozenset(f.name for f in fields(StudySettings))
 
 def study_record(settings: StudySettings, problem) -> dict:
     """What study.json holds: the settings, the problem as really run, the versions."""
-    from twin.versions import versions
+    from twin_cosim.twin.versions import versions
 
     return {**settings.to_dict(), "problem": problem.describe(), "versions": versions()}
 

@@ -27,9 +27,9 @@ import signal
 import time
 from dataclasses import dataclass
 
-from tuning.objective import run_trial
-from tuning.runtime import die_with_parent
-from twin.outcome import InputError
+from twin_cosim.tuning.objective import run_trial
+from twin_cosim.tuning.runtime import die_with_parent
+from twin_cosim.twin.outcome import InputError
 
 EXECUTOR_SPECS = "local, ray or ray://HOST:PORT"
 JOIN_ATTEMPTS, JOIN_RETRY_S = 3, 2.0  # joining a cluster through Ray Client

@@ -41,11 +41,10 @@ import traceback
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-
-from controller.run_config import realistic_twin
-from tuning.space import ParameterSpace
-from twin.outcome import InputError
-from twin.twin_config import TwinConfig
+from twin_cosim.controller.run_config import realistic_twin
+from twin_cosim.tuning.space import ParameterSpace
+from twin_cosim.twin.outcome import InputError
+from twin_cosim.twin.twin_config import TwinConfig
 
 FAILED_J = 10.0
 COSTS = ("tracking", "mpc", "tracking-max")
@@ -180,8 +179,8 @@ class TwinProblem:
     def check(self, names: tuple[str, ...] | None = None) -> None:
         """Every input a study at these fidelities (default: all) needs, before anything
         is written: InputError, one line."""
-        from controller.closed_loop import validate
-        from twin.plants.factory import check_plant_model
+        from twin_cosim.controller.closed_loop import validate
+        from twin_cosim.twin.plants.factory import check_plant_model
 
         for f in self.fidelities:
             if names is not None and f.name not in names:
@@ -217,8 +216,8 @@ class TwinProblem:
     def _check_robust_draw(self, f: Fidelity) -> None:
         """--robust's twins can be drawn around ``f``'s twin; else InputError naming what
         tune can change (it has no --ranges: the default box is drawn)."""
-        from tuning.robustness import perturbed_twins
-        from tuning.space import check_seed
+        from twin_cosim.tuning.robustness import perturbed_twins
+        from twin_cosim.tuning.space import check_seed
 
         check_seed(self.robust_seed, "--seed")
         if f.twin.friction is None:
@@ -258,7 +257,7 @@ class TwinProblem:
 
     def simulate(self, params, fidelity: str, full_task: bool = False):
         """Run these parameters (MpcParams) at this fidelity: a RunResult."""
-        from controller.closed_loop import simulate
+        from twin_cosim.controller.closed_loop import simulate
 
         config = self.config(params, fidelity, full_task)
         return simulate(config, out_dir=None, progress=False)
@@ -269,8 +268,8 @@ class TwinProblem:
         return self._metrics(self.simulate(self.space.params(x), fidelity).summary)
 
     def _evaluate_robust(self, x: np.ndarray, fidelity: str) -> dict:
-        from controller.closed_loop import simulate
-        from tuning.robustness import perturbed_twins
+        from twin_cosim.controller.closed_loop import simulate
+        from twin_cosim.tuning.robustness import perturbed_twins
 
         config = self.config(self.space.params(x), fidelity)
         twins = perturbed_twins(self.fidelity(fidelity).twin, self.robust, self.robust_seed)
@@ -374,7 +373,7 @@ class SyntheticProblem:
 
 def problem_from_description(desc: dict) -> TwinProblem | SyntheticProblem:
     """The problem a study.json describes (what ``describe()`` wrote)."""
-    from controller.closed_loop import RunConfig
+    from twin_cosim.controller.closed_loop import RunConfig
 
     if desc["kind"] == "synthetic":
         return SyntheticProblem(

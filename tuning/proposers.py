@@ -14,9 +14,8 @@ from __future__ import annotations
 import time
 
 import numpy as np
-
-from tuning.objective import FAILED_J
-from tuning.surrogates import SURROGATES, make_surrogate
+from twin_cosim.tuning.objective import FAILED_J
+from twin_cosim.tuning.surrogates import SURROGATES, make_surrogate
 
 METHODS = (*SURROGATES, "ax-saasbo")
 # (trials when fitted, seconds, whether the hyperparameters were inferred anew)
@@ -33,8 +32,7 @@ class SurrogateProposer:
 
     def propose(self, study, fidelity: str) -> tuple[np.ndarray, Fit | None]:
         import torch
-
-        from tuning.acquisition import propose
+        from twin_cosim.tuning.acquisition import propose
 
         X, y = study.training_data()
         n = len(study.trials)
@@ -67,7 +65,7 @@ class AxProposer:
         return None
 
     def propose(self, study, fidelity: str) -> tuple[np.ndarray, Fit]:
-        from tuning.ax_strategy import ax_propose
+        from twin_cosim.tuning.ax_strategy import ax_propose
 
         done = [t for t in study.trials if t["fidelity"] == fidelity]
         X = np.array([t["x"] for t in done])

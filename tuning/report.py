@@ -27,11 +27,10 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
-
-from tuning.objective import problem_from_description
-from tuning.space import NAMES
-from tuning.store import StudyError, StudyStore
-from twin.outputs import check_output_file, write_atomic
+from twin_cosim.tuning.objective import problem_from_description
+from twin_cosim.tuning.space import NAMES
+from twin_cosim.tuning.store import StudyError, StudyStore
+from twin_cosim.twin.outputs import check_output_file, write_atomic
 
 
 def load_study(folder: str | Path) -> dict:
@@ -50,8 +49,8 @@ def load_study(folder: str | Path) -> dict:
 def check_settings(study: dict) -> None:
     """StudyError in one line for a study.json that lacks a setting the report reads or
     holds a wrong one (checked as ``--resume`` checks them)."""
-    from tuning.api import stored_settings
-    from twin.outcome import InputError
+    from twin_cosim.tuning.api import stored_settings
+    from twin_cosim.twin.outcome import InputError
 
     try:
         stored_settings(study["settings"])

@@ -57,16 +57,15 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
-
-from controller.params import MpcParams, check_params_path, load_params_with_provenance
-from controller.run_config import FEEDBACK_RATE, RunConfig, describe_task, validate
-from tuning.runtime import die_with_parent
-from tuning.store import jsonl_lines
-from twin.config_files import describe, is_number, read_mapping
-from twin.model import Ur10eDescription
-from twin.outcome import ExitCode, InputError, deferred_signals, interrupt_code, one_line
-from twin.outputs import ResultFolder
-from twin.twin_config import (
+from twin_cosim.controller.params import MpcParams, check_params_path, load_params_with_provenance
+from twin_cosim.controller.run_config import FEEDBACK_RATE, RunConfig, describe_task, validate
+from twin_cosim.tuning.runtime import die_with_parent
+from twin_cosim.tuning.store import jsonl_lines
+from twin_cosim.twin.config_files import describe, is_number, read_mapping
+from twin_cosim.twin.model import Ur10eDescription
+from twin_cosim.twin.outcome import ExitCode, InputError, deferred_signals, interrupt_code, one_line
+from twin_cosim.twin.outputs import ResultFolder
+from twin_cosim.twin.twin_config import (
     MAX_ARMATURE,
     MAX_DELAY,
     MAX_PAYLOAD_KG,
@@ -74,7 +73,7 @@ from twin.twin_config import (
     TwinConfig,
     check_delay_period,
 )
-from twin.versions import versions
+from twin_cosim.twin.versions import versions
 
 # The factors, in the order of the Latin hypercube's columns (a seed's design depends on it).
 FACTORS = ("payload_kg", "friction_scale", "delay_s", "armature_scale")
@@ -238,7 +237,7 @@ def perturbed_twins(
     ``twin_01`` ... Raises InputError for what cannot be drawn: no twin, a seed
     outside [0, ``tuning.space.MAX_SEED``], friction to scale on a base twin without
     friction, an armature beyond the twin's bound."""
-    from tuning.space import check_seed, latin_hypercube
+    from twin_cosim.tuning.space import check_seed, latin_hypercube
 
     if isinstance(n, bool) or not isinstance(n, numbers.Integral) or n < 1:
         raise InputError(f"the number of perturbed twins must be at least 1, got {n!r}")
@@ -313,7 +312,7 @@ def _one_thread_per_library() -> Iterator[None]:
 
 def _run_one(config: RunConfig) -> dict:
     """One run in a worker: what the robustness summary needs of its summary."""
-    from controller.closed_loop import simulate
+    from twin_cosim.controller.closed_loop import simulate
 
     s = simulate(config, out_dir=None, progress=False).summary
     e = s["tracking_error_mm"]
@@ -689,8 +688,8 @@ def _ok(row: dict | None) -> bool:
 def _check_plant_starts(config: RunConfig) -> None:
     """Load and start the plant of ``config`` (an FMU that refuses a start value is bad
     input, found before anything is written), then release it."""
-    from controller.closed_loop import assemble
-    from twin.component import StopSimulation
+    from twin_cosim.controller.closed_loop import assemble
+    from twin_cosim.twin.component import StopSimulation
 
     loop = assemble(config)
     try:

@@ -12,7 +12,7 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
-from twin.fmu.locations import user_cache_dir
+from twin_cosim.twin.fmu.locations import user_cache_dir
 
 
 @contextlib.contextmanager

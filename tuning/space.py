@@ -13,10 +13,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-
-from controller.params import MpcParams
-from twin.config_files import read_mapping
-from twin.outcome import InputError
+from twin_cosim.controller.params import MpcParams
+from twin_cosim.twin.config_files import read_mapping
+from twin_cosim.twin.outcome import InputError
 
 
 class SpaceError(InputError):

@@ -19,8 +19,8 @@ import zlib
 from collections.abc import Iterator
 from pathlib import Path
 
-from twin.outcome import InputError
-from twin.outputs import ProcessLock, ResultFolder, write_atomic
+from twin_cosim.twin.outcome import InputError
+from twin_cosim.twin.outputs import ProcessLock, ResultFolder, write_atomic
 
 
 class StudyError(InputError):

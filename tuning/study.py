@@ -35,16 +35,15 @@ import time
 from dataclasses import asdict, dataclass
 
 import numpy as np
-
-from tuning.executors import parse_executor
-from tuning.objective import FAILED_J, objective
-from tuning.proposers import METHODS, make_proposer
-from tuning.runtime import torch_threads
-from tuning.space import MAX_SEED, SEED_RANGE, latin_hypercube
-from tuning.store import StudyStore
-from tuning.surrogates import AUTO_REFIT
-from twin.component import StopSimulation
-from twin.outcome import ExitCode, InputError, Terminated, raise_if_interrupted
+from twin_cosim.tuning.executors import parse_executor
+from twin_cosim.tuning.objective import FAILED_J, objective
+from twin_cosim.tuning.proposers import METHODS, make_proposer
+from twin_cosim.tuning.runtime import torch_threads
+from twin_cosim.tuning.space import MAX_SEED, SEED_RANGE, latin_hypercube
+from twin_cosim.tuning.store import StudyStore
+from twin_cosim.tuning.surrogates import AUTO_REFIT
+from twin_cosim.twin.component import StopSimulation
+from twin_cosim.twin.outcome import ExitCode, InputError, Terminated, raise_if_interrupted
 
 FIDELITY_POLICIES = {
     "low": ("low",),
@@ -576,8 +575,8 @@ class Study:
         does not end ok marks the metrics failed, so the gate refuses the file."""
         from datetime import UTC, datetime
 
-        from controller.params import portable
-        from twin.versions import versions
+        from twin_cosim.controller.params import portable
+        from twin_cosim.twin.versions import versions
 
         fidelity = self.problem.fidelity(trial["fidelity"]).to_dict()
         m = trial["metrics"]

@@ -22,8 +22,7 @@ default standard deviations are ``twin.twin_config.NoiseParams``'.
 from __future__ import annotations
 
 import numpy as np
-
-from twin.component import Component
+from twin_cosim.twin.component import Component
 
 
 class DelayBlock(Component):

@@ -16,10 +16,10 @@ can rebuild it elsewhere) and ``sources/``.
 
 from __future__ import annotations
 
-from twin.fmu import FmuBuildError
-from twin.fmu.codegen import model_header, variables_header
-from twin.fmu.inspection import fmu_info, validate_fmu
-from twin.fmu.locations import (
+from twin_cosim.twin.fmu import FmuBuildError
+from twin_cosim.twin.fmu.codegen import model_header, variables_header
+from twin_cosim.twin.fmu.inspection import fmu_info, validate_fmu
+from twin_cosim.twin.fmu.locations import (
     BINARY_PLATFORM,
     C_HEADERS,
     C_SOURCES,
@@ -28,9 +28,9 @@ from twin.fmu.locations import (
     MODEL_IDENTIFIER,
     SRC_DIR,
 )
-from twin.fmu.model_description import model_description
-from twin.fmu.pack import build_fmu
-from twin.fmu.variables import NJ, UNITS, Variable, fmu_variables
+from twin_cosim.twin.fmu.model_description import model_description
+from twin_cosim.twin.fmu.pack import build_fmu
+from twin_cosim.twin.fmu.variables import NJ, UNITS, Variable, fmu_variables
 
 __all__ = [
     "BINARY_PLATFORM",

@@ -21,9 +21,9 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from twin.component import Component, ComponentError, StopSimulation
-from twin.outcome import interrupt_code, one_line
-from twin.timebase import period_steps, to_ns
+from twin_cosim.twin.component import Component, ComponentError, StopSimulation
+from twin_cosim.twin.outcome import interrupt_code, one_line
+from twin_cosim.twin.timebase import period_steps, to_ns
 
 
 class Observer:

@@ -14,12 +14,11 @@ from operator import le
 from pathlib import Path
 
 import numpy as np
-
-from twin.component import StopSimulation
-from twin.limits import JointLimits, joint_label
-from twin.master import Observer
-from twin.outcome import deferred_signals
-from twin.ur10e_params import CONTROL_PERIOD
+from twin_cosim.twin.component import StopSimulation
+from twin_cosim.twin.limits import JointLimits, joint_label
+from twin_cosim.twin.master import Observer
+from twin_cosim.twin.outcome import deferred_signals
+from twin_cosim.twin.ur10e_params import CONTROL_PERIOD
 
 Derived = tuple[list[str], Callable[[np.ndarray], np.ndarray]]
 

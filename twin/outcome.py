@@ -147,7 +147,7 @@ def one_line(exc: BaseException) -> str:
 
 def classify(exc: BaseException) -> tuple[ExitCode, str]:
     """(exit code, one-line message) for an exception that reached a command's top."""
-    from twin.component import StopSimulation
+    from twin_cosim.twin.component import StopSimulation
 
     if isinstance(exc, KeyboardInterrupt):
         return interrupt_code(exc), "interrupted" + (

@@ -24,7 +24,7 @@ import shutil
 from collections.abc import Callable
 from pathlib import Path
 
-from twin.outcome import InputError
+from twin_cosim.twin.outcome import InputError
 
 
 def _name_max(folder: Path) -> int:

@@ -16,12 +16,11 @@ import time
 from collections.abc import Callable
 
 import numpy as np
-
-from twin.blocks import DelayBlock, NoiseBlock
-from twin.component import Component
-from twin.timebase import to_ns
-from twin.twin_config import TwinConfig
-from twin.ur10e_params import CONTROL_PERIOD
+from twin_cosim.twin.blocks import DelayBlock, NoiseBlock
+from twin_cosim.twin.component import Component
+from twin_cosim.twin.timebase import to_ns
+from twin_cosim.twin.twin_config import TwinConfig
+from twin_cosim.twin.ur10e_params import CONTROL_PERIOD
 
 PERIOD_NS = to_ns(CONTROL_PERIOD)
 # Sleep to this much before a deadline, then spin: a sleep's wake-up comes late by

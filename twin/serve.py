@@ -88,15 +88,14 @@ from pathlib import Path
 from typing import TextIO
 
 import numpy as np
-
-from twin.outcome import ExitCode, InputError, interrupt_code, stop_on_first_interrupt
-from twin.realtime import PERIOD_NS, SPIN_S, Pacer, RealtimeTwin
-from twin.rtde import protocol as rtde_protocol
-from twin.rtde.control import CONTROL_OWNER_FIELD, ControlScript
-from twin.rtde.ports import CONTROL_SCRIPT_MARKER, DashboardServer, ScriptPort
-from twin.rtde.server import RtdeServer, listening_socket, port_holder
-from twin.rtde.state import RtdeState
-from twin.twin_config import TwinConfig, check_payload_mass
+from twin_cosim.twin.outcome import ExitCode, InputError, interrupt_code, stop_on_first_interrupt
+from twin_cosim.twin.realtime import PERIOD_NS, SPIN_S, Pacer, RealtimeTwin
+from twin_cosim.twin.rtde import protocol as rtde_protocol
+from twin_cosim.twin.rtde.control import CONTROL_OWNER_FIELD, ControlScript
+from twin_cosim.twin.rtde.ports import CONTROL_SCRIPT_MARKER, DashboardServer, ScriptPort
+from twin_cosim.twin.rtde.server import RtdeServer, listening_socket, port_holder
+from twin_cosim.twin.rtde.state import RtdeState
+from twin_cosim.twin.twin_config import TwinConfig, check_payload_mass
 
 RESYNC_S = 0.1
 # Where the twin's arm stands when no q0 is given: the pose ur_rtde's examples start from.
@@ -180,7 +179,7 @@ def serve(
     "RTDE only" fallback: ``control=False`` asks for that). Prints one line on ``out``
     (stdout) once it listens, and one when a signal stopped it; ``exit_code`` of the
     stats is then 130 / 143."""
-    from twin.plants import check_plant_spec
+    from twin_cosim.twin.plants import check_plant_spec
 
     out = out if out is not None else sys.stdout
     host = check_host(host)
@@ -265,7 +264,7 @@ def serve(
 
 def _start(plant, robot, q, cfg, desc, seed, host, ports, listeners, out) -> tuple:
     """The plant, the served twin, its outputs and the servers on the bound listeners."""
-    from twin.plants.factory import make_plant
+    from twin_cosim.twin.plants.factory import make_plant
 
     component = make_plant(plant, robot, q, friction=cfg.friction)
     twin = RealtimeTwin(component, cfg, 0 if seed is None else int(seed))

@@ -42,13 +42,13 @@ from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from twin.config_files import describe, flag, is_number, number, read_mapping, toml_dumps
-from twin.friction import FrictionParams
-from twin.outcome import InputError
-from twin.ur10e_params import CONTROL_PERIOD
+from twin_cosim.twin.config_files import describe, flag, is_number, number, read_mapping, toml_dumps
+from twin_cosim.twin.friction import FrictionParams
+from twin_cosim.twin.outcome import InputError
+from twin_cosim.twin.ur10e_params import CONTROL_PERIOD
 
 if TYPE_CHECKING:  # pinocchio is imported where a robot is built, not with a twin file
-    from twin.model import DhDeltas, Ur10eDescription
+    from twin_cosim.twin.model import DhDeltas, Ur10eDescription
 
 TABLES = ("payload", "armature", "kinematics", "friction", "delay", "noise")
 MAX_DELAY = 1.0  # s: anything longer is a typo (ms for s), not an actuator
@@ -107,7 +107,7 @@ class TwinConfig:
 
     def robot_description(self, base: Ur10eDescription | None = None) -> Ur10eDescription:
         """``base`` (default: the published UR10e) with this twin's payload and armature."""
-        from twin.model import Ur10eDescription
+        from twin_cosim.twin.model import Ur10eDescription
 
         base = base if base is not None else Ur10eDescription()
         changes: dict = {}
@@ -212,7 +212,7 @@ def _payload(table: object, where: str) -> PayloadParams:
 
 
 def _armature(value: object, where: str) -> tuple[float, ...]:
-    from twin.model import Ur10eDescription
+    from twin_cosim.twin.model import Ur10eDescription
 
     values = _six_numbers(value, where, Ur10eDescription().armature)
     if max(values) > MAX_ARMATURE:
@@ -224,7 +224,7 @@ def _armature(value: object, where: str) -> tuple[float, ...]:
 
 def _kinematics(table: object, where: str) -> DhDeltas:
     """Each row of DH corrections optional (zeros), signed, six numbers."""
-    from twin.model import DhDeltas
+    from twin_cosim.twin.model import DhDeltas
 
     checked: dict = {}
     for name, value in _known(table, where, _names(DhDeltas)).items():

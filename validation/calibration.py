@@ -28,11 +28,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 import pinocchio as pin
-
-from twin.friction import FrictionParams
-from twin.model import RobotModel, Ur10eDescription
-from twin.outcome import InputError
-from validation.checks import (
+from twin_cosim.twin.friction import FrictionParams
+from twin_cosim.twin.model import RobotModel, Ur10eDescription
+from twin_cosim.twin.outcome import InputError
+from twin_cosim.validation.checks import (
     CURRENT_TORQUE,
     MAX_SHIFT_S,
     accelerations,
@@ -43,7 +42,7 @@ from validation.checks import (
     shift_for_delay,
     shifted,
 )
-from validation.logs import RobotLog
+from twin_cosim.validation.logs import RobotLog
 
 # What the inverse dynamics identify; kinematics (DH deltas, from the TCP pose) is
 # validation.kinematics_fit's, asked for by name only.

@@ -33,10 +33,9 @@ import numpy as np
 import pinocchio as pin
 from scipy.signal import savgol_filter
 from scipy.spatial.transform import Rotation
-
-from twin.friction import FrictionParams
-from twin.model import RobotModel
-from validation.logs import RobotLog
+from twin_cosim.twin.friction import FrictionParams
+from twin_cosim.twin.model import RobotModel
+from twin_cosim.validation.logs import RobotLog
 
 # A gap: an interval longer than 1.5 sample periods (at least one row missing).
 GAP_FACTOR = 1.5

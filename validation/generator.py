@@ -42,10 +42,9 @@ import numpy as np
 import pandas as pd
 import pinocchio as pin
 from scipy.linalg import eigh
-
-from controller.ik import Q_SEED
-from twin import ur10e_params as ur
-from twin.model import TOOL_FRAME, DhDeltas, Ur10eDescription
+from twin_cosim.controller.ik import Q_SEED
+from twin_cosim.twin import ur10e_params as ur
+from twin_cosim.twin.model import TOOL_FRAME, DhDeltas, Ur10eDescription
 
 INTEGRATION_STEP = 0.25e-3  # s: RK4 step; the twin's plants step 1 ms (semi-implicit Euler)
 CONTROL_PERIOD = ur.CONTROL_PERIOD  # s: the robot's own controller runs at 500 Hz

@@ -64,11 +64,10 @@ import dataclasses
 
 import numpy as np
 from scipy.spatial.transform import Rotation
-
-from twin import ur10e_params as ur
-from twin.model import DhDeltas, Ur10eDescription
-from twin.outcome import InputError
-from validation.logs import RobotLog
+from twin_cosim.twin import ur10e_params as ur
+from twin_cosim.twin.model import DhDeltas, Ur10eDescription
+from twin_cosim.twin.outcome import InputError
+from twin_cosim.validation.logs import RobotLog
 
 NEEDS = ("actual_q", "actual_TCP_pose")
 ROTATION_WEIGHT_M = 1.0  # m: 1 mrad of orientation residual weighs as 1 mm of position

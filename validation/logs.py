@@ -20,10 +20,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-
-from twin.outcome import InputError
-from twin.rtde.fields import OUTPUT_FIELDS, VECTOR_SIZE
-from twin.ur10e_params import CONTROL_PERIOD, JOINTS
+from twin_cosim.twin.outcome import InputError
+from twin_cosim.twin.rtde.fields import OUTPUT_FIELDS, VECTOR_SIZE
+from twin_cosim.twin.ur10e_params import CONTROL_PERIOD, JOINTS
 
 # A log that large is more than hours of 500 Hz data with every field: reading it whole
 # would take minutes and tens of GB of memory; windows of it are what a check needs.

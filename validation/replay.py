@@ -35,17 +35,16 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 import pinocchio as pin
-
-from controller.metrics import tool_positions
-from twin.component import Component
-from twin.friction import FrictionParams
-from twin.model import RobotModel
-from twin.plants import PLANT_NAMES, describe_plant
-from twin.plants.factory import make_plant
-from twin.timebase import to_ns
-from twin.twin_config import TwinConfig
-from validation.checks import MIN_SAMPLES, CheckResult, _skip, _stretches, sample_period
-from validation.logs import RobotLog
+from twin_cosim.controller.metrics import tool_positions
+from twin_cosim.twin.component import Component
+from twin_cosim.twin.friction import FrictionParams
+from twin_cosim.twin.model import RobotModel
+from twin_cosim.twin.plants import PLANT_NAMES, describe_plant
+from twin_cosim.twin.plants.factory import make_plant
+from twin_cosim.twin.timebase import to_ns
+from twin_cosim.twin.twin_config import TwinConfig
+from twin_cosim.validation.checks import MIN_SAMPLES, CheckResult, _skip, _stretches, sample_period
+from twin_cosim.validation.logs import RobotLog
 
 NEEDS = ("actual_q", "actual_qd", "target_moment")
 INTERNAL_STEP = 0.001  # s: the plants' default internal step, as in a run

@@ -10,9 +10,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
-
-from validation.checks import CheckResult
-from validation.replay import replay_plot
+from twin_cosim.validation.checks import CheckResult
+from twin_cosim.validation.replay import replay_plot
 
 
 def _save(fig, out: Path, name: str) -> str:

@@ -15,13 +15,12 @@ import json
 from dataclasses import replace
 
 import numpy as np
-
-from controller.closed_loop import simulate, validate
-from controller.run_config import RunConfig
-from twin.outcome import InputError
-from twin.twin_config import TwinConfig
-from validation.checks import CheckResult, _skip, _stats
-from validation.logs import RobotLog
+from twin_cosim.controller.closed_loop import simulate, validate
+from twin_cosim.controller.run_config import RunConfig
+from twin_cosim.twin.outcome import InputError
+from twin_cosim.twin.twin_config import TwinConfig
+from twin_cosim.validation.checks import CheckResult, _skip, _stats
+from twin_cosim.validation.logs import RobotLog
 
 NEEDS = ("actual_TCP_position or actual_TCP_pose",)
 

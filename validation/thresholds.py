@@ -8,8 +8,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from twin.config_files import number, read_mapping
-from twin.outcome import InputError
+from twin_cosim.twin.config_files import number, read_mapping
+from twin_cosim.twin.outcome import InputError
 
 
 @dataclass(frozen=True)

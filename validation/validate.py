@@ -21,17 +21,22 @@ from __future__ import annotations
 from dataclasses import asdict, replace
 from pathlib import Path
 
-from twin.config_files import number
-from twin.friction import FrictionParams
-from twin.model import DhDeltas, RobotModel, Ur10eDescription
-from twin.outcome import InputError
-from twin.outputs import ResultFolder
-from twin.twin_config import PayloadParams, TwinConfig, check_payload_mass, load_twin_config
-from validation import checks
-from validation.checks import CURRENT_TORQUE, CheckResult
-from validation.logs import RobotLog, read_log
-from validation.replay import replay
-from validation.thresholds import THRESHOLDS, read_thresholds
+from twin_cosim.twin.config_files import number
+from twin_cosim.twin.friction import FrictionParams
+from twin_cosim.twin.model import DhDeltas, RobotModel, Ur10eDescription
+from twin_cosim.twin.outcome import InputError
+from twin_cosim.twin.outputs import ResultFolder
+from twin_cosim.twin.twin_config import (
+    PayloadParams,
+    TwinConfig,
+    check_payload_mass,
+    load_twin_config,
+)
+from twin_cosim.validation import checks
+from twin_cosim.validation.checks import CURRENT_TORQUE, CheckResult
+from twin_cosim.validation.logs import RobotLog, read_log
+from twin_cosim.validation.replay import replay
+from twin_cosim.validation.thresholds import THRESHOLDS, read_thresholds
 
 TORQUES = ("target_moment", "actual_current")
 
@@ -109,7 +114,7 @@ def torque_source(
 def closed_loop_check(
     log: RobotLog, twin: TwinConfig, plant: str, payload_mass: float
 ) -> CheckResult:
-    from validation.rerun import rerun, task_of
+    from twin_cosim.validation.rerun import rerun, task_of
 
     return rerun(log, task_of(log), twin, plant, payload_mass)
 
@@ -118,7 +123,7 @@ def default_replay_plants(twin: TwinConfig | None = None) -> tuple[str, ...]:
     """pinocchio, the default FMU where it is built, exudyn. Not the FMU for a twin with
     calibrated kinematics: its geometry is compiled in (the published one), so it would
     be refused; an FMU built from the twin file is given by path (--replay)."""
-    from twin.fmu.locations import DEFAULT_OUTPUT
+    from twin_cosim.twin.fmu.locations import DEFAULT_OUTPUT
 
     published = twin is None or twin.kinematics is None
     fmu = (str(DEFAULT_OUTPUT),) if DEFAULT_OUTPUT.is_file() and published else ()
@@ -127,7 +132,7 @@ def default_replay_plants(twin: TwinConfig | None = None) -> tuple[str, ...]:
 
 def check_replay_plants(plants: tuple[str, ...]) -> tuple[str, ...]:
     """Each a plant a run accepts (pinocchio, exudyn, an .fmu); InputError otherwise."""
-    from twin.plants import check_plant_spec
+    from twin_cosim.twin.plants import check_plant_spec
 
     for spec in plants:
         try:
@@ -223,8 +228,8 @@ def validate(
     torque the dynamics check and the calibration hold the twin against;
     ``replay_plants``: the plants of the replay check (None: ``default_replay_plants``;
     () for none). InputError (nothing written) for bad input."""
-    from twin.versions import versions
-    from validation.report import write_report
+    from twin_cosim.twin.versions import versions
+    from twin_cosim.validation.report import write_report
 
     limits = read_thresholds(thresholds)
     twin_config = twin_for_validation(twin)
@@ -233,7 +238,7 @@ def validate(
         default_replay_plants(twin_config) if replay_plants is None else tuple(replay_plants)
     )
     if kt is not None:
-        from validation.calibration import check_targets
+        from twin_cosim.validation.calibration import check_targets
 
         check_targets(calibrate, CURRENT_TORQUE)
     payload_mass = check_payload_mass(payload_mass, "payload mass (--payload)")
@@ -316,12 +321,12 @@ def _calibration(
     kinematics' (``validation.kinematics_fit``, under "kinematics"); None for none."""
     if not targets:
         return None
-    from validation.calibration import DYNAMIC_TARGETS
-    from validation.calibration import calibrate as fit
+    from twin_cosim.validation.calibration import DYNAMIC_TARGETS
+    from twin_cosim.validation.calibration import calibrate as fit
 
     kinematics = None
     if "kinematics" in targets:  # first: the dynamics are fitted on the calibrated geometry
-        from validation.kinematics_fit import fit_kinematics
+        from twin_cosim.validation.kinematics_fit import fit_kinematics
 
         kinematics = fit_kinematics(log, desc, train_fraction)
         desc = _with_fitted_kinematics(desc, kinematics)
@@ -338,7 +343,7 @@ def _calibration(
 
 
 def _with_fitted_kinematics(desc: Ur10eDescription, fit: dict) -> Ur10eDescription:
-    from validation.kinematics_fit import description_with
+    from twin_cosim.validation.kinematics_fit import description_with
 
     try:
         return description_with(desc, fit)
@@ -401,7 +406,7 @@ def calibrated_twin(
         )
     delay = given.delay
     if "delay_s" in calibration:
-        from controller.run_config import FEEDBACK_RATE
+        from twin_cosim.controller.run_config import FEEDBACK_RATE
 
         fitted = calibration["delay_s"]["value"]
         period = 1.0 / FEEDBACK_RATE

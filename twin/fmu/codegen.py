@@ -5,10 +5,9 @@ Numbers are written with ``repr`` so that they round-trip bit for bit."""
 from __future__ import annotations
 
 import numpy as np
-
-from twin.fmu import FmuBuildError
-from twin.fmu.variables import NJ, Variable
-from twin.model import RobotModel
+from twin_cosim.twin.fmu import FmuBuildError
+from twin_cosim.twin.fmu.variables import NJ, Variable
+from twin_cosim.twin.model import RobotModel
 
 
 def _c(x: float) -> str:

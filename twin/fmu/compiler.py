@@ -6,8 +6,8 @@ import shutil
 import subprocess
 from pathlib import Path
 
-from twin.fmu import FmuBuildError
-from twin.fmu.locations import C_SOURCES
+from twin_cosim.twin.fmu import FmuBuildError
+from twin_cosim.twin.fmu.locations import C_SOURCES
 
 
 def fmi_headers_dir() -> Path:

@@ -12,15 +12,14 @@ from __future__ import annotations
 import zipfile
 from pathlib import Path
 
-from twin.fmu.binary import probe_fmu_binary, unsafe_entries
+from twin_cosim.twin.fmu.binary import probe_fmu_binary, unsafe_entries
 
 
 def validate_fmu(path: str | Path) -> list[str]:
     """Problems found in the FMU at ``path`` (empty when valid)."""
     import fmpy
     from fmpy.validation import validate_fmu as fmpy_validate
-
-    from twin.plants.fmu_plant import FmuError, binary_entry
+    from twin_cosim.twin.plants.fmu_plant import FmuError, binary_entry
 
     path = Path(path)
     if path.is_dir():
@@ -69,8 +68,7 @@ def validate_fmu(path: str | Path) -> list[str]:
 def fmu_info(path: str | Path) -> str:
     """A human-readable summary: fmpy's model info, capabilities and all variables."""
     from fmpy.util import fmu_info as _info
-
-    from twin.plants.fmu_plant import read_fmu_description
+    from twin_cosim.twin.plants.fmu_plant import read_fmu_description
 
     path = Path(path)
     md = read_fmu_description(path)  # one-line FmuError for a missing, broken or unusable file

@@ -1,9 +1,10 @@
 """Where the FMU's C sources are, and where the FMU is written by default.
 
 The sources live in the repository's ``fmus/src``. A wheel (``pip install .``) carries
-them as package data of the namespace package ``fmus.src``, installed beside ``twin``
-(``site-packages/fmus/src``), so the same relative location holds in a checkout, an
-editable install and a regular install; the working folder never matters.
+them as package data of the namespace package ``twin_cosim.fmus.src``, installed beside
+``twin_cosim/twin`` (``site-packages/twin_cosim/fmus/src``), so the same relative
+location holds in a checkout, an editable install and a regular install; the working
+folder never matters.
 
 The default FMU path:
 
@@ -19,7 +20,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from twin.fmu import FmuBuildError
+from twin_cosim.twin.fmu import FmuBuildError
 
 MODEL_IDENTIFIER = "ur10e"
 C_SOURCES = ("ur10e_fmu.c", "ur10e_dynamics.c")
@@ -27,13 +28,14 @@ C_HEADERS = ("ur10e_dynamics.h",)
 GENERATED_HEADERS = ("ur10e_model.h", "ur10e_variables.h")
 BINARY_PLATFORM = "linux64"
 
-# The folder holding the top-level packages: the checkout, or site-packages.
+# The folder holding the layer folders: the checkout, or site-packages/twin_cosim.
 PACKAGE_ROOT = Path(__file__).resolve().parents[2]
 SRC_DIR = PACKAGE_ROOT / "fmus" / "src"
 
 
 def in_checkout(root: Path = PACKAGE_ROOT) -> bool:
-    """True when ``twin`` is imported from a source checkout (not an installed copy)."""
+    """True when ``twin_cosim.twin`` is imported from a source checkout (not an
+    installed copy)."""
     return (root / "pyproject.toml").is_file() and (root / "fmus" / "src").is_dir()
 
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from xml.sax.saxutils import quoteattr
 
-from twin.fmu.locations import C_SOURCES, MODEL_IDENTIFIER
-from twin.fmu.variables import UNITS, Variable
+from twin_cosim.twin.fmu.locations import C_SOURCES, MODEL_IDENTIFIER
+from twin_cosim.twin.fmu.variables import UNITS, Variable
 
 
 def _xml_value(type_: str, value: float | int | bool) -> str:

@@ -17,16 +17,21 @@ import zipfile
 from dataclasses import replace
 from pathlib import Path
 
-from twin.fmu import FmuBuildError
-from twin.fmu.codegen import model_header, variables_header
-from twin.fmu.compiler import compile_binary
-from twin.fmu.locations import BINARY_PLATFORM, DEFAULT_OUTPUT, MODEL_IDENTIFIER, read_sources
-from twin.fmu.model_description import model_description
-from twin.fmu.variables import fmu_variables, twin_start_values
-from twin.model import Ur10eDescription
-from twin.outcome import InputError
-from twin.outputs import check_output_file, write_atomic
-from twin.twin_config import TwinConfig
+from twin_cosim.twin.fmu import FmuBuildError
+from twin_cosim.twin.fmu.codegen import model_header, variables_header
+from twin_cosim.twin.fmu.compiler import compile_binary
+from twin_cosim.twin.fmu.locations import (
+    BINARY_PLATFORM,
+    DEFAULT_OUTPUT,
+    MODEL_IDENTIFIER,
+    read_sources,
+)
+from twin_cosim.twin.fmu.model_description import model_description
+from twin_cosim.twin.fmu.variables import fmu_variables, twin_start_values
+from twin_cosim.twin.model import Ur10eDescription
+from twin_cosim.twin.outcome import InputError
+from twin_cosim.twin.outputs import check_output_file, write_atomic
+from twin_cosim.twin.twin_config import TwinConfig
 
 # GUIDs are uuid5 of the generated sources: the same model gives the same GUID.
 _GUID_NAMESPACE = uuid.UUID("6f1c2b1e-3c0a-4d55-9a43-0e7f3b2d9c11")

@@ -10,11 +10,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-from twin.friction import FrictionParams
-from twin.integrators import INTEGRATORS
-from twin.model import RobotModel, Ur10eDescription
-from twin.outcome import InputError
-from twin.twin_config import NoiseParams, TwinConfig
+from twin_cosim.twin.friction import FrictionParams
+from twin_cosim.twin.integrators import INTEGRATORS
+from twin_cosim.twin.model import RobotModel, Ur10eDescription
+from twin_cosim.twin.outcome import InputError
+from twin_cosim.twin.twin_config import NoiseParams, TwinConfig
 
 NJ = 6
 UNITS = ("rad", "rad/s", "N.m", "N.m.s/rad", "m", "kg", "kg.m2", "s")

@@ -25,7 +25,7 @@ def check_plant_spec(spec: str) -> None:
     if spec in PLANT_NAMES:
         return
     if spec.endswith(".fmu"):
-        from twin.plants.fmu_plant import require_fmu
+        from twin_cosim.twin.plants.fmu_plant import require_fmu
 
         require_fmu(Path(spec), "plant FMU")
         return

@@ -53,11 +53,10 @@ import exudyn as exu
 import numpy as np
 from exudyn.itemInterface import ObjectGenericODE2, SensorKinematicTree
 from exudyn.robotics import Robot, RobotBase, RobotLink, RobotTool
-
-from twin.component import Component, ComponentError
-from twin.friction import FrictionParams, implicit_velocity
-from twin.integrators import DEFAULT_INTEGRATOR, find_integrator
-from twin.model import RobotModel
+from twin_cosim.twin.component import Component, ComponentError
+from twin_cosim.twin.friction import FrictionParams, implicit_velocity
+from twin_cosim.twin.integrators import DEFAULT_INTEGRATOR, find_integrator
+from twin_cosim.twin.model import RobotModel
 
 _CURRENT = exu.ConfigurationType.Current
 

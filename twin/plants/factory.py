@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
-
-from twin.component import Component
-from twin.fmu.variables import friction_start_values, robot_start_values
-from twin.friction import FrictionParams
-from twin.integrators import DEFAULT_INTEGRATOR, find_integrator
-from twin.model import RobotModel
-from twin.outcome import InputError
-from twin.plants import PLANT_NAMES, check_plant_spec
+from twin_cosim.twin.component import Component
+from twin_cosim.twin.fmu.variables import friction_start_values, robot_start_values
+from twin_cosim.twin.friction import FrictionParams
+from twin_cosim.twin.integrators import DEFAULT_INTEGRATOR, find_integrator
+from twin_cosim.twin.model import RobotModel
+from twin_cosim.twin.outcome import InputError
+from twin_cosim.twin.plants import PLANT_NAMES, check_plant_spec
 
 # A configuration away from every singularity and zero, where a geometry shows.
 PROBE_Q = np.array([0.3, -1.2, 1.4, -1.5, -1.5, 0.2])
@@ -45,7 +44,7 @@ def make_plant(
     velocity (default at rest)."""
     check_plant_spec(spec)
     if spec == "pinocchio":
-        from twin.plants.pinocchio_plant import PinocchioPlant
+        from twin_cosim.twin.plants.pinocchio_plant import PinocchioPlant
 
         return PinocchioPlant(
             robot,
@@ -56,7 +55,7 @@ def make_plant(
             friction=friction,
         )
     if spec == "exudyn":
-        from twin.plants.exudyn_plant import ExudynPlant
+        from twin_cosim.twin.plants.exudyn_plant import ExudynPlant
 
         return ExudynPlant(
             robot,
@@ -66,7 +65,7 @@ def make_plant(
             integrator=integrator or DEFAULT_INTEGRATOR["exudyn"],
             friction=friction,
         )
-    from twin.plants.fmu_plant import FmuPlant
+    from twin_cosim.twin.plants.fmu_plant import FmuPlant
 
     # Our FMU's own integrator settings follow the master's, like the other plants'. The
     # run is the twin it describes, whatever an FMU built from a twin file has as start

@@ -17,11 +17,10 @@ from __future__ import annotations
 
 import numpy as np
 import pinocchio as pin
-
-from twin.component import Component
-from twin.friction import FrictionParams, implicit_velocity
-from twin.integrators import DEFAULT_INTEGRATOR, find_integrator
-from twin.model import RobotModel
+from twin_cosim.twin.component import Component
+from twin_cosim.twin.friction import FrictionParams, implicit_velocity
+from twin_cosim.twin.integrators import DEFAULT_INTEGRATOR, find_integrator
+from twin_cosim.twin.model import RobotModel
 
 
 class PinocchioPlant(Component):

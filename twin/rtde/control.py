@@ -99,9 +99,8 @@ from typing import TextIO
 
 import numpy as np
 import pinocchio as pin
-
-from twin.limits import JointLimits, joint_label
-from twin.ur10e_params import CONTROL_PERIOD
+from twin_cosim.twin.limits import JointLimits, joint_label
+from twin_cosim.twin.ur10e_params import CONTROL_PERIOD
 
 READY, DONE = 1, 2
 RUNTIME_STOPPED, RUNTIME_PLAYING = 1, 2

@@ -21,7 +21,7 @@ import selectors
 import socket
 from collections.abc import Callable
 
-from twin.rtde.server import flush, listening_socket
+from twin_cosim.twin.rtde.server import flush, listening_socket
 
 MAX_LINE = 4096
 MAX_SCRIPT = 4 * 1024 * 1024

@@ -26,7 +26,7 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass, field
 
-from twin.rtde.fields import TYPE_FORMAT, VECTOR_SIZE
+from twin_cosim.twin.rtde.fields import TYPE_FORMAT, VECTOR_SIZE
 
 REQUEST_PROTOCOL_VERSION = ord("V")
 GET_URCONTROL_VERSION = ord("v")

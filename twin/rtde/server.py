@@ -39,8 +39,8 @@ import socket
 import struct
 from pathlib import Path
 
-from twin.rtde import protocol as p
-from twin.rtde.fields import INPUT_FIELDS, OUTPUT_FIELDS
+from twin_cosim.twin.rtde import protocol as p
+from twin_cosim.twin.rtde.fields import INPUT_FIELDS, OUTPUT_FIELDS
 
 MAX_CLIENTS = 32
 MAX_PENDING_OUT = 64 * 1024  # bytes queued to a client before its data packages skip

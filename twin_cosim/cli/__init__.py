@@ -19,7 +19,7 @@ import os
 import sys
 import traceback
 
-from twin.outcome import ExitCode, classify, stop_on_first_interrupt
+from twin_cosim.twin.outcome import ExitCode, classify, stop_on_first_interrupt
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -102,7 +102,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     other command by name and summary alone (nothing of theirs imported)."""
     import importlib
 
-    from twin import __version__
+    from twin_cosim import __version__
 
     parser = OneLineParser(
         prog="twin-cosim",

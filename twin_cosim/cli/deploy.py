@@ -7,9 +7,9 @@ import sys
 from dataclasses import fields
 from pathlib import Path
 
-from twin.outcome import InputError
 from twin_cosim.cli import DefaultsHelpFormatter
 from twin_cosim.cli.task_args import add_task_arguments, flags_of, task_fields
+from twin_cosim.twin.outcome import InputError
 
 
 def add_deploy_command(sub: argparse._SubParsersAction) -> None:
@@ -67,7 +67,7 @@ def add_deploy_command(sub: argparse._SubParsersAction) -> None:
 
 
 def _watchdogs():
-    from controller.watchdogs import Watchdogs
+    from twin_cosim.controller.watchdogs import Watchdogs
 
     return Watchdogs
 
@@ -75,10 +75,10 @@ def _watchdogs():
 def cmd_deploy(a: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from controller.deploy import DeployConfig, deploy, task_source
-    from controller.params import load_params_with_provenance
-    from controller.provenance import recorded_task
-    from controller.run_config import REALISTIC_TWIN, RunConfig
+    from twin_cosim.controller.deploy import DeployConfig, deploy, task_source
+    from twin_cosim.controller.params import load_params_with_provenance
+    from twin_cosim.controller.provenance import recorded_task
+    from twin_cosim.controller.run_config import REALISTIC_TWIN, RunConfig
 
     # --friction / --delay / --noise change the dry run's realistic twin (--twin FILE
     # replaces it): a gate must not lose friction to a --delay

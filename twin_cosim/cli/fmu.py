@@ -12,18 +12,18 @@ from __future__ import annotations
 import argparse
 import sys
 
-from twin.outcome import ExitCode
 from twin_cosim.cli import DefaultsHelpFormatter, summary
+from twin_cosim.twin.outcome import ExitCode
 
 
 def _build(args: argparse.Namespace) -> int:
-    from twin.fmu import FmuBuildError
-    from twin.fmu.inspection import validate_fmu
-    from twin.fmu.pack import build_fmu
+    from twin_cosim.twin.fmu import FmuBuildError
+    from twin_cosim.twin.fmu.inspection import validate_fmu
+    from twin_cosim.twin.fmu.pack import build_fmu
 
     twin = None
     if args.twin is not None:
-        from twin.twin_config import load_twin_config
+        from twin_cosim.twin.twin_config import load_twin_config
 
         twin = load_twin_config(args.twin)
     try:
@@ -39,7 +39,7 @@ def _build(args: argparse.Namespace) -> int:
 
 
 def _validate(args: argparse.Namespace) -> int:
-    from twin.fmu.inspection import validate_fmu
+    from twin_cosim.twin.fmu.inspection import validate_fmu
 
     problems = validate_fmu(args.path)  # InputError (exit 2) for a missing path, a folder
     for p in problems:
@@ -49,7 +49,7 @@ def _validate(args: argparse.Namespace) -> int:
 
 
 def _info(args: argparse.Namespace) -> int:
-    from twin.fmu.inspection import fmu_info
+    from twin_cosim.twin.fmu.inspection import fmu_info
 
     print(fmu_info(args.path))  # FmuError (exit 2) for a missing, broken or unusable file
     return ExitCode.OK
@@ -59,7 +59,7 @@ def add_fmu_commands(subparsers: argparse._SubParsersAction) -> argparse.Argumen
     """Register ``fmu build [--output PATH]``, ``fmu validate PATH``, ``fmu info PATH``.
     Each sub-command sets ``func`` (called with the parsed namespace, returns the exit
     code)."""
-    from twin.fmu.locations import DEFAULT_OUTPUT
+    from twin_cosim.twin.fmu.locations import DEFAULT_OUTPUT
 
     p = subparsers.add_parser(
         "fmu",

@@ -35,7 +35,7 @@ def add_report_command(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_report(a: argparse.Namespace) -> int:
-    from tuning.report import make_report
+    from twin_cosim.tuning.report import make_report
 
     path = make_report(a.studies, a.out or a.studies[0], runs=not a.no_runs)
     print(path.read_text())

@@ -7,7 +7,6 @@ import os
 import sys
 from pathlib import Path
 
-from twin.outcome import InputError
 from twin_cosim.cli import DefaultsHelpFormatter
 from twin_cosim.cli.task_args import (
     add_task_arguments,
@@ -15,6 +14,7 @@ from twin_cosim.cli.task_args import (
     flags_of,
     task_fields,
 )
+from twin_cosim.twin.outcome import InputError
 
 MAX_TWINS = 10_000  # a typo guard: each twin is two runs
 
@@ -114,13 +114,13 @@ def default_out(params: Path) -> Path:
 def cmd_robustness(a: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from controller.closed_loop import resolve_mpc_latency
-    from controller.params import MpcParams, load_params_with_provenance
-    from controller.provenance import tuned_run
-    from controller.run_config import RunConfig, realistic_twin
-    from tuning.robustness import DEFAULT_RANGES, load_ranges, run_robustness
-    from tuning.space import check_seed
-    from twin.plants import PLANT_NAMES
+    from twin_cosim.controller.closed_loop import resolve_mpc_latency
+    from twin_cosim.controller.params import MpcParams, load_params_with_provenance
+    from twin_cosim.controller.provenance import tuned_run
+    from twin_cosim.controller.run_config import RunConfig, realistic_twin
+    from twin_cosim.tuning.robustness import DEFAULT_RANGES, load_ranges, run_robustness
+    from twin_cosim.tuning.space import check_seed
+    from twin_cosim.twin.plants import PLANT_NAMES
 
     if a.workers is not None and a.workers < 1:
         raise InputError(f"--workers must be at least 1, got {a.workers}; e.g. --workers 2")
@@ -214,7 +214,7 @@ def _said(s: dict) -> int:
 
 
 def _resume(a: argparse.Namespace) -> int:
-    from tuning.robustness import resume_robustness
+    from twin_cosim.tuning.robustness import resume_robustness
 
     kept = ("command", "func", "resume", "workers", "quiet")  # the rest is in the record
     given = [

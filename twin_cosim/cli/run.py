@@ -67,7 +67,7 @@ def add_run_command(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_run(a: argparse.Namespace) -> int:
-    from controller.closed_loop import simulate
+    from twin_cosim.controller.closed_loop import simulate
 
     # simulate() checks every input (plant, FMU, IK along the path, the output folder)
     # before it writes anything.
@@ -111,6 +111,6 @@ def with_mpc_latency(config, text: str):
     """``config`` with ``--mpc-latency`` (seconds, or 'measured' on this machine)."""
     from dataclasses import replace
 
-    from controller.closed_loop import resolve_mpc_latency
+    from twin_cosim.controller.closed_loop import resolve_mpc_latency
 
     return replace(config, mpc_latency=resolve_mpc_latency(config, text, where="--mpc-latency"))

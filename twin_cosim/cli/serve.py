@@ -54,8 +54,8 @@ def add_serve_command(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_serve(a: argparse.Namespace) -> int:
-    from twin.serve import serve
-    from twin.twin_config import load_twin_config
+    from twin_cosim.twin.serve import serve
+    from twin_cosim.twin.twin_config import load_twin_config
 
     cfg = load_twin_config(a.twin) if a.twin is not None else None
     stats = serve(

@@ -9,10 +9,10 @@ import re
 from collections.abc import Callable
 from pathlib import Path
 
-from controller.trajectories import MAX_TILT_DEG
-from twin.outcome import InputError
-from twin.timebase import MAX_STOP_TIME
-from twin.twin_config import MAX_DELAY, MAX_PAYLOAD_KG
+from twin_cosim.controller.trajectories import MAX_TILT_DEG
+from twin_cosim.twin.outcome import InputError
+from twin_cosim.twin.timebase import MAX_STOP_TIME
+from twin_cosim.twin.twin_config import MAX_DELAY, MAX_PAYLOAD_KG
 
 
 def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
@@ -79,7 +79,7 @@ def check_task_numbers(a: argparse.Namespace) -> None:
 
 def check_start_values_plant(plant: str | None, start_values: tuple) -> None:
     """Start values set an FMU's parameters; the other plants have none to set."""
-    from twin.plants import PLANT_NAMES
+    from twin_cosim.twin.plants import PLANT_NAMES
 
     if start_values and plant in PLANT_NAMES:
         raise InputError(
@@ -107,8 +107,8 @@ _STATED_DEFAULT = re.compile(r"([(;] ?)default:? [^);]+(?=\))")
 
 
 def _add_task_arguments(p: argparse.ArgumentParser, defaults: bool) -> None:
-    from controller.run_config import MPC_RATES
-    from controller.trajectories import DEFAULT_CENTER, PLANES, TRAJECTORY_KINDS
+    from twin_cosim.controller.run_config import MPC_RATES
+    from twin_cosim.controller.trajectories import DEFAULT_CENTER, PLANES, TRAJECTORY_KINDS
 
     def d(value):
         return value if defaults else None
@@ -255,8 +255,13 @@ def twin_config_from_args(a: argparse.Namespace, base=None):
     --noise on top; None if none given."""
     from dataclasses import replace
 
-    from twin.friction import FrictionParams
-    from twin.twin_config import NoiseParams, TwinConfig, check_delay_period, load_twin_config
+    from twin_cosim.twin.friction import FrictionParams
+    from twin_cosim.twin.twin_config import (
+        NoiseParams,
+        TwinConfig,
+        check_delay_period,
+        load_twin_config,
+    )
 
     if a.twin is None and a.friction is None and a.delay is None and a.noise is None:
         return None
@@ -276,9 +281,9 @@ def twin_config_from_args(a: argparse.Namespace, base=None):
 
 def run_config_from_args(a: argparse.Namespace):
     """The RunConfig a parsed ``run`` command line describes."""
-    from controller.closed_loop import RunConfig
-    from controller.mpc_config import MpcConfig
-    from controller.params import MpcParams, load_params
+    from twin_cosim.controller.closed_loop import RunConfig
+    from twin_cosim.controller.mpc_config import MpcConfig
+    from twin_cosim.controller.params import MpcParams, load_params
 
     check_seed(a.seed)
     params = load_params(a.params) if a.params is not None else MpcParams()

@@ -23,8 +23,9 @@ import sys
 from contextlib import contextmanager
 from pathlib import Path
 
-from tuning.proposers import METHODS
-from tuning.study import (
+from twin_cosim.cli.task_args import add_task_arguments, flags_of, task_fields
+from twin_cosim.tuning.proposers import METHODS
+from twin_cosim.tuning.study import (
     FIDELITY_POLICIES,
     FLAGS,
     PRESETS,
@@ -32,9 +33,8 @@ from tuning.study import (
     check_applicable,
     preset_settings,
 )
-from tuning.surrogates import AUTO_EVERY, AUTO_FROM, AUTO_REFIT
-from twin.outcome import InputError
-from twin_cosim.cli.task_args import add_task_arguments, flags_of, task_fields
+from twin_cosim.tuning.surrogates import AUTO_EVERY, AUTO_FROM, AUTO_REFIT
+from twin_cosim.twin.outcome import InputError
 
 # argparse dest -> StudySettings field
 SETTING_FLAGS = {flag[2:].replace("-", "_"): field for field, flag in FLAGS.items()}
@@ -282,7 +282,7 @@ def _given_settings(a: argparse.Namespace) -> dict:
 
 
 def cmd_tune(a: argparse.Namespace) -> int:
-    import tuning
+    from twin_cosim import tuning
 
     given = _given_settings(a)
     if a.resume is not None:
@@ -329,7 +329,7 @@ def _resume_hint(folder: Path):
     try:
         yield
     except KeyboardInterrupt:
-        from tuning import StudyStore
+        from twin_cosim.tuning import StudyStore
 
         try:
             n = len(StudyStore.open(folder).trials())
@@ -347,7 +347,7 @@ def _resume_hint(folder: Path):
 def _with_latency(problem, text: str):
     from dataclasses import replace
 
-    from controller.closed_loop import resolve_mpc_latency
+    from twin_cosim.controller.closed_loop import resolve_mpc_latency
 
     if not hasattr(problem, "task"):
         raise InputError("--mpc-latency: no effect with --problem synthetic (no MPC); drop it")
@@ -375,8 +375,8 @@ def _refuse_twin_flags_at_ideal(a: argparse.Namespace, fidelity: str | None) -> 
 
 def new_problem(a: argparse.Namespace, seed: int):
     """The problem a new study's flags describe."""
-    from controller.closed_loop import RunConfig
-    from tuning.objective import SyntheticProblem, TwinProblem
+    from twin_cosim.controller.closed_loop import RunConfig
+    from twin_cosim.tuning.objective import SyntheticProblem, TwinProblem
 
     if a.problem == "synthetic":
         _refuse_with_synthetic(a)
@@ -390,9 +390,9 @@ def with_flags(problem, a: argparse.Namespace):
     (a twin problem; ``run_study`` / ``resume_study`` check it)."""
     from dataclasses import replace
 
-    from controller.run_config import realistic_twin
-    from tuning.objective import SyntheticProblem
-    from tuning.space import load_space
+    from twin_cosim.controller.run_config import realistic_twin
+    from twin_cosim.tuning.objective import SyntheticProblem
+    from twin_cosim.tuning.space import load_space
 
     if isinstance(problem, SyntheticProblem):
         _refuse_with_synthetic(a)
@@ -441,7 +441,7 @@ def _refuse_with_synthetic(a: argparse.Namespace) -> None:
 
 
 def _check_fidelity_fmus(problem, names: tuple[str, ...]) -> None:
-    from twin.plants.fmu_plant import BUILD_HINT, require_fmu
+    from twin_cosim.twin.plants.fmu_plant import BUILD_HINT, require_fmu
 
     for name in names:
         plant = problem.fidelity(name).plant

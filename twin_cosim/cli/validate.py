@@ -5,15 +5,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from twin.outcome import ExitCode, InputError
 from twin_cosim.cli import summary
+from twin_cosim.twin.outcome import ExitCode, InputError
 
 # --calibrate without a list: every target the chosen torque can show.
 DEFAULT_CALIBRATION = "default"
 
 
 def add_validate_command(sub: argparse._SubParsersAction) -> None:
-    from validation.thresholds import THRESHOLDS
+    from twin_cosim.validation.thresholds import THRESHOLDS
 
     limits = ", ".join(f"{t.check}.{t.key} {t.default:g}" for t in THRESHOLDS)
     p = sub.add_parser(
@@ -119,7 +119,7 @@ def _numbers(text: str, flag: str) -> tuple[float, ...]:
 
 
 def _replay_plants(text: str) -> tuple[str, ...]:
-    from twin.fmu.locations import DEFAULT_OUTPUT
+    from twin_cosim.twin.fmu.locations import DEFAULT_OUTPUT
 
     names = [x.strip() for x in text.split(",") if x.strip()]
     if names == ["none"]:
@@ -130,8 +130,8 @@ def _replay_plants(text: str) -> tuple[str, ...]:
 
 
 def cmd_validate(a: argparse.Namespace) -> int:
-    from validation.calibration import ALL_TARGETS, DYNAMIC_TARGETS, parse_targets
-    from validation.validate import validate
+    from twin_cosim.validation.calibration import ALL_TARGETS, DYNAMIC_TARGETS, parse_targets
+    from twin_cosim.validation.validate import validate
 
     if a.train_fraction is not None and a.calibrate is None:
         raise InputError("--train-fraction acts only with --calibrate; drop it")
