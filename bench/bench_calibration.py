@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 from _entry import run
+
 from twin_cosim.twin.fmu.locations import DEFAULT_OUTPUT
 from twin_cosim.twin.model import DhDeltas, Ur10eDescription
 from twin_cosim.validation.calibration import calibrate

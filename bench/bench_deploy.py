@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 from _entry import run, stop_if_interrupted
+
 from twin_cosim.controller.closed_loop import simulate
 from twin_cosim.controller.deploy import summarize
 from twin_cosim.controller.params import load_params

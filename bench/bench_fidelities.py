@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 from _entry import run
 from scipy.stats import spearmanr
+
 from twin_cosim.controller.run_config import RunConfig
 from twin_cosim.tuning.executors import LocalExecutor
 from twin_cosim.tuning.objective import FIDELITIES, Fidelity, TwinProblem, objective

@@ -29,6 +29,7 @@ import time
 import numpy as np
 import torch
 from _entry import run
+
 from twin_cosim.tuning.objective import SyntheticProblem
 from twin_cosim.tuning.space import latin_hypercube
 from twin_cosim.tuning.surrogates import make_surrogate

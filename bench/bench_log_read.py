@@ -25,6 +25,7 @@ import pyarrow.csv as pacsv
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from _entry import run
+
 from twin_cosim.validation.logs import read_log
 
 VECTORS = [

@@ -11,8 +11,10 @@ import argparse
 from dataclasses import replace
 
 from _entry import run, stop_if_interrupted
+
 from twin_cosim.controller.closed_loop import RunConfig, simulate
 from twin_cosim.controller.mpc_config import MpcConfig
+from twin_cosim.controller.task import Task
 
 
 def main() -> None:
@@ -31,7 +33,7 @@ def main() -> None:
         for mi in a.max_iter:
             if True:
                 for nt in a.nthreads:
-                    cfg = RunConfig(duration=a.duration)
+                    cfg = RunConfig(task=Task(duration=a.duration))
                     cfg = replace(cfg, mpc=MpcConfig(th_stop=th, max_iter=mi, nthreads=nt))
                     s = stop_if_interrupted(simulate(cfg, out_dir=None, progress=False).summary)
                     m, e = s["mpc"], s["tracking_error_mm"]

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 from _entry import run
+
 from twin_cosim.twin.fmu_build import build_fmu
 from twin_cosim.twin.friction import FrictionParams
 from twin_cosim.twin.integrators import INTEGRATORS

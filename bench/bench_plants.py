@@ -6,10 +6,11 @@ python bench/bench_plants.py [--duration 30] [--plants pinocchio fmus/ur10e.fmu 
 from __future__ import annotations
 
 import argparse
-from dataclasses import replace
 
 from _entry import run, stop_if_interrupted
+
 from twin_cosim.controller.closed_loop import RunConfig, simulate
+from twin_cosim.controller.task import Task
 from twin_cosim.twin.friction import FrictionParams
 from twin_cosim.twin.twin_config import TwinConfig
 
@@ -30,7 +31,7 @@ def main() -> None:
     )
     for plant in a.plants:
         for name, twin in twins:
-            cfg = replace(RunConfig(duration=a.duration), plant=plant, twin=twin)
+            cfg = RunConfig(task=Task(duration=a.duration), plant=plant, twin=twin)
             s = stop_if_interrupted(simulate(cfg, progress=False).summary)
             w = s["wall_time_by_component"]
             plant_s = sum(v for k, v in w.items() if k not in ("mpc", "feedback", "observers"))

@@ -38,6 +38,7 @@ sys.path.insert(0, str(ROOT))
 
 
 from _entry import run  # noqa: E402
+
 from twin_cosim.twin.rtde import protocol as p  # noqa: E402
 
 

@@ -19,6 +19,7 @@ import tempfile
 from pathlib import Path
 
 from _entry import run
+
 from twin_cosim.tuning import StudySettings, SyntheticProblem, run_study
 
 SCHEDULES = {

@@ -84,6 +84,7 @@ def our_proposer(method: str, refit_every: int | str):
     """The tuner's proposal as ``tuning.proposers.SurrogateProposer`` makes it, on
     standardised -f."""
     import torch
+
     from twin_cosim.tuning.acquisition import propose
     from twin_cosim.tuning.surrogates import make_surrogate
 

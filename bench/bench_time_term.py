@@ -21,6 +21,7 @@ import time
 
 import numpy as np
 from _entry import run, stop_if_interrupted
+
 from twin_cosim.controller.run_config import RunConfig
 from twin_cosim.tuning.objective import TwinProblem
 from twin_cosim.tuning.space import latin_hypercube

@@ -18,6 +18,7 @@ import sys
 from pathlib import Path
 
 from _entry import run
+
 from twin_cosim.tuning.report import busy_seconds
 from twin_cosim.tuning.store import StudyStore
 

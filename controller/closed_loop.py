@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
 from twin_cosim.controller.components import FeedbackComponent, MpcComponent
 from twin_cosim.controller.feedback import FeedbackLaw
 from twin_cosim.controller.metrics import summarize, tool_positions, tracking_error
@@ -257,7 +258,7 @@ class _ProgressBar:
         self.bar = tqdm(
             total=round(config.end_time, 3),
             unit="sim s",
-            desc=f"run {config.trajectory}",
+            desc=f"run {config.task.trajectory}",
             file=sys.stderr,
             bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s [{elapsed}<{remaining}]",
         )

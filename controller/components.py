@@ -12,6 +12,7 @@ import collections
 import math
 
 import numpy as np
+
 from twin_cosim.controller.feedback import FeedbackLaw
 from twin_cosim.controller.mpc import MpcSolution, TorqueMpc
 from twin_cosim.twin.component import Component, ComponentError, StopSimulation

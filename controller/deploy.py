@@ -41,6 +41,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+
 from twin_cosim.controller.realtime import RealtimeResult, prepare, run_realtime
 from twin_cosim.controller.robot_io import PERIOD
 from twin_cosim.controller.run_config import RunConfig, describe_task, realistic_twin
@@ -112,6 +113,7 @@ def static_checks(config: RunConfig) -> list[str]:
     and the joint speeds and torques (RNEA, gravity and payload included) the path itself
     needs within ``STATIC_MARGIN`` of the limits. Returns what was checked."""
     import pinocchio as pin
+
     from twin_cosim.controller.ik import UnreachableError, solve_ik
 
     trajectory, robot, q0 = prepare(config)
@@ -215,6 +217,7 @@ def _write(folder: Path, result: RealtimeResult, config: RunConfig, summary: dic
     the least to lose)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
+
     from twin_cosim.controller.plots import plot_run
     from twin_cosim.twin.versions import versions
 

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
+
 from twin_cosim.controller.mpc import MpcSolution
 from twin_cosim.controller.params import MpcParams
 from twin_cosim.twin.model import RobotModel

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pinocchio as pin
+
 from twin_cosim.twin.model import RobotModel
 
 # Elbow up, tool down: the UR10e's usual working posture.

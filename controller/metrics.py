@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pinocchio as pin
+
 from twin_cosim.controller.run_config import FEEDBACK_RATE, RunConfig
 from twin_cosim.controller.trajectories import Trajectory
 from twin_cosim.twin.master import RunOutcome
@@ -99,10 +100,10 @@ def summarize(
         "twin": config.twin.to_dict(),
         "trajectory": {
             "kind": traj.name,
-            "size": config.size,
-            "center": list(config.center),
-            "duration": config.duration,
-            "plane": config.plane,
+            "size": config.task.size,
+            "center": list(config.task.center),
+            "duration": config.task.duration,
+            "plane": config.task.plane,
             "length": traj.closed_length,
         },
         "params": config.params.to_dict(),

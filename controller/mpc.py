@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import crocoddyl
 import numpy as np
+
 from twin_cosim.controller.mpc_config import MpcConfig
 from twin_cosim.controller.params import MpcParams
 from twin_cosim.controller.trajectories import Trajectory

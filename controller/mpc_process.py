@@ -24,6 +24,7 @@ import time
 import traceback
 
 import numpy as np
+
 from twin_cosim.controller.mpc import MpcSolution
 
 # flags: what the two processes tell each other, one float64 each.

@@ -48,6 +48,7 @@ from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
+
 from twin_cosim.twin.config_files import describe, is_number, read_mapping, toml_dumps
 from twin_cosim.twin.outcome import InputError
 from twin_cosim.twin.outputs import write_atomic

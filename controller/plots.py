@@ -9,6 +9,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+
 from twin_cosim.controller.trajectories import PLANES, Trajectory
 
 

@@ -4,6 +4,7 @@ reachability (inverse kinematics)."""
 from __future__ import annotations
 
 import numpy as np
+
 from twin_cosim.controller.ik import UnreachableError, solve_ik
 from twin_cosim.controller.trajectories import Trajectory
 from twin_cosim.twin.model import RobotModel

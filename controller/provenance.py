@@ -36,7 +36,7 @@ the trial ran on a twin without friction or without delay     overrides
 (an ideal-twin optimum is the stiffest controller, which
 diverges on the robot: bench/README.md)
 the trial ran part of the task only (``task_fraction`` < 1)   overrides
-the task differs in a field that matters (``TASK_FIELDS``,    overrides
+the task differs in a field that matters (``TUNED_FOR``,      overrides
 ``MPC_FIELDS``), its record cannot be read, or the run goes
 past the stop time the trial ran to (tune --stop-time)
 the parameter values differ from the trial's (edited)         overrides
@@ -58,6 +58,7 @@ from typing import NamedTuple
 
 from twin_cosim.controller.params import MpcParams
 from twin_cosim.controller.run_config import RunConfig, validate
+from twin_cosim.controller.task import TASK_FIELDS
 from twin_cosim.twin.config_files import is_number
 from twin_cosim.twin.outcome import InputError
 from twin_cosim.twin.twin_config import TwinConfig
@@ -67,21 +68,11 @@ from twin_cosim.twin.twin_config import TwinConfig
 # twin's friction model; the robot's own limits stop it (a protective stop).
 SATURATED_MAX = 0.01
 
-# The task fields that change what the parameters were tuned for: the path, its timing,
-# the MPC's rate and reference, the load; and the MPC's own settings (``MPC_FIELDS``).
-# (A stop time is checked apart: deploying less than was tuned is fine, more is not.
-# The seed, the MPC's threads, the plant step and integrator do not count.)
-TASK_FIELDS = (
-    "trajectory",
-    "size",
-    "center",
-    "duration",
-    "plane",
-    "tilt_deg",
-    "mpc_rate",
-    "plan_mode",
-    "payload_mass",
-)
+# The fields that change what the parameters were tuned for: the task (its path and
+# timing), the MPC's rate and reference, the load; and the MPC's own settings
+# (``MPC_FIELDS``). (A stop time is checked apart: deploying less than was tuned is fine,
+# more is not. The seed, the MPC's threads, the plant step and integrator do not count.)
+TUNED_FOR = (*TASK_FIELDS, "mpc_rate", "plan_mode", "payload_mass")
 
 MPC_FIELDS = ("horizon", "dt", "max_iter", "th_stop")
 
@@ -206,7 +197,7 @@ def _task_problems(recorded: dict, task: RunConfig, trial: str) -> list[str]:
     mpc = recorded.get("mpc") if isinstance(recorded.get("mpc"), dict) else {}
     diffs = [
         f"{k} {_show(recorded.get(k))} there, {_show(wanted[k])} here"
-        for k in TASK_FIELDS
+        for k in TUNED_FOR
         if not _same(recorded.get(k), wanted[k])
     ] + [
         f"mpc.{k} {_show(mpc.get(k))} there, {_show(wanted['mpc'][k])} here"
@@ -251,7 +242,7 @@ def _payload_problems(
 
 def _read_task(recorded: dict) -> tuple[RunConfig | None, str | None]:
     """(the recorded task on a default RunConfig, None) or (None, why it cannot be)."""
-    kept = {k: v for k, v in recorded.items() if k in (*TASK_FIELDS, "stop_time")}
+    kept = {k: v for k, v in recorded.items() if k in (*TUNED_FOR, "stop_time")}
     mpc = recorded.get("mpc", {})
     if not isinstance(mpc, dict):
         return None, f"mpc is {_show(mpc, 'null')}, not a table"
@@ -269,13 +260,13 @@ def _read_task(recorded: dict) -> tuple[RunConfig | None, str | None]:
 
 def recorded_task(provenance: object) -> RunConfig | None:
     """The task a parameter file was tuned for, as its provenance records it: the fields
-    the gate compares (``TASK_FIELDS``), the stop time and the MPC's settings, on a
+    the gate compares (``TUNED_FOR``), the stop time and the MPC's settings, on a
     default RunConfig (the plant, twin, latency and the MPC's threads are the deploy's
     own). None where the provenance records no task, or one that cannot be read or used:
     the gate then refuses (unless --force) and says why."""
     if not isinstance(provenance, dict) or not isinstance(provenance.get("task"), dict):
         return None
-    if not any(k in provenance["task"] for k in TASK_FIELDS):
+    if not any(k in provenance["task"] for k in TUNED_FOR):
         return None  # a task table that records nothing of the task
     return _read_task(provenance["task"])[0]
 
@@ -286,7 +277,7 @@ def unrecorded_task_fields(provenance: object) -> list[str]:
     if not isinstance(recorded, dict):
         return []
     mpc = recorded.get("mpc") if isinstance(recorded.get("mpc"), dict) else {}
-    return [k for k in TASK_FIELDS if k not in recorded] + [
+    return [k for k in TUNED_FOR if k not in recorded] + [
         f"mpc.{k}" for k in MPC_FIELDS if k not in mpc
     ]
 

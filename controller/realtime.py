@@ -36,6 +36,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+
 from twin_cosim.controller.closed_loop import start_configuration, validate
 from twin_cosim.controller.feedback import FeedbackLaw
 from twin_cosim.controller.mpc_process import MpcProcess

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Protocol
 
 import numpy as np
+
 from twin_cosim.twin.ur10e_params import CONTROL_PERIOD
 
 PERIOD = CONTROL_PERIOD  # s: the UR10e's control period (500 Hz), the loop's

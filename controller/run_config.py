@@ -7,12 +7,13 @@ runs before anything is built or written.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import TYPE_CHECKING
 
 from twin_cosim.controller.mpc_config import MpcConfig
 from twin_cosim.controller.params import MpcParams
-from twin_cosim.controller.trajectories import DEFAULT_CENTER, Trajectory, make_trajectory
+from twin_cosim.controller.task import TASK_FIELDS, Task
+from twin_cosim.controller.trajectories import Trajectory
 from twin_cosim.twin.config_files import is_number
 from twin_cosim.twin.friction import FrictionParams
 from twin_cosim.twin.outcome import InputError
@@ -49,14 +50,9 @@ MAX_MPC_LATENCY = 0.1  # s: a plan older than this is not a controller any more
 @dataclass(frozen=True)
 class RunConfig:
     plant: str = "pinocchio"
-    trajectory: str = "hexagon"
-    size: float = 0.10
-    center: tuple[float, float, float] = DEFAULT_CENTER
-    duration: float = 30.0
-    # Simulated time [s]; None: the whole trajectory (= duration).
+    task: Task = field(default_factory=Task)
+    # Simulated time [s]; None: the whole task (= its duration).
     stop_time: float | None = None
-    plane: str = "xy"
-    tilt_deg: float = 0.0
     mpc_rate: float = 250.0
     plan_mode: str = "interpolate"
     params: MpcParams = field(default_factory=MpcParams)
@@ -73,8 +69,17 @@ class RunConfig:
 
     @property
     def end_time(self) -> float:
-        """Where the run stops: ``stop_time``, else the whole ``duration``."""
-        return self.stop_time if self.stop_time is not None else self.duration
+        """Where the run stops: ``stop_time``, else the task's whole ``duration``."""
+        return self.stop_time if self.stop_time is not None else self.task.duration
+
+    def with_fields(self, **changes: object) -> RunConfig:
+        """This configuration with fields changed by their names in files and in the
+        task flags: a task's (``TASK_FIELDS``: trajectory, size, center, ...) change
+        ``task``, the others this configuration's own."""
+        task = {k: changes.pop(k) for k in TASK_FIELDS if k in changes}
+        if "center" in task and isinstance(task["center"], list):
+            task["center"] = tuple(task["center"])
+        return replace(self, task=replace(self.task, **task), **changes)
 
     def robot_description(self) -> Ur10eDescription:
         """The robot the plant simulates and the controller's model carries: the
@@ -84,43 +89,45 @@ class RunConfig:
         return self.twin.robot_description(Ur10eDescription(payload_mass=self.payload_mass))
 
     def to_dict(self) -> dict:
+        """One flat table: the task's fields at the top level, in the order files have
+        always had (plant, trajectory, size, center, duration, stop_time, plane, ...)."""
         d = asdict(self)
+        task = self.task.to_dict()
+        head = {"plant": d.pop("plant"), **{k: task.pop(k) for k in TASK_FIELDS[:4]}}
+        head["stop_time"] = d.pop("stop_time")
+        del d["task"]
+        d = {**head, **task, **d}
         d["params"] = self.params.to_dict()
-        d["center"] = list(self.center)
         d["start_values"] = dict(self.start_values)
         d["twin"] = self.twin.to_dict()
         return d
 
     @classmethod
     def from_dict(cls, d: dict) -> RunConfig:
-        """Inverse of ``to_dict`` (for resuming a study from its study.json)."""
+        """Inverse of ``to_dict`` (a run's config.json, a study's study.json); absent
+        fields take the defaults."""
         d = dict(d)
+        task = Task.from_dict({k: d.pop(k) for k in TASK_FIELDS if k in d})
         if "params" in d:
             d["params"] = MpcParams.from_dict(d["params"])
         if "mpc" in d:
             d["mpc"] = MpcConfig(**d["mpc"])
-        if "center" in d:
-            d["center"] = tuple(d["center"])
         if "start_values" in d:
             d["start_values"] = tuple(d["start_values"].items())
         if "twin" in d:
             d["twin"] = TwinConfig.from_dict(d["twin"])
-        return cls(**d)
+        return cls(task=task, **d)
 
 
 def describe_task(t: RunConfig) -> str:
     """The task in one line (deploy's gate and prompt, robustness's record): the path,
     where, its timing, the MPC's rate and settings, and the payload."""
-    shape = f"{t.trajectory} ({'radius' if t.trajectory == 'circle' else 'side'} {t.size:g} m)"
-    tilt = f", tilt {t.tilt_deg:g} deg" if t.tilt_deg else ""
     load = f", payload {t.payload_mass:g} kg" if t.payload_mass else ""
-    centre = ", ".join(f"{x:g}" for x in t.center)
     stop = f", stop at {t.stop_time:g} s" if t.stop_time is not None else ""
     m = t.mpc
     return (
-        f"{shape} in {t.plane} at ({centre}){tilt}, {t.duration:g} s{stop}, MPC "
-        f"{t.mpc_rate:g} Hz ({t.plan_mode}; {m.horizon} nodes x {1e3 * m.dt:g} ms, at most "
-        f"{m.max_iter} iterations, th_stop {m.th_stop:g}){load}"
+        f"{t.task.describe()}{stop}, MPC {t.mpc_rate:g} Hz ({t.plan_mode}; {m.horizon} nodes "
+        f"x {1e3 * m.dt:g} ms, at most {m.max_iter} iterations, th_stop {m.th_stop:g}){load}"
     )
 
 
@@ -134,9 +141,8 @@ def validate(config: RunConfig) -> Trajectory:
         raise InputError(str(e)) from None
 
 
-_NUMBERS = ("size", "duration", "tilt_deg", "mpc_rate", "plant_step", "payload_mass",
-            "mpc_latency")  # fmt: skip
-_NAMES = ("plant", "trajectory", "plane", "plan_mode")
+_NUMBERS = ("mpc_rate", "plant_step", "payload_mass", "mpc_latency")
+_NAMES = ("plant", "plan_mode")
 MAX_HORIZON = 1000  # nodes; the paper's is 20: more is a typo that would exhaust memory
 MAX_ITERATIONS = 1000
 
@@ -146,6 +152,9 @@ def _check_types(config: RunConfig) -> None:
     study.json, a parameter file's provenance) is untrusted, and a string where a number
     belongs would otherwise fail deep in a library (a TypeError, or Crocoddyl crashing
     the process on a horizon of 0)."""
+    if not isinstance(config.task, Task):
+        raise ValueError(f"task must be a Task, got {config.task!r}")
+    config.task.check_types()
     for name in _NUMBERS:
         value = getattr(config, name)
         if not (is_number(value) and math.isfinite(value)):
@@ -159,9 +168,6 @@ def _check_types(config: RunConfig) -> None:
         is_number(config.stop_time) and math.isfinite(config.stop_time)
     ):
         raise ValueError(f"stop_time must be a number of seconds, got {config.stop_time!r}")
-    center = config.center
-    if not (isinstance(center, tuple | list) and len(center) == 3 and all(map(is_number, center))):
-        raise ValueError(f"center must be three numbers (x, y, z in m), got {center!r}")
     if isinstance(config.seed, bool) or not isinstance(config.seed, int) or config.seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {config.seed!r}")
     if config.payload_mass < 0:
@@ -197,14 +203,7 @@ def _validate(config: RunConfig) -> Trajectory:
             f"MPC rate {config.mpc_rate:g} Hz is not supported; choose 125, 250 or 500"
         )
     check_plant_spec(config.plant)
-    traj = make_trajectory(
-        config.trajectory,
-        config.size,
-        config.center,
-        config.duration,
-        config.plane,
-        config.tilt_deg,
-    )
+    traj = config.task.trajectory_of()
     period_steps(config.mpc_rate, to_ns(BASE_STEP))
     if config.payload_mass and config.twin.payload is not None:
         raise InputError(

@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
 from twin_cosim.twin.outcome import InputError
 
 # tool0 z axis pointing down, x along base y: the UR10e's usual "tool down" pose.

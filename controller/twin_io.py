@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 from scipy.spatial.transform import Rotation
+
 from twin_cosim.controller.robot_io import PERIOD
 from twin_cosim.twin.model import RobotModel
 from twin_cosim.twin.outcome import InputError

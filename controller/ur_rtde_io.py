@@ -43,6 +43,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+
 from twin_cosim.twin.friction import UR_COULOMB_SCALE, UR_VISCOUS_SCALE
 from twin_cosim.twin.outcome import InputError, one_line
 

@@ -6,6 +6,7 @@ anew for every new number of trials: each new n pays that, ~5-15 s."""
 
 import numpy as np
 import pytest
+
 from twin_cosim.tuning.ax_strategy import ax_propose
 from twin_cosim.tuning.objective import FAILED_J, SyntheticProblem
 from twin_cosim.tuning.space import latin_hypercube
@@ -123,9 +124,8 @@ def test_a_study_proposes_with_axs_saasbo(tmp_path, capsys):
     """tune --method ax-saasbo: the study's design, store and executor, Ax's proposals."""
     import json
 
-    from twin_cosim.tuning import StudyStore
-
     from twin_cosim.cli import main
+    from twin_cosim.tuning import StudyStore
 
     args = ["tune", "--problem", "synthetic", "--method", "ax-saasbo", "--init", "6",
             "--iterations", "1", "--nuts-warmup", "16", "--nuts-samples", "16",

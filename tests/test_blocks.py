@@ -2,6 +2,9 @@ import json
 
 import numpy as np
 import pytest
+from twin_support import Q_START
+
+from twin_cosim.cli import main
 from twin_cosim.twin.blocks import DelayBlock, NoiseBlock
 from twin_cosim.twin.component import Component
 from twin_cosim.twin.friction import FrictionParams
@@ -10,9 +13,6 @@ from twin_cosim.twin.plants.factory import friction_start_values
 from twin_cosim.twin.plants.fmu_plant import FmuPlant
 from twin_cosim.twin.plants.pinocchio_plant import PinocchioPlant
 from twin_cosim.twin.twin_config import TwinConfig, load_twin_config
-from twin_support import Q_START
-
-from twin_cosim.cli import main
 
 
 class TorqueSource(Component):
@@ -202,6 +202,7 @@ def test_fmu_delay_means_what_the_delay_block_means(robot, fmu_path, delay):
 def test_noise_defaults_are_one_set(fmu_path):
     """The FMU's noise_q_std / noise_v_std start values are twin.twin_config.NoiseParams'."""
     from fmpy import read_model_description
+
     from twin_cosim.twin.twin_config import NoiseParams
 
     start = {v.name: v.start for v in read_model_description(str(fmu_path)).modelVariables}

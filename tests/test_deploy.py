@@ -15,6 +15,8 @@ from typing import ClassVar
 
 import numpy as np
 import pytest
+
+from twin_cosim.cli import main
 from twin_cosim.controller.deploy import DeployConfig, deploy
 from twin_cosim.controller.realtime import _Guard, prepare, run_realtime
 from twin_cosim.controller.run_config import RunConfig
@@ -23,8 +25,6 @@ from twin_cosim.controller.watchdogs import Watchdogs
 from twin_cosim.tuning import StudySettings, TwinProblem, run_study
 from twin_cosim.twin.outcome import InputError
 from twin_cosim.validation.logs import read_log
-
-from twin_cosim.cli import main
 
 TASK = RunConfig(stop_time=0.4)
 # This machine runs the tests beside the loop: watchdogs that let the other triggers be
@@ -161,7 +161,7 @@ def test_a_payload_from_the_tuned_task_and_the_twin_file_names_both(params, tmp_
      ({"stop_time": 1e5}, "--stop-time 100000 s: deploy runs at most 3600 s")],
 )  # fmt: skip
 def test_a_task_too_short_or_too_long_is_refused_in_one_line(params, tmp_path, changes, message):
-    task = replace(TASK, **changes)
+    task = TASK.with_fields(**changes)
     with pytest.raises(InputError, match=re.escape(message)):
         deploy(DeployConfig(params=params, task=task, out=tmp_path / "d", force=True))
     assert not (tmp_path / "d").exists()
@@ -288,10 +288,10 @@ def test_gates_refuse_before_anything_runs(params, tmp_path, capsys):
     # (lenient watchdogs: a busy machine's missed deadlines are not what this checks)
     forced = deploy(DeployConfig(params=bare, task=TASK, out=out, force=True, watchdogs=LENIENT))
     assert forced["exit_code"] == 0 and forced["gates"]["forced"]
-    far = replace(TASK, center=(2.0, 0.0, 0.5))
+    far = TASK.with_fields(center=(2.0, 0.0, 0.5))
     with pytest.raises(InputError, match="out of reach of the UR10e"):
         deploy(DeployConfig(params=params, task=far, out=tmp_path / "far", force=True))
-    fast = replace(TASK, duration=0.3, stop_time=None)  # the hexagon in 0.3 s
+    fast = TASK.with_fields(duration=0.3, stop_time=None)  # the hexagon in 0.3 s
     with pytest.raises(InputError, match=r"the task's path alone needs 156% of a joint's speed"):
         deploy(DeployConfig(params=params, task=fast, out=tmp_path / "fast", force=True))
     assert not (tmp_path / "far").exists() and not (tmp_path / "fast").exists()
@@ -533,9 +533,10 @@ def test_a_robot_that_disappears_is_a_stop_within_a_few_periods(params, tmp_path
     import subprocess
     import sys
 
+    from twin_support import skip_unless_free, start_serve
+
     from twin_cosim.controller.robot_io import PERIOD
     from twin_cosim.controller.ur_rtde_io import STALE_STATE_S
-    from twin_support import skip_unless_free, start_serve
 
     skip_unless_free(29999, 30003, 30004)
     serve = start_serve(["-m", "twin_cosim", "serve"], "RTDE on 127.0.0.1:30004", 30.0)

@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pinocchio as pin
 import pytest
+
 from twin_cosim.twin.component import ComponentError
 from twin_cosim.twin.friction import FrictionParams
 from twin_cosim.twin.model import Ur10eDescription

@@ -1,11 +1,12 @@
 import numpy as np
 import pinocchio as pin
 import pytest
+from twin_support import Q_START
+
 from twin_cosim.controller.feedback import FeedbackLaw
 from twin_cosim.controller.mpc import MpcSolution
 from twin_cosim.controller.params import MpcParams
 from twin_cosim.twin.model import dh_forward_kinematics
-from twin_support import Q_START
 
 
 def fd_jacobian(q, h=1e-6):

@@ -14,13 +14,13 @@ import pinocchio as pin
 import pytest
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
+
+from twin_cosim.cli.fmu import add_fmu_commands
 from twin_cosim.twin.component import ComponentError
 from twin_cosim.twin.fmu_build import build_fmu, fmu_info, validate_fmu
 from twin_cosim.twin.model import Ur10eDescription, dh_forward_kinematics
 from twin_cosim.twin.plants.fmu_plant import NON_FINITE_MESSAGE, FmuError, FmuPlant, load_port_map
 from twin_cosim.twin.plants.pinocchio_plant import PinocchioPlant
-
-from twin_cosim.cli.fmu import add_fmu_commands
 
 Q_START = np.array([-0.0070411, -1.66363038, 2.06674712, -1.97391307, -1.57079633, -0.0070411])
 DT_NS = 2_000_000  # 2 ms communication step

@@ -15,14 +15,14 @@ import numpy as np
 import pytest
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
+
+from twin_cosim.cli import main
 from twin_cosim.twin.fmu import locations
 from twin_cosim.twin.fmu.binary import _probe_in_child, probe_binary
 from twin_cosim.twin.fmu.inspection import validate_fmu
 from twin_cosim.twin.outcome import ExitCode
 from twin_cosim.twin.plants import check_plant_spec
 from twin_cosim.twin.plants.fmu_plant import FmuError, FmuPlant
-
-from twin_cosim.cli import main
 
 BINARY = "binaries/linux64/ur10e.so"
 Q_START = np.array([-0.0070411, -1.66363038, 2.06674712, -1.97391307, -1.57079633, -0.0070411])

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
+
 from twin_cosim.twin.friction import FrictionParams, implicit_velocity
 from twin_cosim.twin.plants.exudyn_plant import ExudynPlant
 from twin_cosim.twin.plants.factory import friction_start_values

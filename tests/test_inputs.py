@@ -7,11 +7,11 @@ import tomllib
 from pathlib import Path
 
 import pytest
+
+from twin_cosim.cli import main
 from twin_cosim.controller.trajectories import make_trajectory
 from twin_cosim.twin.outcome import InputError
 from twin_cosim.twin.twin_config import TwinConfig, load_twin_config
-
-from twin_cosim.cli import main
 
 # Short enough that a case the checks let through would end quickly (and then fail).
 QUICK = ["--stop-time", "0.01", "--quiet"]

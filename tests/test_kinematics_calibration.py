@@ -10,6 +10,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 from scipy.spatial.transform import Rotation
+
 from twin_cosim.twin import ur10e_params as ur
 from twin_cosim.twin.model import DhDeltas, Ur10eDescription, _joint_origin, dh_forward_kinematics
 from twin_cosim.twin.outcome import InputError

@@ -2,6 +2,7 @@
 protective stops), and the one way joints are named in what they say."""
 
 import numpy as np
+
 from twin_cosim.twin.limits import JointLimits, joint_label
 
 

@@ -1,6 +1,7 @@
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+
 from twin_cosim.twin.component import Component, StopSimulation
 from twin_cosim.twin.master import Execution
 from twin_cosim.twin.observers import DivergenceMonitor, TimeSeriesRecorder

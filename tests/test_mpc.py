@@ -2,11 +2,12 @@ import crocoddyl
 import numpy as np
 import pinocchio as pin
 import pytest
+from twin_support import Q_START
+
 from twin_cosim.controller.mpc import TorqueMpc
 from twin_cosim.controller.mpc_config import MpcConfig
 from twin_cosim.controller.params import MpcParams
 from twin_cosim.controller.trajectories import make_trajectory
-from twin_support import Q_START
 
 
 @pytest.fixture()

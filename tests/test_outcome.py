@@ -10,6 +10,8 @@ import numpy as np
 import pinocchio as pin
 import pyarrow.parquet as pq
 import pytest
+
+from twin_cosim.cli import main
 from twin_cosim.controller.closed_loop import RunConfig, simulate
 from twin_cosim.twin.component import Component, ComponentError
 from twin_cosim.twin.friction import FrictionParams
@@ -19,8 +21,6 @@ from twin_cosim.twin.outcome import ExitCode, InputError, Terminated, classify, 
 from twin_cosim.twin.outputs import ResultFolder
 from twin_cosim.twin.plants.pinocchio_plant import PinocchioPlant
 from twin_cosim.twin.twin_config import NoiseParams, TwinConfig
-
-from twin_cosim.cli import main
 
 QUICK = ["--stop-time", "0.2", "--quiet"]
 
@@ -165,7 +165,7 @@ def test_rows_hold_the_state_of_their_own_time_and_the_reference(tmp_path):
         )
     from twin_cosim.controller.trajectories import make_trajectory
 
-    traj = make_trajectory("hexagon", 0.10, cfg.center, 30.0, "xy", 0.0)
+    traj = make_trajectory("hexagon", 0.10, cfg.task.center, 30.0, "xy", 0.0)
     np.testing.assert_allclose(ts[:, ides : ides + 3], traj.sample(ts[:, 0])[0], atol=1e-15)
     err = np.linalg.norm(ts[:, ip : ip + 3] - ts[:, ides : ides + 3], axis=1)
     np.testing.assert_allclose(r.error, err, atol=0)
@@ -223,6 +223,7 @@ def test_ctrl_c_inside_a_recorder_write_loses_no_row(tmp_path, monkeypatch):
     """The interrupt lands while a chunk is written (pyarrow's first write): the chunk is
     written whole, then the interrupt is delivered; teardown writes the rest."""
     import pyarrow.parquet as pq_module
+
     from twin_cosim.twin.observers import TimeSeriesRecorder
 
     x = np.zeros(2)

@@ -6,10 +6,10 @@ import sys
 import time
 
 import pytest
-from twin_cosim.twin.outcome import InputError
-from twin_cosim.twin.outputs import STAMP, DestinationTakenError, ResultFolder
 
 from twin_cosim.cli import main
+from twin_cosim.twin.outcome import InputError
+from twin_cosim.twin.outputs import STAMP, DestinationTakenError, ResultFolder
 
 RUN = ["run", "--plant", "pinocchio", "--quiet"]
 

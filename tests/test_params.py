@@ -2,6 +2,7 @@ import re
 
 import numpy as np
 import pytest
+
 from twin_cosim.controller.params import MpcParams, ParamsError, load_params
 
 

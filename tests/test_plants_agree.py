@@ -4,10 +4,11 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from twin_support import Q_START
+
 from twin_cosim.controller.closed_loop import RunConfig, simulate
 from twin_cosim.twin.integrators import DEFAULT_INTEGRATOR, INTEGRATORS, find_integrator
 from twin_cosim.twin.plants.factory import make_plant
-from twin_support import Q_START
 
 TASK = RunConfig(stop_time=2.0)
 

@@ -7,6 +7,8 @@ from datetime import datetime
 
 import numpy as np
 import pytest
+
+from twin_cosim.cli import main
 from twin_cosim.controller.params import (
     MpcParams,
     ParamsError,
@@ -22,8 +24,6 @@ from twin_cosim.tuning.study import Study
 from twin_cosim.twin.outcome import InputError
 from twin_cosim.twin.twin_config import TwinConfig
 from twin_cosim.twin.versions import versions
-
-from twin_cosim.cli import main
 
 STOP = 0.5  # simulated seconds per trial: a 3-trial study takes ~3 s here
 TASK = RunConfig(stop_time=STOP)
@@ -117,7 +117,7 @@ def test_recorded_task_is_what_the_study_ran_or_none(prov, tmp_path):
     prov["task"].update(trajectory="circle", size=0.05, mpc_rate=500.0, payload_mass=2.0)
     prov["task"]["mpc"].update(horizon=30, nthreads=64)
     task = recorded_task(prov)
-    assert (task.trajectory, task.size, task.mpc_rate, task.payload_mass) == (
+    assert (task.task.trajectory, task.task.size, task.mpc_rate, task.payload_mass) == (
         "circle", 0.05, 500.0, 2.0)  # fmt: skip
     assert task.mpc.horizon == 30 and task.mpc.nthreads == 1  # the deploying machine's
     assert task.stop_time == STOP and task.mpc_latency == 0.0
@@ -298,7 +298,7 @@ def test_gate(prov, tmp_path, spoil, message, forceable):
 
 def test_gate_reports_every_forceable_reason(prov, tmp_path):
     spoilt = spoil_no_saturation(spoil_ideal_twin(prov))
-    task = replace(TASK, plane="yz", tilt_deg=10.0)
+    task = TASK.with_fields(plane="yz", tilt_deg=10.0)
     with pytest.raises(InputError) as e:
         check_provenance(tmp_path / "p.toml", spoilt, task, force=False)
     for what in ("saturated_fraction", "without friction or delay", "plane 'xy' there, 'yz' here"):

@@ -13,8 +13,11 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 import pytest
+
+from twin_cosim.cli import main
 from twin_cosim.controller.closed_loop import simulate
 from twin_cosim.controller.run_config import RunConfig
+from twin_cosim.controller.task import Task
 from twin_cosim.tuning.robustness import (
     DEFAULT_RANGES,
     FACTORS,
@@ -34,8 +37,6 @@ from twin_cosim.twin.twin_config import (
     check_delay_period,
     load_twin_config,
 )
-
-from twin_cosim.cli import main
 
 BASE = TwinConfig(friction=FrictionParams(), delay=0.004)  # the realistic twin
 QUICK = ["--plant", "pinocchio", "--stop-time", "0.5", "--workers", "1", "--quiet"]
@@ -509,7 +510,7 @@ def tuned_file(tmp_path_factory):
 
     folder = tmp_path_factory.mktemp("study") / "s"
     twin = TwinConfig(friction=FrictionParams(), delay=0.006)
-    task = RunConfig(trajectory="circle", stop_time=0.3, mpc_latency=0.0004)
+    task = RunConfig(task=Task(trajectory="circle"), stop_time=0.3, mpc_latency=0.0004)
     problem = TwinProblem(task=task, fidelities=(Fidelity("high", "pinocchio", twin),))
     settings = StudySettings(method="vanilla", n_init=2, iterations=0, workers=1, seed=0,
                              fidelity="high")  # fmt: skip
@@ -530,7 +531,7 @@ def test_the_nominal_run_is_the_one_the_parameters_were_tuned_on(tmp_path, capsy
     assert "the parameters' provenance" in stdout and "changed by" not in stdout
     # the defaults' nominal run is a plain run of that task on that twin
     plain = RunConfig(
-        plant="pinocchio", trajectory="circle", stop_time=0.3, mpc_latency=0.0004,
+        plant="pinocchio", task=Task(trajectory="circle"), stop_time=0.3, mpc_latency=0.0004,
         twin=TwinConfig(friction=FrictionParams(), delay=0.006),
     )  # fmt: skip
     expect = simulate(plain, progress=False).summary["tracking_error_mm"]["mean"]

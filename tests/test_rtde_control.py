@@ -424,6 +424,7 @@ def test_bad_clients_on_every_port_leave_the_twin_serving(clients, server):
     import struct
 
     from rtde_raw import Raw, negotiate_v2
+
     from twin_cosim.twin.rtde import protocol as p
 
     c, _ = clients

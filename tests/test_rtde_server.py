@@ -22,9 +22,10 @@ import pytest
 rtde_receive = pytest.importorskip("rtde_receive")
 
 from rtde_raw import Raw, negotiate_v2  # noqa: E402
+from twin_support import skip_unless_free, start_serve  # noqa: E402
+
 from twin_cosim.twin.model import Ur10eDescription  # noqa: E402
 from twin_cosim.twin.rtde import protocol as p  # noqa: E402
-from twin_support import skip_unless_free, start_serve  # noqa: E402
 
 pytestmark = pytest.mark.robot_ports
 

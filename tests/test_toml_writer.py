@@ -9,6 +9,7 @@ import tomllib
 
 import numpy as np
 import pytest
+
 from twin_cosim.controller.params import MpcParams, load_params_with_provenance
 from twin_cosim.twin.config_files import toml_dumps
 from twin_cosim.twin.friction import FrictionParams

@@ -2,6 +2,7 @@ import math
 
 import numpy as np
 import pytest
+
 from twin_cosim.controller.trajectories import DEFAULT_CENTER, log_so3, make_trajectory
 
 

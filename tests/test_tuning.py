@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+from twin_cosim.cli import main
 from twin_cosim.controller.params import MpcParams, load_params
 from twin_cosim.tuning.executors import LocalExecutor
 from twin_cosim.tuning.objective import FAILED_J, SyntheticProblem, objective
@@ -16,8 +18,6 @@ from twin_cosim.tuning.space import ParameterSpace, SpaceError, latin_hypercube,
 from twin_cosim.tuning.store import StudyError, StudyStore
 from twin_cosim.tuning.study import Study, StudySettings
 from twin_cosim.twin.outcome import InputError
-
-from twin_cosim.cli import main
 
 PAPER = {  # the paper's Tables I and II
     "vanilla": MpcParams(
@@ -138,6 +138,7 @@ def test_saas_surrogates_find_the_two_active_dimensions(method, monkeypatch):
     memory with and without the release): a fit drops them once it has its samples."""
     import jax
     import torch
+
     from twin_cosim.tuning.surrogates import make_surrogate
 
     cleared = []
@@ -480,10 +481,9 @@ def test_a_study_at_the_cheap_fidelity_reports_its_best_over_the_whole_task(tmp_
 def test_tune_ends_with_the_robustness_check_on_twins_it_was_not_tuned_on(
     tmp_path, capsys, robust, seed, flag
 ):
+    from twin_cosim.cli.tune import _print_result
     from twin_cosim.controller.run_config import RunConfig
     from twin_cosim.tuning import TwinProblem
-
-    from twin_cosim.cli.tune import _print_result
 
     (tmp_path / "best_params.toml").write_text("")
     result = {"trials": 5, "failed": 0, "stopped_early": False,
@@ -561,6 +561,7 @@ def test_report_compares_methods_over_seeds(tmp_path):
 @pytest.mark.parametrize("method", ["vanilla", "saasbo-map"])
 def test_refit_schedule_holds_hyperparameters_between_fits(method):
     import torch
+
     from twin_cosim.tuning.surrogates import make_surrogate
 
     problem = SyntheticProblem(fail_above=1.0)
@@ -643,9 +644,8 @@ def test_a_flag_that_contradicts_the_preset_is_refused(tmp_path, capsys, flags, 
 
 def test_preset_paper_is_the_papers_settings(tmp_path, monkeypatch):
     """The preset is the library's (``StudySettings.preset``); the CLI maps the flag."""
-    from twin_cosim.tuning.study import PRESETS
-
     from twin_cosim import tuning
+    from twin_cosim.tuning.study import PRESETS
 
     s = StudySettings.preset("paper")
     assert (s.method, s.nuts_warmup, s.nuts_samples, s.nuts_thinning) == ("saasbo", 1024, 1024, 16)
@@ -723,8 +723,9 @@ def test_raw_points_are_evaluated_in_chunks_that_bound_memory_not_the_candidate(
     import math
 
     import torch
-    import twin_cosim.tuning.acquisition as acquisition
     from botorch.models.fully_bayesian import SaasFullyBayesianSingleTaskGP
+
+    import twin_cosim.tuning.acquisition as acquisition
 
     # The paper's 64 NUTS draws at n = 240: unchunked, 256 raw points peaked at 8.1 GB
     # (bench/bench_propose_memory.py); chunks of 8 keep one chunk's covariances at 256 MB.

@@ -16,13 +16,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from twin_cosim.controller.run_config import RunConfig
-from twin_cosim.tuning import StudySettings, SyntheticProblem, resume_study, run_study
-from twin_cosim.twin.outcome import ExitCode, classify
 
 from twin_cosim import tuning
 from twin_cosim.cli import build_parser, main
 from twin_cosim.cli.tune import new_problem
+from twin_cosim.controller.run_config import RunConfig
+from twin_cosim.controller.task import Task
+from twin_cosim.tuning import StudySettings, SyntheticProblem, resume_study, run_study
+from twin_cosim.twin.outcome import ExitCode, classify
 
 SMALL = {"method": "vanilla", "n_init": 6, "iterations": 2, "workers": 2, "seed": 1,
          "fidelity": "low"}  # fmt: skip
@@ -97,10 +98,10 @@ def test_resume_names_the_task_key_that_differs(tmp_path):
     from twin_cosim.tuning.objective import TwinProblem
     from twin_cosim.tuning.store import StudyStore
 
-    problem = TwinProblem(task=RunConfig(duration=20.0))
+    problem = TwinProblem(task=RunConfig(task=Task(duration=20.0)))
     settings = StudySettings(**SMALL)
     StudyStore.create(tmp_path / "t", tuning.study_record(settings, problem))
-    changed = TwinProblem(task=RunConfig(duration=10.0))
+    changed = TwinProblem(task=RunConfig(task=Task(duration=10.0)))
     with pytest.raises(tuning.StudyError) as e:
         resume_study(tmp_path / "t", changed)
     msg = str(e.value)
@@ -456,7 +457,7 @@ def test_a_problem_given_task_and_twin_fields_keeps_the_realistic_twin_where_not
 
     base = TwinProblem(task=RunConfig(stop_time=1.0))
     shorter = base.given({"duration": 10.0})
-    assert shorter.task.duration == 10.0 and shorter.task.stop_time == 1.0
+    assert shorter.task.task.duration == 10.0 and shorter.task.stop_time == 1.0
     assert shorter.fidelities == base.fidelities == DEFAULT_FIDELITIES
     slow = base.given({"twin": TwinConfig(friction=REALISTIC_TWIN.friction, delay=0.006)})
     low, high, ideal = slow.fidelities

@@ -8,14 +8,14 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from fmpy import read_model_description
+from twin_support import Q_START
+
+from twin_cosim.cli import main
 from twin_cosim.controller.closed_loop import RunConfig, simulate
 from twin_cosim.twin.outcome import InputError
 from twin_cosim.twin.plants.factory import make_plant
 from twin_cosim.twin.timebase import to_ns
 from twin_cosim.twin.twin_config import PayloadParams, TwinConfig, load_twin_config
-from twin_support import Q_START
-
-from twin_cosim.cli import main
 
 CALIBRATED = TwinConfig(
     payload=PayloadParams(3.0, (0.01, -0.02, 0.06)),
@@ -225,6 +225,7 @@ def test_the_payload_bound_is_what_the_arm_cannot_hold_stretched_out():
     """The reason MAX_PAYLOAD_KG gives: the rated 12.5 kg is held with the arm stretched
     out horizontally, twice it is beyond the shoulder's torque limit from gravity alone."""
     import pinocchio as pin
+
     from twin_cosim.twin.model import Ur10eDescription
     from twin_cosim.twin.twin_config import MAX_PAYLOAD_KG
 

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 import twin_cosim.controller.ur_rtde_io as ur_rtde_io
 from twin_cosim.controller.robot_io import RobotIO
 from twin_cosim.controller.ur_rtde_io import STOP_DECELERATION, UrRtdeIO

@@ -8,6 +8,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+
+from twin_cosim.cli import main
 from twin_cosim.validation.generator import (
     LogSpec,
     RobotTruth,
@@ -15,8 +17,6 @@ from twin_cosim.validation.generator import (
     write_record_py,
     write_ur_rtde,
 )
-
-from twin_cosim.cli import main
 
 OFFSET = (0.01, -0.02, 0.15)  # m, tool0 frame: a TCP set on the teach pendant
 

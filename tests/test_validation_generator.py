@@ -13,6 +13,7 @@ import numpy as np
 import pandas as pd
 import pinocchio as pin
 import pytest
+
 from twin_cosim.twin import ur10e_params as ur
 from twin_cosim.twin.model import Ur10eDescription, dh_forward_kinematics
 from twin_cosim.validation import generator as gen

@@ -8,6 +8,7 @@ import re
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+
 from twin_cosim.twin.outcome import InputError
 from twin_cosim.validation.logs import RUN_JOINTS, RobotLog, read_log
 

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from twin_cosim.twin.friction import FrictionParams
 from twin_cosim.twin.model import Ur10eDescription
 from twin_cosim.twin.twin_config import NoiseParams, TwinConfig

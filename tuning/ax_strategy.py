@@ -40,6 +40,7 @@ import time
 from typing import Any
 
 import numpy as np
+
 from twin_cosim.tuning.runtime import release_jax_programs, use_jax_compilation_cache
 
 METRIC = "log_J"

@@ -41,6 +41,7 @@ import traceback
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+
 from twin_cosim.controller.run_config import realistic_twin
 from twin_cosim.tuning.space import ParameterSpace
 from twin_cosim.twin.outcome import InputError
@@ -155,7 +156,7 @@ class TwinProblem:
         task's; ``plant`` and ``twin`` describe the twin of the low and high fidelities
         (the realistic twin's where one of them is not given; ideal stays ideal)."""
         task = {k: v for k, v in fields.items() if k not in ("plant", "twin")}
-        changes: dict = {"task": replace(self.task, **task)}
+        changes: dict = {"task": self.task.with_fields(**task)}
         if "plant" in fields or "twin" in fields:
             plant, twin = realistic_twin()
             changes["fidelities"] = twin_fidelities(

@@ -14,6 +14,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+
 from twin_cosim.tuning.objective import FAILED_J
 from twin_cosim.tuning.surrogates import SURROGATES, make_surrogate
 
@@ -32,6 +33,7 @@ class SurrogateProposer:
 
     def propose(self, study, fidelity: str) -> tuple[np.ndarray, Fit | None]:
         import torch
+
         from twin_cosim.tuning.acquisition import propose
 
         X, y = study.training_data()

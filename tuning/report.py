@@ -27,6 +27,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+
 from twin_cosim.tuning.objective import problem_from_description
 from twin_cosim.tuning.space import NAMES
 from twin_cosim.tuning.store import StudyError, StudyStore

@@ -57,6 +57,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
+
 from twin_cosim.controller.params import MpcParams, check_params_path, load_params_with_provenance
 from twin_cosim.controller.run_config import FEEDBACK_RATE, RunConfig, describe_task, validate
 from twin_cosim.tuning.runtime import die_with_parent

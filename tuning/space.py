@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
 from twin_cosim.controller.params import MpcParams
 from twin_cosim.twin.config_files import read_mapping
 from twin_cosim.twin.outcome import InputError

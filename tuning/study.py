@@ -35,6 +35,7 @@ import time
 from dataclasses import asdict, dataclass
 
 import numpy as np
+
 from twin_cosim.tuning.executors import parse_executor
 from twin_cosim.tuning.objective import FAILED_J, objective
 from twin_cosim.tuning.proposers import METHODS, make_proposer

@@ -29,6 +29,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+
 from twin_cosim.tuning.runtime import release_jax_programs, use_jax_compilation_cache
 
 NOISE = 1e-6

@@ -22,6 +22,7 @@ default standard deviations are ``twin.twin_config.NoiseParams``'.
 from __future__ import annotations
 
 import numpy as np
+
 from twin_cosim.twin.component import Component
 
 

@@ -23,6 +23,7 @@ from collections.abc import Mapping
 from pathlib import Path
 
 import yaml
+
 from twin_cosim.twin.outcome import InputError
 
 YAML_SUFFIXES = (".yaml", ".yml")

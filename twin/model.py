@@ -55,6 +55,7 @@ from typing import ClassVar
 
 import numpy as np
 import pinocchio as pin
+
 from twin_cosim.twin import ur10e_params as ur
 
 TOOL_FRAME = "tool0"

@@ -14,6 +14,7 @@ from operator import le
 from pathlib import Path
 
 import numpy as np
+
 from twin_cosim.twin.component import StopSimulation
 from twin_cosim.twin.limits import JointLimits, joint_label
 from twin_cosim.twin.master import Observer

@@ -16,6 +16,7 @@ import time
 from collections.abc import Callable
 
 import numpy as np
+
 from twin_cosim.twin.blocks import DelayBlock, NoiseBlock
 from twin_cosim.twin.component import Component
 from twin_cosim.twin.timebase import to_ns

@@ -88,6 +88,7 @@ from pathlib import Path
 from typing import TextIO
 
 import numpy as np
+
 from twin_cosim.twin.outcome import ExitCode, InputError, interrupt_code, stop_on_first_interrupt
 from twin_cosim.twin.realtime import PERIOD_NS, SPIN_S, Pacer, RealtimeTwin
 from twin_cosim.twin.rtde import protocol as rtde_protocol

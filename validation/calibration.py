@@ -28,6 +28,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 import pinocchio as pin
+
 from twin_cosim.twin.friction import FrictionParams
 from twin_cosim.twin.model import RobotModel, Ur10eDescription
 from twin_cosim.twin.outcome import InputError

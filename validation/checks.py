@@ -33,6 +33,7 @@ import numpy as np
 import pinocchio as pin
 from scipy.signal import savgol_filter
 from scipy.spatial.transform import Rotation
+
 from twin_cosim.twin.friction import FrictionParams
 from twin_cosim.twin.model import RobotModel
 from twin_cosim.validation.logs import RobotLog

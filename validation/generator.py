@@ -42,6 +42,7 @@ import numpy as np
 import pandas as pd
 import pinocchio as pin
 from scipy.linalg import eigh
+
 from twin_cosim.controller.ik import Q_SEED
 from twin_cosim.twin import ur10e_params as ur
 from twin_cosim.twin.model import TOOL_FRAME, DhDeltas, Ur10eDescription

@@ -64,6 +64,7 @@ import dataclasses
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+
 from twin_cosim.twin import ur10e_params as ur
 from twin_cosim.twin.model import DhDeltas, Ur10eDescription
 from twin_cosim.twin.outcome import InputError

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
 from twin_cosim.twin.outcome import InputError
 from twin_cosim.twin.rtde.fields import OUTPUT_FIELDS, VECTOR_SIZE
 from twin_cosim.twin.ur10e_params import CONTROL_PERIOD, JOINTS

@@ -35,6 +35,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 import pinocchio as pin
+
 from twin_cosim.controller.metrics import tool_positions
 from twin_cosim.twin.component import Component
 from twin_cosim.twin.friction import FrictionParams

@@ -10,6 +10,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+
 from twin_cosim.validation.checks import CheckResult
 from twin_cosim.validation.replay import replay_plot
 

@@ -15,6 +15,7 @@ import json
 from dataclasses import replace
 
 import numpy as np
+
 from twin_cosim.controller.closed_loop import simulate, validate
 from twin_cosim.controller.run_config import RunConfig
 from twin_cosim.twin.outcome import InputError

@@ -5,6 +5,7 @@ Numbers are written with ``repr`` so that they round-trip bit for bit."""
 from __future__ import annotations
 
 import numpy as np
+
 from twin_cosim.twin.fmu import FmuBuildError
 from twin_cosim.twin.fmu.variables import NJ, Variable
 from twin_cosim.twin.model import RobotModel

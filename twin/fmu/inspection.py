@@ -19,6 +19,7 @@ def validate_fmu(path: str | Path) -> list[str]:
     """Problems found in the FMU at ``path`` (empty when valid)."""
     import fmpy
     from fmpy.validation import validate_fmu as fmpy_validate
+
     from twin_cosim.twin.plants.fmu_plant import FmuError, binary_entry
 
     path = Path(path)
@@ -68,6 +69,7 @@ def validate_fmu(path: str | Path) -> list[str]:
 def fmu_info(path: str | Path) -> str:
     """A human-readable summary: fmpy's model info, capabilities and all variables."""
     from fmpy.util import fmu_info as _info
+
     from twin_cosim.twin.plants.fmu_plant import read_fmu_description
 
     path = Path(path)

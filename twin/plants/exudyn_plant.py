@@ -53,6 +53,7 @@ import exudyn as exu
 import numpy as np
 from exudyn.itemInterface import ObjectGenericODE2, SensorKinematicTree
 from exudyn.robotics import Robot, RobotBase, RobotLink, RobotTool
+
 from twin_cosim.twin.component import Component, ComponentError
 from twin_cosim.twin.friction import FrictionParams, implicit_velocity
 from twin_cosim.twin.integrators import DEFAULT_INTEGRATOR, find_integrator

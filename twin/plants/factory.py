@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+
 from twin_cosim.twin.component import Component
 from twin_cosim.twin.fmu.variables import friction_start_values, robot_start_values
 from twin_cosim.twin.friction import FrictionParams

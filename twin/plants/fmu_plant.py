@@ -45,6 +45,7 @@ from typing import Any
 from xml.etree import ElementTree
 
 import numpy as np
+
 from twin_cosim.twin.component import Component, ComponentError
 from twin_cosim.twin.fmu.binary import probe_binary, probe_fmu_binary, unsafe_entries
 from twin_cosim.twin.outcome import InputError

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 import pinocchio as pin
+
 from twin_cosim.twin.component import Component
 from twin_cosim.twin.friction import FrictionParams, implicit_velocity
 from twin_cosim.twin.integrators import DEFAULT_INTEGRATOR, find_integrator

@@ -99,6 +99,7 @@ from typing import TextIO
 
 import numpy as np
 import pinocchio as pin
+
 from twin_cosim.twin.limits import JointLimits, joint_label
 from twin_cosim.twin.ur10e_params import CONTROL_PERIOD
 

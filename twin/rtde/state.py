@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pinocchio as pin
+
 from twin_cosim.twin.rtde.fields import OUTPUT_FIELDS, zero_value
 
 ELBOW_JOINT = 3  # Pinocchio joint index of "elbow" (the universe is 0)

@@ -73,7 +73,6 @@ def _watchdogs():
 
 
 def cmd_deploy(a: argparse.Namespace) -> int:
-    from dataclasses import replace
 
     from twin_cosim.controller.deploy import DeployConfig, deploy, task_source
     from twin_cosim.controller.params import load_params_with_provenance
@@ -87,7 +86,7 @@ def cmd_deploy(a: argparse.Namespace) -> int:
     # The task the parameters were tuned for, unless a flag changes it (and the gate then
     # refuses the mismatch unless --force): what was checked on the twin is what moves.
     provenance = load_params_with_provenance(a.params)[1]
-    task = replace(recorded_task(provenance) or RunConfig(), **given)
+    task = (recorded_task(provenance) or RunConfig()).with_fields(**given)
     config = DeployConfig(
         params=a.params,
         task=task,

@@ -158,13 +158,13 @@ def cmd_robustness(a: argparse.Namespace) -> int:
                 "here (payload_kg, 0-5 kg); check these values with `twin-cosim run --params "
                 "FILE --payload KG` on the twins you want instead"
             )
-        task = replace(tuned.config, **given, seed=a.seed, params=MpcParams())
+        task = replace(tuned.config, seed=a.seed, params=MpcParams()).with_fields(**given)
         conditions = _conditions(tuned, given, a.mpc_latency)
     else:
         plant, twin = realistic_twin()  # as deploy's dry run and tune's fidelities
         given.setdefault("plant", plant)
         given.setdefault("twin", twin)
-        task = RunConfig(**given, seed=a.seed)
+        task = RunConfig(seed=a.seed).with_fields(**given)
         conditions = "the flags' (the parameter file has no [provenance])"
     if "plant" not in given and task.plant.endswith(".fmu") and not Path(task.plant).is_file():
         raise InputError(

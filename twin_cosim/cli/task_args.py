@@ -288,7 +288,7 @@ def run_config_from_args(a: argparse.Namespace):
     check_seed(a.seed)
     params = load_params(a.params) if a.params is not None else MpcParams()
     mpc = MpcConfig(nthreads=a.mpc_threads)
-    return RunConfig(**task_fields(a), params=params, mpc=mpc, seed=a.seed)
+    return RunConfig(params=params, mpc=mpc, seed=a.seed).with_fields(**task_fields(a))
 
 
 def check_seed(seed: int | None, flag: str = "--seed") -> None:
