@@ -3,10 +3,11 @@ same real-time controller against the twin (the dry run).
 
     summary = deploy(DeployConfig(params="studies/x/best_params.toml", robot_ip=None))
 
+``params`` is the parameter file, or a ``TunedFile`` read of it (the CLI reads it once).
 The task is ``task``, else the one the file was tuned for (its provenance:
-``controller.provenance.recorded_task``), else the default task. In order, before
+``TunedFile.task``), else the default task. In order, before
 anything moves:
-1. the parameter file's provenance (``controller.provenance.check_provenance``): from a
+1. the parameter file's provenance (``TunedFile.check``, ``controller.provenance``): from a
    study, its high-fidelity twin run of the same task ok and unsaturated; ``force``
    overrides what it documents as overridable, and the override is recorded;
 2. static checks of the task: every point of the path reachable (inverse kinematics),
@@ -42,6 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
+from twin_cosim.controller.provenance import TunedFile
 from twin_cosim.controller.realtime import RealtimeResult, prepare, run_realtime
 from twin_cosim.controller.robot_io import PERIOD
 from twin_cosim.controller.run_config import RunConfig, describe_task, realistic_twin
@@ -59,7 +61,7 @@ MAX_DURATION_S = 3600.0  # one loop of the path; beyond it the checks alone take
 
 @dataclass(frozen=True)
 class DeployConfig:
-    params: Path
+    params: Path | TunedFile  # the parameter file, or what a caller read of it
     # None: the task the file was tuned for (its provenance), else RunConfig(); the
     # params are always the file's
     task: RunConfig | None = None
@@ -77,25 +79,21 @@ class DeployConfig:
     watchdogs: Watchdogs = field(default_factory=Watchdogs)
 
 
-def task_to_deploy(c: DeployConfig, provenance: dict | None) -> tuple[RunConfig, str]:
+def task_to_deploy(c: DeployConfig, tuned: TunedFile) -> tuple[RunConfig, str]:
     """(``c.task``, else the task the file was tuned for, else the default task; where
     it came from)."""
-    from twin_cosim.controller.provenance import recorded_task
-
     if c.task is not None:
         return c.task, c.task_source or "given"
-    return recorded_task(provenance) or RunConfig(), task_source(provenance, [])
+    return tuned.task() or RunConfig(), task_source(tuned, [])
 
 
-def task_source(provenance: dict | None, flags: list[str]) -> str:
+def task_source(tuned: TunedFile, flags: list[str]) -> str:
     """Where a task comes from: the file's provenance (or the defaults, where it records
     none that can be read), changed by ``flags``."""
-    from twin_cosim.controller.provenance import recorded_task, unrecorded_task_fields
-
     changed = f", changed by {', '.join(flags)}" if flags else ""
-    if recorded_task(provenance) is None:
+    if tuned.task() is None:
         return f"the default task{changed}: the file records none that can be read"
-    missing = unrecorded_task_fields(provenance)
+    missing = tuned.unrecorded_task_fields()
     unrecorded = f" (not recorded, the defaults': {', '.join(missing)})" if missing else ""
     return f"as tuned{unrecorded}{changed}"
 
@@ -308,14 +306,13 @@ def deploy(c: DeployConfig, confirm=input) -> dict:
     (``interrupted_while_writing``, exit code 130 / 143) and the summary returned; an
     exception after something was recorded commits it too, with a summary naming it,
     and goes on up."""
-    from twin_cosim.controller.params import load_params_with_provenance
-    from twin_cosim.controller.provenance import check_provenance
     from twin_cosim.twin.outputs import ResultFolder
 
     if c.skip_dry_run and c.robot_ip is None:
         raise InputError("--skip-dry-run without --robot-ip leaves nothing to run; drop it")
-    params, provenance = load_params_with_provenance(c.params)
-    task, source = task_to_deploy(c, provenance)
+    tuned = TunedFile.of(c.params)
+    params, provenance = tuned.params, tuned.provenance
+    task, source = task_to_deploy(c, tuned)
     task = replace(task, params=params)
     if task.payload_mass and c.twin is not None and c.twin.payload is not None:
         raise InputError(
@@ -325,7 +322,7 @@ def deploy(c: DeployConfig, confirm=input) -> dict:
         )
     # the gate sees the payload a --twin file adds (the task's own is a task field)
     gated = replace(task, twin=c.twin or TwinConfig())
-    forced = check_provenance(c.params, provenance, gated, c.force, params=params)
+    forced = tuned.check(gated, c.force)
     config = dry_run_config(task, c)
     checks = static_checks(config)
     folder = ResultFolder(c.out, c.overwrite, marker="summary.json", what="deploy folder")

@@ -1,7 +1,9 @@
 """Where a tuned parameter file comes from, and the deploy gate that checks it.
 
 ``twin-cosim tune`` writes ``STUDY/best_params.toml`` with the parameter values (the
-top-level keys ``run --params`` reads) and a ``[provenance]`` table::
+top-level keys ``run --params`` reads) and a ``[provenance]`` table (``Provenance``,
+its one writer); a command reads the file once (``TunedFile``) and asks that what it
+was tuned for::
 
     [provenance]
     study = "/abs/path/STUDY"       # the study folder
@@ -52,11 +54,11 @@ to log.
 from __future__ import annotations
 
 import math
-from dataclasses import replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import NamedTuple
 
-from twin_cosim.controller.params import MpcParams
+from twin_cosim.controller.params import MpcParams, load_params_with_provenance, portable
 from twin_cosim.controller.run_config import RunConfig, validate
 from twin_cosim.controller.task import TASK_FIELDS
 from twin_cosim.twin.config_files import is_number
@@ -81,6 +83,66 @@ NO_FORCE = (
     "--force does not deploy parameters the twin saw fail: tune again "
     "(twin-cosim tune), at the high fidelity"
 )
+
+
+@dataclass(frozen=True)
+class Provenance:
+    """The ``[provenance]`` table the tuner writes (the keys of the module's docstring):
+    the one writer, ``table()``. Read back, a table is untrusted: ``TunedFile`` reads it
+    and the gate checks it key by key."""
+
+    study: str  # the study folder, absolute
+    trial: int  # the trial's index in STUDY/trials.jsonl
+    fidelity: str
+    plant: str
+    task_fraction: float
+    J: float
+    written: str  # ISO 8601, UTC
+    theta: list[float]  # the 12 tuned values
+    twin: dict  # the fidelity's twin, a twin file's tables
+    task: dict  # RunConfig.to_dict() without params, plant, twin
+    metrics: dict  # the trial's twin run (status ... saturated_fraction, saturated_from)
+    versions: dict  # twin.versions.versions() at writing
+
+    def table(self) -> dict:
+        """As written to the file: None values left out (TOML has no null)."""
+        return portable(asdict(self))
+
+
+@dataclass(frozen=True)
+class TunedFile:
+    """A parameter file, read once per command: its path and text, the values, and its
+    ``[provenance]`` table (None for a hand-written file), which the methods read."""
+
+    path: Path
+    text: str
+    params: MpcParams
+    provenance: dict | None
+
+    @classmethod
+    def read(cls, path: str | Path) -> TunedFile:
+        """ParamsError (one line) for a file that is missing, a folder or unreadable."""
+        params, provenance = load_params_with_provenance(path)
+        return cls(Path(path), Path(path).read_text(), params, provenance)
+
+    @classmethod
+    def of(cls, given: str | Path | TunedFile) -> TunedFile:
+        return given if isinstance(given, TunedFile) else cls.read(given)
+
+    def task(self) -> RunConfig | None:
+        """The task it was tuned for (``recorded_task``)."""
+        return recorded_task(self.provenance)
+
+    def unrecorded_task_fields(self) -> list[str]:
+        return unrecorded_task_fields(self.provenance)
+
+    def tuned_run(self) -> TunedRun | None:
+        """The run it was tuned on (``tuned_run``)."""
+        return tuned_run(self.path, self.provenance)
+
+    def check(self, task: RunConfig, force: bool) -> list[str]:
+        """The deploy gate for ``task`` (``check_provenance``), the values included."""
+        return check_provenance(self.path, self.provenance, task, force, params=self.params)
 
 
 def check_provenance(

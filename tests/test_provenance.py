@@ -407,3 +407,33 @@ def test_a_rerun_that_diverges_marks_the_metrics_failed():
     assert out["status"] == "failed" and out["outcome"] == "diverged"
     assert "joint 3 beyond its limit" in out["reason"]
     assert out["saturated_from"] == "rerun" and out["saturated_fraction"] is None
+
+
+@pytest.mark.parametrize("command", ["deploy", "robustness"])
+def test_a_command_reads_the_parameter_file_once(high, tmp_path, monkeypatch, capsys, command):
+    """The CLI reads the file (for the task it was tuned for) and hands what it read to
+    the library, which refuses here after its own checks: one read, not one each."""
+    import twin_cosim.controller.params as params_module
+    import twin_cosim.controller.provenance as provenance_module
+
+    reads = []
+    read = params_module.load_params_with_provenance
+
+    def counted(path):
+        reads.append(str(path))
+        return read(path)
+
+    monkeypatch.setattr(params_module, "load_params_with_provenance", counted)
+    monkeypatch.setattr(provenance_module, "load_params_with_provenance", counted)
+    taken = tmp_path / "taken"
+    taken.mkdir()
+    (taken / "mine.txt").write_text("not a result folder")
+    path = str(high[0] / "best_params.toml")
+    args = {
+        "deploy": ["deploy", "--params", path, "--out", str(taken), "--center", "2", "0", "0.5"],
+        "robustness": ["robustness", "--params", path, "--out", str(taken), "--twins", "1"],
+    }[command]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert ("tuned for another task" if command == "deploy" else str(taken)) in err, err
+    assert reads == [path]

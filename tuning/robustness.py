@@ -58,7 +58,8 @@ from pathlib import Path
 
 import numpy as np
 
-from twin_cosim.controller.params import MpcParams, check_params_path, load_params_with_provenance
+from twin_cosim.controller.params import MpcParams, check_params_path
+from twin_cosim.controller.provenance import TunedFile
 from twin_cosim.controller.run_config import FEEDBACK_RATE, RunConfig, describe_task, validate
 from twin_cosim.tuning.runtime import die_with_parent
 from twin_cosim.tuning.store import jsonl_lines
@@ -702,7 +703,7 @@ def _check_plant_starts(config: RunConfig) -> None:
 
 
 def run_robustness(
-    params_file: str | Path,
+    params_file: str | Path | TunedFile,
     task: RunConfig,
     out: str | Path,
     *,
@@ -729,16 +730,17 @@ def run_robustness(
     leaves them in the staging folder), ``summary.json``, ``report.md`` and
     ``robustness.png``. Ctrl-C or SIGTERM stops the runs and writes the folder with the
     runs that finished (``status`` "interrupted", ``exit_code`` 130 / 143). Returns the
-    summary (``summarize``'s, with ``status``, ``exit_code``, ``inputs``, ``out``)."""
-    params_file = Path(params_file)
-    check_params_path(params_file)
-    if not params_file.is_file():
-        raise InputError(
-            f"params file {str(params_file)!r} not found; give the best_params.toml a "
-            "study wrote (twin-cosim tune: STUDY/best_params.toml)"
-        )
-    tuned, provenance = load_params_with_provenance(params_file)
-    params_text = params_file.read_text()
+    summary (``summarize``'s, with ``status``, ``exit_code``, ``inputs``, ``out``).
+    ``params_file`` may be a ``TunedFile`` a caller read already (the CLI: one read)."""
+    if not isinstance(params_file, TunedFile):
+        check_params_path(params_file)
+        if not Path(params_file).is_file():
+            raise InputError(
+                f"params file {str(params_file)!r} not found; give the best_params.toml a "
+                "study wrote (twin-cosim tune: STUDY/best_params.toml)"
+            )
+    read = TunedFile.of(params_file)
+    params_file, tuned, provenance, params_text = read.path, read.params, read.provenance, read.text
     if workers is None:
         workers = os.cpu_count() or 1
     _check_workers(workers)

@@ -576,7 +576,7 @@ class Study:
         does not end ok marks the metrics failed, so the gate refuses the file."""
         from datetime import UTC, datetime
 
-        from twin_cosim.controller.params import portable
+        from twin_cosim.controller.provenance import Provenance
         from twin_cosim.twin.versions import versions
 
         fidelity = self.problem.fidelity(trial["fidelity"]).to_dict()
@@ -587,22 +587,20 @@ class Study:
             metrics.update(saturated_fraction=m["saturated_fraction"], saturated_from="trial")
         else:
             metrics.update(self._saturation_rerun(params, trial["fidelity"]))
-        return portable(
-            {
-                "study": str(self.store.folder.resolve()),
-                "trial": trial["index"],
-                "fidelity": fidelity["name"],
-                "plant": fidelity["plant"],
-                "task_fraction": fidelity["task_fraction"],
-                "J": trial["J"],
-                "written": datetime.now(UTC).isoformat(timespec="seconds"),
-                "theta": params.theta().tolist(),
-                "twin": fidelity["twin"],
-                "task": self.problem.describe()["task"],
-                "metrics": metrics,
-                "versions": versions(),
-            }
-        )
+        return Provenance(
+            study=str(self.store.folder.resolve()),
+            trial=trial["index"],
+            fidelity=fidelity["name"],
+            plant=fidelity["plant"],
+            task_fraction=fidelity["task_fraction"],
+            J=trial["J"],
+            written=datetime.now(UTC).isoformat(timespec="seconds"),
+            theta=params.theta().tolist(),
+            twin=fidelity["twin"],
+            task=self.problem.describe()["task"],
+            metrics=metrics,
+            versions=versions(),
+        ).table()
 
     def _part_of_the_task(self, fidelity: str) -> bool:
         return self.problem.fidelity(fidelity).task_fraction < 1.0

@@ -75,8 +75,7 @@ def _watchdogs():
 def cmd_deploy(a: argparse.Namespace) -> int:
 
     from twin_cosim.controller.deploy import DeployConfig, deploy, task_source
-    from twin_cosim.controller.params import load_params_with_provenance
-    from twin_cosim.controller.provenance import recorded_task
+    from twin_cosim.controller.provenance import TunedFile
     from twin_cosim.controller.run_config import REALISTIC_TWIN, RunConfig
 
     # --friction / --delay / --noise change the dry run's realistic twin (--twin FILE
@@ -85,12 +84,12 @@ def cmd_deploy(a: argparse.Namespace) -> int:
     plant, twin = given.pop("plant", None), given.pop("twin", None)
     # The task the parameters were tuned for, unless a flag changes it (and the gate then
     # refuses the mismatch unless --force): what was checked on the twin is what moves.
-    provenance = load_params_with_provenance(a.params)[1]
-    task = (recorded_task(provenance) or RunConfig()).with_fields(**given)
+    tuned = TunedFile.read(a.params)
+    task = (tuned.task() or RunConfig()).with_fields(**given)
     config = DeployConfig(
-        params=a.params,
+        params=tuned,
         task=task,
-        task_source=task_source(provenance, flags_of(given)),
+        task_source=task_source(tuned, flags_of(given)),
         robot_ip=a.robot_ip,
         twin=twin,
         dry_run_plant=plant,

@@ -115,8 +115,8 @@ def cmd_robustness(a: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from twin_cosim.controller.closed_loop import resolve_mpc_latency
-    from twin_cosim.controller.params import MpcParams, load_params_with_provenance
-    from twin_cosim.controller.provenance import tuned_run
+    from twin_cosim.controller.params import MpcParams
+    from twin_cosim.controller.provenance import TunedFile
     from twin_cosim.controller.run_config import RunConfig, realistic_twin
     from twin_cosim.tuning.robustness import DEFAULT_RANGES, load_ranges, run_robustness
     from twin_cosim.tuning.space import check_seed
@@ -141,9 +141,10 @@ def cmd_robustness(a: argparse.Namespace) -> int:
         )
     # What the parameters were tuned on (their provenance) is the nominal run unless a
     # flag changes it: a check on another task or twin would say little about them.
-    tuned = None
-    if a.params.exists():  # else run_robustness says it is missing
-        tuned = tuned_run(a.params, load_params_with_provenance(a.params)[1])
+    tuned = params_file = None
+    if a.params.is_file():  # else run_robustness says what is wrong with the path
+        params_file = TunedFile.read(a.params)
+        tuned = params_file.tuned_run()
     given = task_fields(a, base_twin=tuned.config.twin if tuned is not None else None)
     if given.pop("payload_mass", 0.0):
         raise InputError(
@@ -187,7 +188,7 @@ def cmd_robustness(a: argparse.Namespace) -> int:
     ranges = load_ranges(a.ranges) if a.ranges is not None else DEFAULT_RANGES
     out = a.out if a.out is not None else default_out(a.params)
     s = run_robustness(
-        a.params,
+        params_file or a.params,
         task,
         out,
         twins=a.twins,
