@@ -181,7 +181,10 @@ def _check_types(config: RunConfig) -> None:
             raise ValueError(f"mpc {name} must be an integer in [1, {top}], got {value!r}")
     threads = mpc.nthreads
     if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
-        raise ValueError(f"--mpc-threads must be an integer >= 1, got {threads!r}")
+        raise InputError(
+            f"nthreads (the MPC's threads) must be an integer >= 1, got {threads!r}",
+            names=("nthreads",),
+        )
     if not (is_number(mpc.dt) and math.isfinite(mpc.dt) and 0.0 < mpc.dt <= 1.0):
         raise ValueError(f"mpc dt must be in (0, 1] s, got {mpc.dt!r}")
     if not (is_number(mpc.th_stop) and math.isfinite(mpc.th_stop) and mpc.th_stop >= 0.0):

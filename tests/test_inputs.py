@@ -48,7 +48,7 @@ def write_input(tmp_path: Path, name: str, content: str | bytes | object) -> Pat
 # --- numeric flags: NaN, inf, out of range --------------------------------------------
 
 FLAG_CASES = [
-    (["--mpc-threads", "0"], "--mpc-threads must be an integer >= 1, got 0"),
+    (["--mpc-threads", "0"], "--mpc-threads (the MPC's threads) must be an integer >= 1, got 0"),
     (["--tilt", "400"], "--tilt: tilt must be between -90 and 90 degrees"),
     (["--tilt", "nan"], "--tilt: tilt must be between -90 and 90 degrees"),
     (["--tilt=-inf"], "--tilt: tilt must be between"),  # '=': -inf is no option

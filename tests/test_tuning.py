@@ -90,16 +90,16 @@ def test_objective_normalisation_and_failure():
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
-        ({"method": "turbo"}, r"^method \(--method\) must be one of .*, got 'turbo'$"),
-        ({"alpha": 1.5}, r"^alpha \(--alpha\) must be in \[0, 1\], got 1.5$"),
-        ({"alpha": float("nan")}, r"^alpha \(--alpha\) must be in \[0, 1\], got nan$"),
-        ({"n_init": 1}, r"^n_init \(--init\) must be an integer in \[2, 100000\], got 1$"),
-        ({"seed": -1}, r"^seed \(--seed\) must be an integer in \[0, 2147483647\] .*, got -1;"),
+        ({"method": "turbo"}, r"^method must be one of .*, got 'turbo'$"),
+        ({"alpha": 1.5}, r"^alpha must be in \[0, 1\], got 1.5$"),
+        ({"alpha": float("nan")}, r"^alpha must be in \[0, 1\], got nan$"),
+        ({"n_init": 1}, r"^n_init must be an integer in \[2, 100000\], got 1$"),
+        ({"seed": -1}, r"^seed must be an integer in \[0, 2147483647\] .*, got -1;"),
         # torch.manual_seed overflowed at the first fit, leaving a study --resume crashed on
-        ({"seed": 10**20}, r"^seed \(--seed\) must be an integer in \[0, 2147483647\]"),
-        ({"n_init": 10**9}, r"^n_init \(--init\) must be an integer in \[2, 100000\], got"),
-        ({"workers": 0}, r"^workers \(--workers\) must be an integer >= 1, got 0$"),
-        ({"fidelity": "medium"}, r"^fidelity \(--fidelity\) must be one of low, high, low-high"),
+        ({"seed": 10**20}, r"^seed must be an integer in \[0, 2147483647\]"),
+        ({"n_init": 10**9}, r"^n_init must be an integer in \[2, 100000\], got"),
+        ({"workers": 0}, r"^workers must be an integer >= 1, got 0$"),
+        ({"fidelity": "medium"}, r"^fidelity must be one of low, high, low-high"),
         ({"executor": "bogus"}, r"^unknown executor 'bogus'; use local, ray or ray://HOST:PORT$"),
         ({"executor": "ray://nohost"}, r"^executor 'ray://nohost': expected ray://HOST:PORT"),
     ],
@@ -276,7 +276,7 @@ def test_tune_cli_bad_input(tmp_path, capsys):
         == 2
     )
     err = capsys.readouterr().err
-    assert err == "twin-cosim tune: error: alpha (--alpha) must be in [0, 1], got 2.0\n"
+    assert err == "twin-cosim tune: error: --alpha must be in [0, 1], got 2.0\n"
     assert not (tmp_path / "x").exists()
     assert main(["tune", "--resume", str(tmp_path / "missing")]) == 2
     assert "not found" in capsys.readouterr().err
@@ -601,7 +601,7 @@ def test_auto_refit_schedule_refits_every_fit_below_100_points():
     assert fulls(95, 20) == [95, 96, 97, 98, 99, 100, 110]  # every 10th from there
     assert fulls(10, 30, k=10) == [10, 20, 30]  # an explicit K is every K-th at any size
     assert StudySettings().refit_every == "auto"
-    with pytest.raises(InputError, match=r"refit_every \(--refit-every\) must be 'auto' or an"):
+    with pytest.raises(InputError, match=r"refit_every must be 'auto' or an"):
         StudySettings(refit_every="sometimes")
 
 
@@ -652,7 +652,8 @@ def test_preset_paper_is_the_papers_settings(tmp_path, monkeypatch):
     assert (s.fidelity, s.workers, s.n_init, s.iterations) == ("ideal", 1, 100, 200)
     assert PRESETS["paper"].problem == {"cost": "mpc"}
     assert StudySettings.preset("paper", n_init=100, seed=3).seed == 3  # agrees, or beside it
-    with pytest.raises(InputError, match=r"^--init 3 contradicts --preset paper \(--init 100\)"):
+    # the library speaks of its parameters (the CLI says --init 3 ... --preset paper)
+    with pytest.raises(InputError, match=r"^n_init 3 contradicts preset paper \(n_init 100\)"):
         StudySettings.preset("paper", n_init=3)
     seen = {}
 
@@ -792,7 +793,7 @@ def test_report_refuses_a_study_json_without_a_setting_before_writing(tmp_path):
     settings = json.loads(study_json.read_text())
     del settings["workers"]  # an edited or truncated file: was a KeyError, after 3 plots
     study_json.write_text(json.dumps(settings))
-    with pytest.raises(StudyError, match=r"b' is corrupt: study.json: workers \(--workers\)"):
+    with pytest.raises(StudyError, match=r"b' is corrupt: study.json: workers must be"):
         make_report([tmp_path / "a", tmp_path / "b"], tmp_path / "rep", runs=False)
     assert not (tmp_path / "rep").exists()
 

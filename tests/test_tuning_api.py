@@ -121,7 +121,7 @@ def test_a_study_stored_with_a_seed_no_generator_takes_is_refused_in_one_line(tm
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "internal error" not in err
     assert (
-        f"study {str(study)!r} cannot be resumed: its study.json has seed (--seed) must be" in err
+        f"study {str(study)!r} cannot be resumed: its study.json's seed must be an integer" in err
     )
     assert "got 100000000000000000000; start a new --study" in err
     # a bad value given now is the user's, not the study's
@@ -134,10 +134,10 @@ def test_a_study_stored_with_a_seed_no_generator_takes_is_refused_in_one_line(tm
     [
         (["--executor", "bogus"], "unknown executor 'bogus'; use local, ray or ray://HOST:PORT"),
         (["--executor", "ray://host"], "expected ray://HOST:PORT"),
-        (["--seed", "-1"], "seed (--seed) must be an integer in [0, 2147483647]"),
+        (["--seed", "-1"], "--seed must be an integer in [0, 2147483647] (2**31 - 1"),
         (
             ["--seed", "100000000000000000000"],
-            "seed (--seed) must be an integer in [0, 2147483647]",
+            "--seed must be an integer in [0, 2147483647]",
         ),
         (["--bounds", "b.toml"], "--bounds: no effect with --problem synthetic"),
         (["--duration", "5", "--friction"], "--duration, --twin/--friction/--delay/--noise: no "),

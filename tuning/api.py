@@ -77,7 +77,7 @@ def _resume(store: StudyStore, problem, progress: bool, overrides: dict) -> dict
             raise  # a value given now
         # the study's own, stored before its settings were checked as they are now
         raise StudyError(
-            f"study {str(store.folder)!r} cannot be resumed: its study.json has "
+            f"study {str(store.folder)!r} cannot be resumed: its study.json's "
             f"{str(e).split('; e.g.')[0]}; "
             "start a new --study"
         ) from None

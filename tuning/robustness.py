@@ -702,6 +702,78 @@ def _check_plant_starts(config: RunConfig) -> None:
         loop.execution.close()
 
 
+def nominal_run(
+    tuned: TunedFile | None,
+    given: dict,
+    seed: int,
+    mpc_latency: str | float | None = None,
+    changed_by: list[str] | None = None,
+) -> tuple[RunConfig, str]:
+    """The nominal run of a check of ``tuned``'s parameters, and where it comes from:
+    the run they were tuned on (their provenance: task, plant, twin, MPC latency) with
+    the ``given`` RunConfig fields changed; for a file without provenance (or none), the
+    realistic twin with them. A check on another task or twin would say little about
+    the parameters. ``mpc_latency`` ("measured" or seconds) replaces the recorded one,
+    and is measured where none is recorded; ``changed_by`` names what changed the run
+    (the caller's flags, for the text). InputError for a payload (the payload is one of
+    the perturbations), FMU start values the plant cannot take, or a tuned FMU that is
+    not there."""
+    from twin_cosim.controller.closed_loop import resolve_mpc_latency
+    from twin_cosim.controller.run_config import realistic_twin
+    from twin_cosim.twin.plants import PLANT_NAMES, check_start_values
+
+    given = dict(given)
+    if given.pop("payload_mass", 0.0):
+        raise InputError(
+            "--payload: the payload is one of the perturbations (payload_kg, 0-5 kg; change "
+            "it with --ranges); put a payload's centre of mass in the --twin file's [payload]"
+        )
+    run = tuned.tuned_run() if tuned is not None else None
+    changes = list(changed_by or [])
+    if run is not None:
+        if run.config.payload_mass:
+            raise InputError(
+                f"params file {str(tuned.path)!r} was tuned with a "
+                f"{run.config.payload_mass:g} kg payload (tune --payload), and the payload is "
+                "one of the perturbations here (payload_kg, 0-5 kg); check these values with "
+                "`twin-cosim run --params FILE --payload KG` on the twins you want instead"
+            )
+        task = replace(run.config, seed=seed, params=MpcParams()).with_fields(**given)
+        if mpc_latency is not None:
+            changes.append("--mpc-latency")
+        elif not run.latency_recorded:
+            changes.append("--mpc-latency measured (not recorded in the provenance)")
+        conditions = (
+            "the parameters' provenance (task, plant, twin, MPC latency they were tuned with)"
+            + (f", changed by {', '.join(changes)}" if changes else "")
+        )
+    else:
+        plant, twin = realistic_twin()  # as deploy's dry run and tune's fidelities
+        given.setdefault("plant", plant)
+        given.setdefault("twin", twin)
+        task = RunConfig(seed=seed).with_fields(**given)
+        conditions = "the flags' (the parameter file has no [provenance])"
+    if "plant" not in given and task.plant.endswith(".fmu") and not Path(task.plant).is_file():
+        raise InputError(
+            f"the plant the parameters were tuned on, {task.plant!r} (their provenance), "
+            "is not there; give --plant (e.g. fmus/ur10e.fmu)"
+        )
+    if "start_values" not in given and task.start_values and task.plant in PLANT_NAMES:
+        raise InputError(
+            f"params file {str(tuned.path)!r} was tuned with FMU start values "
+            f"({', '.join(k for k, _ in task.start_values)}) that the {task.plant} plant "
+            "cannot take; give an FMU --plant (e.g. fmus/ur10e.fmu)"
+        )
+    check_start_values(task.plant, task.start_values)  # the plant may be the file's
+    if mpc_latency is not None or run is None or not run.latency_recorded:
+        # said in the summary: a bad input after it must leave stdout empty
+        latency = resolve_mpc_latency(
+            task, mpc_latency or "measured", say=None, where="--mpc-latency"
+        )
+        task = replace(task, mpc_latency=latency)
+    return task, conditions
+
+
 def run_robustness(
     params_file: str | Path | TunedFile,
     task: RunConfig,

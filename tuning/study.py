@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
@@ -54,26 +54,6 @@ FIDELITY_POLICIES = {
 }
 IMPROVEMENT = 1e-3  # relative decrease of the best J that counts as an improvement
 
-# StudySettings field -> the ``tune`` flag that sets it (messages name both).
-FLAGS = {
-    "method": "--method",
-    "n_init": "--init",
-    "iterations": "--iterations",
-    "patience": "--patience",
-    "alpha": "--alpha",
-    "seed": "--seed",
-    "fidelity": "--fidelity",
-    "promote_after": "--promote-after",
-    "promote_top": "--promote-top",
-    "high_share": "--high-share",
-    "nuts_warmup": "--nuts-warmup",
-    "nuts_samples": "--nuts-samples",
-    "nuts_thinning": "--nuts-thinning",
-    "refit_every": "--refit-every",
-    "propose_ahead": "--propose-ahead",
-    "workers": "--workers",
-    "executor": "--executor",
-}
 MINIMA = {"iterations": 0, "seed": 0, "n_init": 2}  # the other integers: >= 1
 # Upper ends, checked before anything is written: a seed beyond what the generators
 # take failed at the first fit, leaving a study that could not go on; a design of 1e9
@@ -100,7 +80,7 @@ class ReferenceFailed(StopSimulation):
 def _bad(name: str, text: str, value: object) -> InputError:
     """The error of one setting; ``setting`` names it (resume tells the study's own bad
     value from one given now)."""
-    e = InputError(f"{name} ({FLAGS[name]}) must be {text}, got {value!r}")
+    e = InputError(f"{name} must be {text}, got {value!r}", names=(name,))
     e.setting = name
     return e
 
@@ -141,14 +121,14 @@ class StudySettings:
     executor: str = "local"
 
     def __post_init__(self) -> None:
-        """InputError (a ValueError) naming the setting and its flag."""
+        """InputError (a ValueError) naming the setting (``names``: the CLI says its flag)."""
         if self.method not in METHODS:
             raise _bad("method", f"one of {', '.join(METHODS)}", self.method)
         if self.fidelity not in FIDELITY_POLICIES:
             raise _bad("fidelity", f"one of {', '.join(FIDELITY_POLICIES)}", self.fidelity)
         if self.method == "ax-saasbo" and len(FIDELITY_POLICIES[self.fidelity]) > 1:
             raise _bad(
-                "fidelity", "one fidelity with --method ax-saasbo (high, low or ideal)",
+                "fidelity", "one fidelity with method ax-saasbo (high, low or ideal)",
                 self.fidelity,
             )  # fmt: skip
         r = self.refit_every
@@ -156,7 +136,7 @@ class StudySettings:
             raise _bad("refit_every", f"{AUTO_REFIT!r} or an integer >= 1", r)
         if not isinstance(self.propose_ahead, bool):
             raise _bad("propose_ahead", "on or off", self.propose_ahead)
-        for name in FLAGS:
+        for name in (f.name for f in fields(self)):
             v = getattr(self, name)
             low, high = MINIMA.get(name, 1), MAXIMA.get(name)
             if type(getattr(StudySettings, name)) is int and (
@@ -165,7 +145,7 @@ class StudySettings:
             ):  # fmt: skip
                 if name == "seed":
                     e = _bad(name, SEED_RANGE, v)
-                    e.args = (f"{e}; e.g. --seed 0",)
+                    e.args = (f"{e}; e.g. seed 0",)
                     raise e
                 bound = f"an integer in [{low}, {high}]" if high else f"an integer >= {low}"
                 raise _bad(name, bound, v)
@@ -215,8 +195,9 @@ def check_applicable(given: dict, settings: dict) -> None:
     for name, (other, values) in APPLIES_ONLY_WITH.items():
         if name in given and settings[other] not in values:
             raise InputError(
-                f"{FLAGS[name]} acts only with {FLAGS[other]} {' or '.join(values)} "
-                f"(this study: {settings[other]}); drop it"
+                f"{name} acts only with {other} {' or '.join(values)} "
+                f"(this study: {settings[other]}); drop it",
+                names=(name, other),
             )
 
 
@@ -230,7 +211,6 @@ PRESETS = {
         problem={"cost": "mpc"},
     ),
 }  # fmt: skip
-PROBLEM_FLAGS = {"cost": "--cost"}  # the problem fields a preset sets -> their flags
 
 
 def preset_settings(name: str, settings: dict, problem: dict | None = None) -> tuple[dict, dict]:
@@ -242,16 +222,13 @@ def preset_settings(name: str, settings: dict, problem: dict | None = None) -> t
         raise InputError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
     p = PRESETS[name]
     problem = dict(problem or {})
-    for given, wanted, flags in (
-        (settings, p.settings, FLAGS),
-        (problem, p.problem, PROBLEM_FLAGS),
-    ):
+    for given, wanted in ((settings, p.settings), (problem, p.problem)):
         for key, value in wanted.items():
             have = given.get(key)
             if have is not None and have != value:
-                flag = flags[key]
                 raise InputError(
-                    f"{flag} {have} contradicts --preset {name} ({flag} {value}); drop one"
+                    f"{key} {have} contradicts preset {name} ({key} {value}); drop one",
+                    names=(key, "preset"),
                 )
     return {**settings, **p.settings}, {**problem, **p.problem}
 

@@ -65,7 +65,13 @@ def status_code(status: str) -> ExitCode:
 
 
 class InputError(ValueError):
-    """Bad input (a flag, a file, a value): printed as one line, exit code 2."""
+    """Bad input (a flag, a file, a value): printed as one line, exit code 2. ``names``:
+    the parameters the message speaks of by their API names, which the CLI says as its
+    flags (``n_init`` as ``--init``)."""
+
+    def __init__(self, message: str = "", names: tuple[str, ...] = ()) -> None:
+        super().__init__(message)
+        self.names = names
 
 
 class Terminated(KeyboardInterrupt):

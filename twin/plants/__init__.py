@@ -32,3 +32,15 @@ def check_plant_spec(spec: str) -> None:
     raise ValueError(
         f"unknown plant {spec!r}; use pinocchio, exudyn or the path of an FMI 2.0 CS .fmu"
     )
+
+
+def check_start_values(plant: str | None, start_values: tuple) -> None:
+    """Start values set an FMU's parameters; the other plants have none to set, and
+    values given for them would have no effect: InputError."""
+    from twin_cosim.twin.outcome import InputError
+
+    if start_values and plant in PLANT_NAMES:
+        raise InputError(
+            f"--start-value sets parameters of an FMU plant; the {plant} plant has none, so it "
+            "would have no effect: use --plant fmus/ur10e.fmu, or leave --start-value out"
+        )

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import difflib
 import os
+import re
 import sys
 import traceback
 
@@ -143,6 +144,28 @@ def _refuse_unrecognized(parser: argparse.ArgumentParser, extra: list[str]) -> N
     parser.error(f"unrecognized argument{s} {' '.join(extra)}" + "".join(f"; {h}" for h in hints))
 
 
+# The library's messages name its parameters (``InputError.names``); the CLI says them
+# as the flags that set them.
+FLAG_OF = {
+    "method": "--method", "n_init": "--init", "iterations": "--iterations",
+    "patience": "--patience", "alpha": "--alpha", "seed": "--seed", "fidelity": "--fidelity",
+    "promote_after": "--promote-after", "promote_top": "--promote-top",
+    "high_share": "--high-share", "nuts_warmup": "--nuts-warmup",
+    "nuts_samples": "--nuts-samples", "nuts_thinning": "--nuts-thinning",
+    "refit_every": "--refit-every", "propose_ahead": "--propose-ahead",
+    "workers": "--workers", "executor": "--executor", "preset": "--preset", "cost": "--cost",
+    "nthreads": "--mpc-threads",
+}  # fmt: skip
+
+
+def in_flags(message: str, names: tuple[str, ...]) -> str:
+    """``message`` with the parameters it names (``names``) said as their flags."""
+    for name in names:
+        if name in FLAG_OF:
+            message = re.sub(rf"(?<![\w-]){re.escape(name)}(?![\w-])", FLAG_OF[name], message)
+    return message
+
+
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     parser = build_parser(only=args[0] if args and args[0] in COMMANDS else "")
@@ -156,6 +179,7 @@ def main(argv: list[str] | None = None) -> int:
             return int(a.func(a) or 0)
         except Exception as e:
             code, msg = classify(e)
+            msg = in_flags(msg, getattr(e, "names", ()))
             print(f"twin-cosim {name}: error: {msg}", file=sys.stderr)
             if os.environ.get("TWIN_COSIM_DEBUG"):
                 traceback.print_exc()

@@ -8,12 +8,7 @@ import sys
 from pathlib import Path
 
 from twin_cosim.cli import DefaultsHelpFormatter
-from twin_cosim.cli.task_args import (
-    add_task_arguments,
-    check_start_values_plant,
-    flags_of,
-    task_fields,
-)
+from twin_cosim.cli.task_args import add_task_arguments, flags_of, task_fields
 from twin_cosim.twin.outcome import InputError
 
 MAX_TWINS = 10_000  # a typo guard: each twin is two runs
@@ -112,15 +107,14 @@ def default_out(params: Path) -> Path:
 
 
 def cmd_robustness(a: argparse.Namespace) -> int:
-    from dataclasses import replace
-
-    from twin_cosim.controller.closed_loop import resolve_mpc_latency
-    from twin_cosim.controller.params import MpcParams
     from twin_cosim.controller.provenance import TunedFile
-    from twin_cosim.controller.run_config import RunConfig, realistic_twin
-    from twin_cosim.tuning.robustness import DEFAULT_RANGES, load_ranges, run_robustness
+    from twin_cosim.tuning.robustness import (
+        DEFAULT_RANGES,
+        load_ranges,
+        nominal_run,
+        run_robustness,
+    )
     from twin_cosim.tuning.space import check_seed
-    from twin_cosim.twin.plants import PLANT_NAMES
 
     if a.workers is not None and a.workers < 1:
         raise InputError(f"--workers must be at least 1, got {a.workers}; e.g. --workers 2")
@@ -140,51 +134,12 @@ def cmd_robustness(a: argparse.Namespace) -> int:
             f"--twins must be between 1 and {MAX_TWINS}, got {a.twins}; e.g. --twins 16"
         )
     # What the parameters were tuned on (their provenance) is the nominal run unless a
-    # flag changes it: a check on another task or twin would say little about them.
-    tuned = params_file = None
-    if a.params.is_file():  # else run_robustness says what is wrong with the path
-        params_file = TunedFile.read(a.params)
-        tuned = params_file.tuned_run()
+    # flag changes it; the --friction / --delay / --noise flags change the tuned twin.
+    params_file = TunedFile.read(a.params) if a.params.is_file() else None  # else: said below
+    tuned = params_file.tuned_run() if params_file is not None else None
     given = task_fields(a, base_twin=tuned.config.twin if tuned is not None else None)
-    if given.pop("payload_mass", 0.0):
-        raise InputError(
-            "--payload: the payload is one of the perturbations (payload_kg, 0-5 kg; change "
-            "it with --ranges); put a payload's centre of mass in the --twin file's [payload]"
-        )
-    if tuned is not None:
-        if tuned.config.payload_mass:
-            raise InputError(
-                f"params file {str(a.params)!r} was tuned with a {tuned.config.payload_mass:g} "
-                "kg payload (tune --payload), and the payload is one of the perturbations "
-                "here (payload_kg, 0-5 kg); check these values with `twin-cosim run --params "
-                "FILE --payload KG` on the twins you want instead"
-            )
-        task = replace(tuned.config, seed=a.seed, params=MpcParams()).with_fields(**given)
-        conditions = _conditions(tuned, given, a.mpc_latency)
-    else:
-        plant, twin = realistic_twin()  # as deploy's dry run and tune's fidelities
-        given.setdefault("plant", plant)
-        given.setdefault("twin", twin)
-        task = RunConfig(seed=a.seed).with_fields(**given)
-        conditions = "the flags' (the parameter file has no [provenance])"
-    if "plant" not in given and task.plant.endswith(".fmu") and not Path(task.plant).is_file():
-        raise InputError(
-            f"the plant the parameters were tuned on, {task.plant!r} (their provenance), "
-            "is not there; give --plant (e.g. fmus/ur10e.fmu)"
-        )
-    if "start_values" not in given and task.start_values and task.plant in PLANT_NAMES:
-        raise InputError(
-            f"params file {str(a.params)!r} was tuned with FMU start values "
-            f"({', '.join(k for k, _ in task.start_values)}) that the {task.plant} plant "
-            "cannot take; give an FMU --plant (e.g. fmus/ur10e.fmu)"
-        )
-    check_start_values_plant(task.plant, task.start_values)  # the plant may be the file's
-    if a.mpc_latency is not None or tuned is None or not tuned.latency_recorded:
-        # said in the summary: a bad input after it must leave stdout empty
-        latency = resolve_mpc_latency(
-            task, a.mpc_latency or "measured", say=None, where="--mpc-latency"
-        )
-        task = replace(task, mpc_latency=latency)
+    flags = flags_of({k: v for k, v in given.items() if k != "payload_mass"})
+    task, conditions = nominal_run(params_file, given, a.seed, a.mpc_latency, flags)
     ranges = load_ranges(a.ranges) if a.ranges is not None else DEFAULT_RANGES
     out = a.out if a.out is not None else default_out(a.params)
     s = run_robustness(
@@ -236,17 +191,6 @@ def _resume(a: argparse.Namespace) -> int:
         kept = s["runs"]["done"] - s["resumed"]
         print(f"resumed {a.resume}: {kept} runs kept, {s['resumed']} run now")
     return _said(s)
-
-
-def _conditions(tuned, given: dict, latency: str | None) -> str:
-    """Where the nominal run comes from, for the summary and robustness.json."""
-    flags = flags_of(given)
-    if latency is not None:
-        flags.append("--mpc-latency")
-    elif not tuned.latency_recorded:
-        flags.append("--mpc-latency measured (not recorded in the provenance)")
-    text = "the parameters' provenance (task, plant, twin, MPC latency they were tuned with)"
-    return text + (f", changed by {', '.join(flags)}" if flags else "")
 
 
 def print_summary(s: dict) -> None:

@@ -11,6 +11,7 @@ from pathlib import Path
 
 from twin_cosim.controller.trajectories import MAX_TILT_DEG
 from twin_cosim.twin.outcome import InputError
+from twin_cosim.twin.plants import check_start_values
 from twin_cosim.twin.timebase import MAX_STOP_TIME
 from twin_cosim.twin.twin_config import MAX_DELAY, MAX_PAYLOAD_KG
 
@@ -75,17 +76,6 @@ def check_task_numbers(a: argparse.Namespace) -> None:
     if a.trajectory == "circle" and a.tilt:
         # A circle has no vertices to alternate the orientation at: it would do nothing.
         raise InputError("--tilt applies to the vertices of a square or hexagon; a circle has none")
-
-
-def check_start_values_plant(plant: str | None, start_values: tuple) -> None:
-    """Start values set an FMU's parameters; the other plants have none to set."""
-    from twin_cosim.twin.plants import PLANT_NAMES
-
-    if start_values and plant in PLANT_NAMES:
-        raise InputError(
-            f"--start-value sets parameters of an FMU plant; the {plant} plant has none, so it "
-            "would have no effect: use --plant fmus/ur10e.fmu, or leave --start-value out"
-        )
 
 
 def add_task_arguments(
@@ -222,7 +212,7 @@ def task_fields(a: argparse.Namespace, base_twin=None) -> dict:
     value no run can use."""
     check_task_numbers(a)
     start_values = _start_values(a.start_value)
-    check_start_values_plant(a.plant, start_values)
+    check_start_values(a.plant, start_values)
     raw = {
         "plant": a.plant,
         "trajectory": a.trajectory,

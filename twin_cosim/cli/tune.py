@@ -17,17 +17,18 @@ refused.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import shlex
 import sys
 from contextlib import contextmanager
 from pathlib import Path
 
+from twin_cosim.cli import FLAG_OF
 from twin_cosim.cli.task_args import add_task_arguments, flags_of, task_fields
 from twin_cosim.tuning.proposers import METHODS
 from twin_cosim.tuning.study import (
     FIDELITY_POLICIES,
-    FLAGS,
     PRESETS,
     StudySettings,
     check_applicable,
@@ -37,7 +38,9 @@ from twin_cosim.tuning.surrogates import AUTO_EVERY, AUTO_FROM, AUTO_REFIT
 from twin_cosim.twin.outcome import InputError
 
 # argparse dest -> StudySettings field
-SETTING_FLAGS = {flag[2:].replace("-", "_"): field for field, flag in FLAGS.items()}
+SETTING_FLAGS = {
+    FLAG_OF[f.name][2:].replace("-", "_"): f.name for f in dataclasses.fields(StudySettings)
+}
 
 
 def add_tune_command(sub: argparse._SubParsersAction) -> None:
