@@ -22,7 +22,7 @@ import numpy as np
 
 from twin_cosim.controller.components import FeedbackComponent, MpcComponent
 from twin_cosim.controller.feedback import FeedbackLaw
-from twin_cosim.controller.metrics import summarize, tool_positions, tracking_error
+from twin_cosim.controller.metrics import summarize, tool_positions, tool_rotation, tracking_error
 from twin_cosim.controller.mpc import TorqueMpc
 from twin_cosim.controller.preflight import start_configuration
 from twin_cosim.controller.run_config import (
@@ -36,6 +36,7 @@ from twin_cosim.controller.run_config import (
 from twin_cosim.controller.trajectories import Trajectory
 from twin_cosim.twin.blocks import DelayBlock, NoiseBlock
 from twin_cosim.twin.component import Component, StopSimulation
+from twin_cosim.twin.limits import JointLimits
 from twin_cosim.twin.master import Execution
 from twin_cosim.twin.model import RobotModel
 from twin_cosim.twin.observers import DivergenceMonitor, TimeSeriesRecorder
@@ -164,6 +165,7 @@ def _recorder(
         derived["p"] = (p_cols, lambda rows: tool_positions(robot, rows[:, 1 : 1 + robot.nq]))
     signals["sat"] = (fb_c.outputs["saturated"], ["saturated"])
     derived["p_des"] = (["p_des_x", "p_des_y", "p_des_z"], lambda rows: traj.sample(rows[:, 0])[0])
+    derived["tool_rotation"] = (["tool_rotation"], tool_rotation(robot))
     return TimeSeriesRecorder(signals, derived=derived)
 
 
@@ -276,7 +278,8 @@ def _results(loop: ClosedLoop, outcome, folder: Path | None) -> RunResult:
     ts = loop.recorder.array()
     cols = loop.recorder.columns
     calls = np.array(loop.mpc.calls) if loop.mpc.calls else np.empty((0, 5))
-    summary = summarize(loop.config, loop.trajectory, ts, cols, calls, outcome)
+    limits = JointLimits.of(loop.robot)
+    summary = summarize(loop.config, loop.trajectory, ts, cols, calls, outcome, limits)
     err = tracking_error(ts, cols)
     if folder is not None:
         write_calls(folder / "mpc_calls.parquet", calls)

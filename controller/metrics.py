@@ -12,10 +12,12 @@ import pinocchio as pin
 
 from twin_cosim.controller.run_config import FEEDBACK_RATE, RunConfig
 from twin_cosim.controller.trajectories import Trajectory
+from twin_cosim.twin.limits import JointLimits
 from twin_cosim.twin.master import RunOutcome
 from twin_cosim.twin.model import RobotModel
 from twin_cosim.twin.outcome import ExitCode, classify
 from twin_cosim.twin.plants import describe_plant
+from twin_cosim.twin.ur10e_params import JOINTS
 from twin_cosim.twin.versions import versions
 
 
@@ -39,6 +41,48 @@ def tool_positions(robot: RobotModel, q: np.ndarray) -> np.ndarray:
     return out
 
 
+def tool_rotation(robot: RobotModel) -> callable:
+    """A derived column's function (``TimeSeriesRecorder``): the angle [rad] between
+    tool0's orientation at each row and at the first row the recorder saw (the start),
+    for rows of chunks given in order. A gripper, a cable or a camera on the flange
+    turns with it; the paper's task holds the orientation, so this is what the MPC's
+    orientation weight lets go."""
+    data = robot.create_data()
+    start: list[np.ndarray] = []
+
+    def angles(rows: np.ndarray) -> np.ndarray:
+        out = np.empty((len(rows), 1))
+        for k, qk in enumerate(rows[:, 1 : 1 + robot.nq]):
+            pin.framesForwardKinematics(robot.model, data, qk)
+            rotation = data.oMf[robot.tool_id].rotation
+            if not start:
+                start.append(rotation.copy())
+            out[k, 0] = np.linalg.norm(pin.log3(start[0].T @ rotation))
+        return out
+
+    return angles
+
+
+def margins(ts: np.ndarray, columns: list[str], limits: JointLimits) -> dict:
+    """What the robot's limits and deploy's watchdogs judge, as this run came to them:
+    per joint the peak speed over its limit and the least distance to its position
+    range's nearer end [rad]; the tool's largest turn from its start orientation [rad]
+    and where it ended. None for a run without samples."""
+    if len(ts) == 0:
+        return {"joint_speed_fraction": None, "joint_position_margin_rad": None,
+                "tool_rotation_rad": None}  # fmt: skip
+    q = ts[:, [columns.index(f"q_{n}") for n in JOINTS]]
+    v = ts[:, [columns.index(f"v_{n}") for n in JOINTS]]
+    speed = np.max(np.abs(v), axis=0) / limits.v_max
+    room = np.min(np.minimum(q - limits.q_min, limits.q_max - q), axis=0)
+    turn = ts[:, columns.index("tool_rotation")]
+    return {
+        "joint_speed_fraction": dict(zip(JOINTS, map(float, speed), strict=True)),
+        "joint_position_margin_rad": dict(zip(JOINTS, map(float, room), strict=True)),
+        "tool_rotation_rad": {"max": float(np.max(turn)), "end": float(turn[-1])},
+    }
+
+
 def tracking_error(ts: np.ndarray, columns: list[str]) -> np.ndarray:
     """|p(q(t)) - p_des(t)| [m] at every recorded sample."""
     if len(ts) == 0:
@@ -54,6 +98,7 @@ def summarize(
     columns: list[str],
     calls: np.ndarray,
     outcome: RunOutcome,
+    limits: JointLimits,
 ) -> dict:
     error = tracking_error(ts, columns)
     err = error * 1e3
@@ -96,6 +141,7 @@ def summarize(
             "rate_hz": config.mpc_rate,
         },
         "saturated_fraction": stat(ts[:, columns.index("saturated")], np.mean) if len(ts) else None,
+        "margins": margins(ts, columns, limits),
         "plant": describe_plant(config.plant),
         "twin": config.twin.to_dict(),
         "trajectory": {

@@ -310,6 +310,7 @@ class TwinProblem:
             "iterations": s["mpc"]["iterations_mean"],
             "simulated_time": s["simulated_time"],
             "saturated_fraction": s["saturated_fraction"],
+            "margins": s["margins"],
         }
         if self.cost == "tracking-max":
             metrics["L_max"] = s["tracking_error_mm"]["max"]
