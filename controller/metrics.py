@@ -66,11 +66,12 @@ def tool_rotation(robot: RobotModel) -> callable:
 def margins(ts: np.ndarray, columns: list[str], limits: JointLimits) -> dict:
     """What the robot's limits and deploy's watchdogs judge, as this run came to them:
     per joint the peak speed over its limit and the least distance to its position
-    range's nearer end [rad]; the tool's largest turn from its start orientation [rad]
-    and where it ended. None for a run without samples."""
+    range's nearer end [rad]; the longest time the torque stayed saturated [s] (the
+    watchdog stops on a streak, not on the total); the tool's largest turn from its
+    start orientation [rad] and where it ended. None for a run without samples."""
     if len(ts) == 0:
         return {"joint_speed_fraction": None, "joint_position_margin_rad": None,
-                "tool_rotation_rad": None}  # fmt: skip
+                "saturated_longest_s": None, "tool_rotation_rad": None}  # fmt: skip
     q = ts[:, [columns.index(f"q_{n}") for n in JOINTS]]
     v = ts[:, [columns.index(f"v_{n}") for n in JOINTS]]
     speed = np.max(np.abs(v), axis=0) / limits.v_max
@@ -79,8 +80,17 @@ def margins(ts: np.ndarray, columns: list[str], limits: JointLimits) -> dict:
     return {
         "joint_speed_fraction": dict(zip(JOINTS, map(float, speed), strict=True)),
         "joint_position_margin_rad": dict(zip(JOINTS, map(float, room), strict=True)),
+        "saturated_longest_s": _longest_streak(ts[:, columns.index("saturated")] > 0.5)
+        / FEEDBACK_RATE,
         "tool_rotation_rad": {"max": float(np.max(turn)), "end": float(turn[-1])},
     }
+
+
+def _longest_streak(flags: np.ndarray) -> int:
+    """The most consecutive True values."""
+    edges = np.diff(np.concatenate([[0], flags.astype(np.int8), [0]]))
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    return int(np.max(ends - starts)) if len(starts) else 0
 
 
 def tracking_error(ts: np.ndarray, columns: list[str]) -> np.ndarray:

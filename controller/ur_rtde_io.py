@@ -451,19 +451,35 @@ def _robot_state(r) -> str | None:
     return None
 
 
+# The calls ``_bounded`` left running (threads inside ur_rtde).
+_LEFT_RUNNING: set[threading.Thread] = set()
+
+
+def calls_left_running() -> int:
+    """How many ur_rtde calls past their deadline still run in their threads. While one
+    does, the interpreter's shutdown (which frees the library under it) is not safe:
+    ``twin_cosim.cli.entry`` then ends the process without it, its results written."""
+    return sum(t.is_alive() for t in list(_LEFT_RUNNING))
+
+
 def _bounded(fn, *args, **kwargs) -> tuple[bool, object]:
     """(True, ``fn(*args, **kwargs)``) when it returns within its ``CALL_DEADLINE_S``,
     else (False, None): raised, or still running (left to end in its own thread, a
-    daemon: a call ur_rtde blocks in cannot be cancelled, and must not hold the caller).
-    The wait is Python's own, so Ctrl-C acts during it."""
+    daemon: a call ur_rtde blocks in cannot be cancelled, and must not hold the caller;
+    ``calls_left_running`` counts them). The wait is Python's own, so Ctrl-C acts
+    during it."""
     deadline = CALL_DEADLINE_S.get(getattr(fn, "__name__", ""), CALL_DEADLINE_S["default"])
     out: list = []
 
     def call() -> None:
-        with contextlib.suppress(Exception):
-            out.append(fn(*args, **kwargs))
+        try:
+            with contextlib.suppress(Exception):
+                out.append(fn(*args, **kwargs))
+        finally:
+            _LEFT_RUNNING.discard(threading.current_thread())
 
     worker = threading.Thread(target=call, name="ur_rtde call", daemon=True)
+    _LEFT_RUNNING.add(worker)
     worker.start()
     worker.join(deadline)
     return (True, out[0]) if out else (False, None)

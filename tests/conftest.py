@@ -44,6 +44,9 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.get_closest_marker("robot_ports"):
             item.add_marker(pytest.mark.xdist_group("robot_ports"))
+    # The longest first (marked ``heavy``): started last, one would run on alone while
+    # the other worker has nothing left.
+    items.sort(key=lambda item: item.get_closest_marker("heavy") is None)
 
 
 @pytest.fixture(scope="session")

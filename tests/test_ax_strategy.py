@@ -12,7 +12,7 @@ from twin_cosim.tuning.objective import FAILED_J, SyntheticProblem
 from twin_cosim.tuning.space import latin_hypercube
 
 # One worker runs the module: its module fixtures are computed once, not on each worker.
-pytestmark = pytest.mark.xdist_group("ax_strategy")
+pytestmark = [pytest.mark.xdist_group("ax_strategy"), pytest.mark.heavy]
 
 D, N, SEED = 12, 10, 0
 TINY = {"nuts_warmup": 16, "nuts_samples": 16, "nuts_thinning": 2}
@@ -131,7 +131,10 @@ def test_a_study_proposes_with_axs_saasbo(tmp_path, capsys):
             "--iterations", "1", "--nuts-warmup", "16", "--nuts-samples", "16",
             "--nuts-thinning", "2", "--workers", "1", "--quiet"]  # fmt: skip
     assert main([*args, "--study", str(tmp_path / "mf")]) == 2  # low-high: two fidelities
-    assert "one fidelity with --method ax-saasbo" in capsys.readouterr().err
+    assert (
+        "--fidelity must be high, low or ideal with --method ax-saasbo (Ax models one), got "
+        "'low-high'" in capsys.readouterr().err
+    )
     assert main([*args, "--fidelity", "low", "--study", str(tmp_path / "ax")]) == 0
     trials = StudyStore.open(tmp_path / "ax").trials()
     assert [t["kind"] for t in trials] == ["reference"] + ["design"] * 6 + ["bo"]

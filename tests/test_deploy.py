@@ -550,14 +550,15 @@ def test_a_robot_that_disappears_is_a_stop_within_a_few_periods(params, tmp_path
     script = (
         "import os, signal, sys\n"
         "import twin_cosim.controller.ur_rtde_io as m\n"
-        "from twin_cosim.cli import main\n"
+        "from twin_cosim.cli import entry\n"
         "command, n = m.UrRtdeIO.command, [0]\n"
         "def killing(io, tau):\n"
         "    n[0] += 1\n"
         f"    if n[0] == {KILL_AT}: os.kill({serve.pid}, signal.SIGKILL)\n"
         "    return command(io, tau)\n"
         "m.UrRtdeIO.command = killing\n"
-        f"sys.exit(main({args!r}))\n"
+        f"sys.argv = ['twin-cosim', *{args!r}]\n"
+        "entry()\n"  # the program's own end (twin-cosim's console script)
     )
     try:
         ran = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,

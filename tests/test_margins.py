@@ -36,6 +36,21 @@ def test_peak_speeds_and_position_room_per_joint(run, robot):
     assert max(m["joint_speed_fraction"][n] for n in ("wrist_1", "wrist_2")) > 0.9
 
 
+def test_the_longest_saturation_is_a_streak_not_the_total(run):
+    from twin_cosim.controller.metrics import _longest_streak
+
+    assert _longest_streak(np.array([0, 1, 1, 0, 1, 1, 1, 0, 1], bool)) == 3
+    assert _longest_streak(np.array([1, 1], bool)) == 2
+    assert _longest_streak(np.zeros(4, bool)) == 0
+    summary, ts, _ = run
+    flags = ts["saturated"].to_numpy() > 0.5
+    longest, k = 0, 0
+    for f in flags:  # the plain loop, as the watchdog counts in real time
+        k = k + 1 if f else 0
+        longest = max(longest, k)
+    assert summary["margins"]["saturated_longest_s"] == pytest.approx(longest / 500.0)
+
+
 def test_the_tools_turn_from_its_start_orientation(run, robot):
     summary, ts, folder = run
     data = robot.model.createData()

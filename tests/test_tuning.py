@@ -121,6 +121,7 @@ def run_study(tmp_path, name, problem=None, **kw):
         ex.shutdown()
 
 
+@pytest.mark.heavy
 def test_saas_finds_the_active_dimensions_and_the_optimum(tmp_path):
     # One worker: proposals do not depend on which trial finishes first (deterministic).
     _, result = run_study(tmp_path, "map", method="saasbo-map", iterations=14, workers=1)
@@ -131,6 +132,7 @@ def test_saas_finds_the_active_dimensions_and_the_optimum(tmp_path):
     assert (tmp_path / "map" / "result.json").exists()
 
 
+@pytest.mark.heavy
 @pytest.mark.parametrize("method", ["saasbo", "saasbo-map"])
 def test_saas_surrogates_find_the_two_active_dimensions(method, monkeypatch):
     """Also: each NUTS fit compiles a new JAX program, and JAX keeps every one (~200 MB a
@@ -157,6 +159,7 @@ def test_saas_surrogates_find_the_two_active_dimensions(method, monkeypatch):
     assert ls[order[2]] > 3 * ls[order[1]]  # the inactive ones are clearly longer
 
 
+@pytest.mark.heavy
 def test_dimension_scaled_gp_finds_the_optimum(tmp_path):
     _, result = run_study(tmp_path, "gp", method="gp", iterations=14, workers=1)
     # as the SAAS test above: L = 1 at x_4 = 0.2, x_8 = 0.7, the reference's 3.6
@@ -166,6 +169,7 @@ def test_dimension_scaled_gp_finds_the_optimum(tmp_path):
     assert len(result["lengthscales"]) == 12  # the report's importance plot has them
 
 
+@pytest.mark.heavy
 def test_nuts_saas_and_vanilla_share_the_design(tmp_path):
     _, nuts = run_study(
         tmp_path,
@@ -224,6 +228,7 @@ def test_failed_trials_are_recorded_not_fatal(tmp_path):
     assert result["best"]["status"] == "ok"
 
 
+@pytest.mark.heavy
 def test_low_high_fidelity_switch_reports_a_high_fidelity_best(tmp_path):
     study, result = run_study(
         tmp_path,
@@ -340,6 +345,7 @@ def test_resume_after_kill_9(tmp_path):
     assert after[: len(before)] == before
 
 
+@pytest.mark.heavy
 def test_sigterm_says_what_was_kept_and_how_to_go_on(tmp_path, capsys):
     """SIGTERM (or Ctrl-C) mid-study: exit 143, the trials kept and the resume command
     said; resuming a finished study says there was nothing left to run."""
@@ -496,6 +502,7 @@ def test_tune_ends_with_the_robustness_check_on_twins_it_was_not_tuned_on(
     )
 
 
+@pytest.mark.heavy
 def test_report_compares_methods_over_seeds(tmp_path):
     from twin_cosim.tuning.report import (
         busy_seconds,

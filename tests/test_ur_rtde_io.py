@@ -687,3 +687,52 @@ def test_a_stop_call_that_hangs_is_left_behind(io, world, monkeypatch):
         ]
     finally:
         release.set()
+
+
+def test_a_call_past_its_deadline_is_counted_until_it_returns(monkeypatch):
+    """A ur_rtde call that blocks (a robot gone) is left in its thread and counted, so
+    that the program's end (twin_cosim.cli.entry) skips the interpreter's shutdown
+    while it runs; once it returns it no longer counts."""
+    import threading
+
+    monkeypatch.setitem(ur_rtde_io.CALL_DEADLINE_S, "default", 0.05)
+    release = threading.Event()
+
+    def blocking():
+        release.wait(10.0)
+        return True
+
+    assert ur_rtde_io._bounded(blocking) == (False, None)
+    assert ur_rtde_io.calls_left_running() == 1
+    release.set()
+    for t in list(ur_rtde_io._LEFT_RUNNING):
+        t.join(5.0)
+    assert ur_rtde_io.calls_left_running() == 0
+    assert ur_rtde_io._bounded(lambda: 7) == (True, 7)
+    assert ur_rtde_io.calls_left_running() == 0
+
+
+def test_the_program_ends_without_the_interpreters_shutdown_while_a_call_runs(tmp_path):
+    """entry(): exit code as main's, stdout flushed, and no shutdown (atexit) while a
+    call into ur_rtde is still running."""
+    import subprocess
+
+    script = (
+        "import atexit, sys, threading\n"
+        "import twin_cosim.controller.ur_rtde_io as m\n"
+        "import twin_cosim.cli as cli\n"
+        "m.CALL_DEADLINE_S['default'] = 0.05\n"
+        "atexit.register(lambda: print('shut down'))\n"
+        "def main(argv=None):\n"
+        "    m._bounded(threading.Event().wait)\n"
+        "    print('results written', end='')\n"
+        "    return 6\n"
+        "cli.main = main\n"
+        "cli.entry()\n"
+    )
+    ran = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         timeout=60)  # fmt: skip
+    assert (ran.returncode, ran.stdout) == (6, "results written"), ran.stderr
+    clean = subprocess.run([sys.executable, "-c", script.replace("    m._bounded(", "    (")],
+                           capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert (clean.returncode, clean.stdout) == (6, "results writtenshut down\n"), clean.stderr

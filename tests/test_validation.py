@@ -240,6 +240,7 @@ TRUTH = RobotTruth(
 )
 
 
+@pytest.mark.heavy
 def test_calibration_recovers_the_robot_from_a_60_s_noisy_log(tmp_path, capsys):
     """Issue 9's acceptance: payload mass within 5%, centre of mass within 1 cm, delay
     within one 2 ms sample, viscous friction within 10%, armature within 15%; the
@@ -253,7 +254,9 @@ def test_calibration_recovers_the_robot_from_a_60_s_noisy_log(tmp_path, capsys):
     log = tmp_path / "robot.csv.gz"
     write_ur_rtde(generate(spec), log)
     out = tmp_path / "val"
-    rc = main(["validate", str(log), "--out", str(out), "--calibrate"])
+    # the replay on pinocchio only: the drift compared below is its (the other plants'
+    # replays: tests/test_validation_replay.py)
+    rc = main(["validate", str(log), "--out", str(out), "--calibrate", "--replay", "pinocchio"])
     assert rc == 5  # the uncalibrated twin misses the payload: outside the thresholds
     c = json.loads((out / "validation.json").read_text())["calibration"]
     assert c["payload"]["mass_kg"]["value"] == pytest.approx(3.0, rel=0.05)
@@ -355,6 +358,7 @@ def test_short_logs_and_long_twin_delays_skip_instead_of_crashing(tmp_path, robo
     assert dyn["status"] == "skipped" and "beyond the torque shifts" in dyn["reason"]
 
 
+@pytest.mark.heavy
 def test_the_motor_current_times_torque_constants_as_the_torque(tmp_path, capsys):
     """--torque actual_current: the current acts now (no delay to shift it), so the twin
     with the right friction meets it; the current check finds the torque constants and
@@ -457,6 +461,7 @@ def test_the_rerun_covers_the_task_not_what_the_log_holds_after_it(tmp_path, cap
     assert "does not hold a run configuration this version reads (stop_time must be" in err
 
 
+@pytest.mark.heavy
 def test_fitted_kinematics_go_into_the_twin_file_and_the_twin_then_meets_the_pose(tmp_path):
     """--calibrate kinematics: the DH deltas of a calibrated arm are fitted, written as
     [kinematics], and the kinematic check with that twin file meets the log's pose."""

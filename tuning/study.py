@@ -77,10 +77,10 @@ class ReferenceFailed(StopSimulation):
         self.trial = trial
 
 
-def _bad(name: str, text: str, value: object) -> InputError:
+def _bad(name: str, text: str, value: object, also: tuple[str, ...] = ()) -> InputError:
     """The error of one setting; ``setting`` names it (resume tells the study's own bad
-    value from one given now)."""
-    e = InputError(f"{name} must be {text}, got {value!r}", names=(name,))
+    value from one given now), ``also`` the other settings the text names."""
+    e = InputError(f"{name} must be {text}, got {value!r}", names=(name, *also))
     e.setting = name
     return e
 
@@ -128,8 +128,8 @@ class StudySettings:
             raise _bad("fidelity", f"one of {', '.join(FIDELITY_POLICIES)}", self.fidelity)
         if self.method == "ax-saasbo" and len(FIDELITY_POLICIES[self.fidelity]) > 1:
             raise _bad(
-                "fidelity", "one fidelity with method ax-saasbo (high, low or ideal)",
-                self.fidelity,
+                "fidelity", "high, low or ideal with method ax-saasbo (Ax models one)",
+                self.fidelity, also=("method",),
             )  # fmt: skip
         r = self.refit_every
         if r != AUTO_REFIT and (not isinstance(r, int) or isinstance(r, bool) or r < 1):

@@ -1,7 +1,5 @@
 """``python -m twin_cosim ...`` is ``twin-cosim ...``."""
 
-import sys
+from twin_cosim.cli import entry
 
-from twin_cosim.cli import main
-
-sys.exit(main())
+entry()

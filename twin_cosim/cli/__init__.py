@@ -166,6 +166,21 @@ def in_flags(message: str, names: tuple[str, ...]) -> str:
     return message
 
 
+def entry() -> None:
+    """The ``twin-cosim`` program: ``main``, then exit with its code. Where a call into
+    ur_rtde is still running past its deadline (a robot that went away: deploy wrote
+    its results and stopped waiting), the process ends without the interpreter's
+    shutdown, which would free the library under that thread (a crash, seen once as
+    SIGSEGV after a lost robot)."""
+    code = main()
+    io = sys.modules.get("twin_cosim.controller.ur_rtde_io")
+    if io is not None and io.calls_left_running():
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     parser = build_parser(only=args[0] if args and args[0] in COMMANDS else "")
