@@ -351,7 +351,7 @@ def test_sigterm_says_what_was_kept_and_how_to_go_on(tmp_path, capsys):
     said; resuming a finished study says there was nothing left to run."""
     study = tmp_path / "stopped"
     cmd = [sys.executable, "-m", "twin_cosim", "tune", "--problem", "synthetic", "--method",
-           "vanilla", "--fidelity", "low", "--init", "200", "--iterations", "1",
+           "vanilla", "--fidelity", "low", "--init", "80", "--iterations", "1",
            "--workers", "1", "--study", str(study), "--quiet"]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     trials = study / "trials.jsonl"
@@ -362,7 +362,7 @@ def test_sigterm_says_what_was_kept_and_how_to_go_on(tmp_path, capsys):
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 143, err
     kept = len(StudyStore.open(study).trials())
-    assert 5 <= kept < 201
+    assert 5 <= kept < 81
     assert f"{kept} trials kept in {study}; go on with: twin-cosim tune --resume {study}" in err
     assert err.strip().splitlines()[-1] == "twin-cosim tune: interrupted (SIGTERM)"
     assert main(["tune", "--resume", str(study), "--quiet"]) == 0
