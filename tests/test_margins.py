@@ -73,3 +73,24 @@ def test_the_tools_turn_from_its_start_orientation(run, robot):
     assert turn["max"] > 0.1  # the paper's w_rot lets the tool turn
     on_disk = json.loads((folder / "summary.json").read_text())["margins"]
     assert on_disk == summary["margins"]
+
+
+def test_what_deploys_watchdogs_would_say_of_a_twin_run(run):
+    from twin_cosim.controller.watchdogs import Watchdogs
+
+    summary, _, _ = run
+    m = summary["margins"]
+    w = Watchdogs(velocity_fraction=0.95, joint_margin_rad=0.1)
+    excess = w.excess(summary)
+    assert excess == pytest.approx(
+        {
+            "velocity_fraction": max(m["joint_speed_fraction"].values()) - 0.95,
+            "joint_margin_rad": 0.1 - min(m["joint_position_margin_rad"].values()),
+            "max_saturated_s": m["saturated_longest_s"] - 0.1,
+            "max_tracking_error_m": summary["tracking_error_mm"]["max"] / 1e3 - 0.02,
+        },
+        rel=1e-12,
+    )
+    # the defaults' wrists pass 0.9 of their speed limit: deploy's dry run stops them
+    assert Watchdogs().excess(summary)["velocity_fraction"] > 0
+    assert Watchdogs().excess({"margins": {"joint_speed_fraction": None}}) is None

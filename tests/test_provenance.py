@@ -437,3 +437,23 @@ def test_a_command_reads_the_parameter_file_once(high, tmp_path, monkeypatch, ca
     err = capsys.readouterr().err
     assert ("tuned for another task" if command == "deploy" else str(taken)) in err, err
     assert reads == [path]
+
+
+def test_a_study_says_which_trials_deploys_watchdogs_would_accept(high):
+    """result.json's deployable: the trials within every default watchdog bound at the
+    final fidelity and the best of them; each trial records its excess over the bounds."""
+    from twin_cosim.tuning.store import StudyStore
+
+    folder, result, _ = high
+    trials = [t for t in StudyStore.open(folder).trials() if t["fidelity"] == "high"]
+    within = [
+        t
+        for t in trials
+        if t["status"] == "ok" and max(t["metrics"]["watchdog_excess"].values()) <= 0
+    ]
+    assert result["deployable"]["trials"] == len(within)
+    reference = next(t for t in trials if t["kind"] == "reference")
+    assert reference["metrics"]["watchdog_excess"]["velocity_fraction"] > 0  # the defaults
+    # seed 0: the reference too fast, one design trial within every bound, one failed
+    assert len(within) == 1 and result["deployable"]["best"]["index"] == within[0]["index"]
+    assert result["deployable"]["best"]["J"] == within[0]["J"] < 1.0

@@ -480,6 +480,8 @@ def test_a_study_at_the_cheap_fidelity_reports_its_best_over_the_whole_task(tmp_
     assert "over the whole task (the study ran its first part): tracking " in out
     assert f"twin-cosim robustness --params {study / 'best_params.toml'}\n" in out
     assert f"(default {full['default']['error_mean_mm']:.2f} mm avg" in out
+    n = result["deployable"]["trials"]
+    assert f"within deploy's default watchdogs: {n} trial{'' if n == 1 else 's'}" in out
 
 
 @pytest.mark.parametrize(("robust", "seed", "flag"), [(0, 0, ""), (4, 0, " --seed 100"),

@@ -43,6 +43,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from twin_cosim.controller.run_config import realistic_twin
+from twin_cosim.controller.watchdogs import Watchdogs
 from twin_cosim.tuning.space import ParameterSpace
 from twin_cosim.twin.outcome import InputError
 from twin_cosim.twin.twin_config import TwinConfig
@@ -311,6 +312,8 @@ class TwinProblem:
             "simulated_time": s["simulated_time"],
             "saturated_fraction": s["saturated_fraction"],
             "margins": s["margins"],
+            # what deploy's default watchdogs would say of this run (> 0: a stop)
+            "watchdog_excess": Watchdogs().excess(s),
         }
         if self.cost == "tracking-max":
             metrics["L_max"] = s["tracking_error_mm"]["max"]

@@ -291,6 +291,27 @@ class Study:
         ok = [t for t in self.trials if t["fidelity"] == f and t["status"] == "ok"]
         return min(ok, key=lambda t: t["J"]) if ok else None
 
+    def deployable(self, fidelity: str) -> dict | None:
+        """The trials at ``fidelity`` within every bound of deploy's default watchdogs
+        (``watchdog_excess`` all <= 0), and the best of them: what of the study a robot
+        would accept (the best by J may not be; its gains are still the ones written).
+        None for a problem whose trials are not runs of the twin (synthetic)."""
+        if not any("watchdog_excess" in t["metrics"] for t in self.trials):
+            return None
+        ok = [
+            t
+            for t in self.trials
+            if t["fidelity"] == fidelity
+            and t["status"] == "ok"
+            and (e := t["metrics"].get("watchdog_excess")) is not None
+            and max(e.values()) <= 0.0
+        ]
+        best = min(ok, key=lambda t: t["J"]) if ok else None
+        return {
+            "trials": len(ok),
+            "best": None if best is None else {k: best[k] for k in ("index", "J", "x")},
+        }
+
     def stall(self, fidelity: str) -> int:
         """BO trials at this fidelity since the best J last improved."""
         best = math.inf
@@ -528,6 +549,7 @@ class Study:
             "stopped_early": self.stopped_early(),
             "best_fidelity": final,
             "best": best,
+            "deployable": self.deployable(final),
             "reference": self.reference(final),
             "fit_seconds": [list(f) for f in self.fit_seconds],
             # Where the wall time of the sitting went: workers simulating, the main process

@@ -477,6 +477,20 @@ def _print_result(result: dict, folder: Path, problem) -> None:
                 f" (default {ref['error_mean_mm']:.2f} / {ref['error_max_mm']:.2f})"
             )
         print(line)
+        deployable = result.get("deployable")
+        if deployable is not None:
+            d = deployable["best"]
+            print(
+                f"within deploy's default watchdogs: {deployable['trials']} "
+                f"trial{'' if deployable['trials'] == 1 else 's'}"
+                + (
+                    f"; the best J = {d['J']:.4f} (trial {d['index']})"
+                    if d is not None
+                    else " (deploy's dry run would stop every one)"
+                )
+                + ("" if d is not None and d["index"] == best["index"] else
+                   "; the best above is not among them")
+            )  # fmt: skip
         full = result.get("full_task")
         if full:
             print("over the whole task (the study ran its first part): " + _errors(full))
