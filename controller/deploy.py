@@ -322,7 +322,7 @@ def deploy(c: DeployConfig, confirm=input) -> dict:
         )
     # the gate sees the payload a --twin file adds (the task's own is a task field)
     gated = replace(task, twin=c.twin or TwinConfig())
-    forced = tuned.check(gated, c.force)
+    forced = tuned.check(gated, c.force, c.watchdogs)
     config = dry_run_config(task, c)
     checks = static_checks(config)
     folder = ResultFolder(c.out, c.overwrite, marker="summary.json", what="deploy folder")

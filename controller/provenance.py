@@ -20,7 +20,8 @@ was tuned for::
     [provenance.task.mpc]
     [provenance.metrics]            # the trial's twin run: status, outcome, reason,
                                     # error_mean_mm, error_max_mm, iterations,
-                                    # saturated_fraction (saturated_from: trial / rerun)
+                                    # saturated_fraction (saturated_from: trial / rerun),
+                                    # margins (summary.json's)
     [provenance.versions]           # twin.versions.versions() at writing
 
 A value that is None is absent (TOML has no null): absent reads as "not recorded".
@@ -42,6 +43,8 @@ the task differs in a field that matters (``TUNED_FOR``,      overrides
 ``MPC_FIELDS``), its record cannot be read, or the run goes
 past the stop time the trial ran to (tune --stop-time)
 the parameter values differ from the trial's (edited)         overrides
+the trial's twin run went past deploy's watchdogs (its        overrides
+recorded margins judged by the deploy's bounds)
 the twin run did not end ok (diverged, failed)                never
 saturated_fraction above ``SATURATED_MAX``                    never
 ==========================================================  ================
@@ -61,6 +64,7 @@ from typing import NamedTuple
 from twin_cosim.controller.params import MpcParams, load_params_with_provenance, portable
 from twin_cosim.controller.run_config import RunConfig, validate
 from twin_cosim.controller.task import TASK_FIELDS
+from twin_cosim.controller.watchdogs import Watchdogs
 from twin_cosim.twin.config_files import is_number
 from twin_cosim.twin.outcome import InputError
 from twin_cosim.twin.twin_config import TwinConfig
@@ -140,9 +144,12 @@ class TunedFile:
         """The run it was tuned on (``tuned_run``)."""
         return tuned_run(self.path, self.provenance)
 
-    def check(self, task: RunConfig, force: bool) -> list[str]:
-        """The deploy gate for ``task`` (``check_provenance``), the values included."""
-        return check_provenance(self.path, self.provenance, task, force, params=self.params)
+    def check(self, task: RunConfig, force: bool, watchdogs: Watchdogs | None = None) -> list[str]:
+        """The deploy gate for ``task`` (``check_provenance``), the values included, the
+        trial's margins judged by ``watchdogs`` (deploy's)."""
+        return check_provenance(
+            self.path, self.provenance, task, force, params=self.params, watchdogs=watchdogs
+        )
 
 
 def check_provenance(
@@ -151,13 +158,14 @@ def check_provenance(
     task: RunConfig,
     force: bool,
     params: MpcParams | None = None,
+    watchdogs: Watchdogs | None = None,
 ) -> list[str]:
     """The deploy gate (the table in the module's docstring). ``provenance`` is what
     ``load_params_with_provenance`` read from ``params_path``; ``task`` the run to
     deploy; ``params``, if given, the file's values (checked against the trial's).
     Returns the reasons ``force`` overrode (empty without force); raises InputError."""
     where = f"params file {str(params_path)!r}"
-    hard, soft = _problems(provenance, task, params)
+    hard, soft = _problems(provenance, task, params, watchdogs)
     if hard:
         raise InputError(f"{where}: {'; '.join(hard)}; {NO_FORCE}")
     if soft and not force:
@@ -166,7 +174,7 @@ def check_provenance(
 
 
 def _problems(
-    prov: dict | None, task: RunConfig, params: MpcParams | None
+    prov: dict | None, task: RunConfig, params: MpcParams | None, watchdogs: Watchdogs | None
 ) -> tuple[list[str], list[str]]:
     """(reasons never overridden, reasons --force overrides)."""
     if prov is None:
@@ -204,6 +212,8 @@ def _problems(
                 f"its twin run ({trial}) saturated the torque in {float(sat):.1%} of the "
                 f"control periods (at most {SATURATED_MAX:.0%})"
             )
+        if watchdogs is not None and status == "ok":
+            soft += _watchdog_problems(metrics, watchdogs, trial)
 
     twin = None  # the trial's, where it can be read
     try:
@@ -246,6 +256,25 @@ def _problems(
         elif not _same(theta, params.theta().tolist()):
             soft.append(f"its values are not those of {trial} (edited after the study?)")
     return hard, soft
+
+
+def _watchdog_problems(metrics: dict, watchdogs: Watchdogs, trial: str) -> list[str]:
+    """The bounds of deploy's watchdogs the trial's twin run went past, by its recorded
+    margins (a study before they were recorded: nothing to judge; the dry run still
+    runs)."""
+    if "margins" not in metrics:
+        return []
+    try:
+        excess = watchdogs.excess(metrics["margins"], metrics.get("error_max_mm"))
+    except (TypeError, KeyError, AttributeError, ValueError):
+        return ["its [provenance.metrics.margins] cannot be read"]
+    over = [f"{k} by {v:.3g}" for k, v in (excess or {}).items() if not v <= 0.0]
+    if not over:
+        return []
+    return [
+        f"its twin run ({trial}) went past deploy's watchdogs ({', '.join(over)}): the "
+        "loop would stop it (tune for gains within them, or --watchdogs with wider bounds)"
+    ]
 
 
 def _task_problems(recorded: dict, task: RunConfig, trial: str) -> list[str]:

@@ -58,23 +58,24 @@ class Watchdogs:
                     f"({what}); give a value in that range"
                 )
 
-    def excess(self, summary: dict) -> dict[str, float] | None:
-        """How far a twin run (its ``summary.json``) went past each bound these watchdogs
-        hold, by the bound's name and in its unit: above 0, deploy's loop would have
-        stopped there. The speed and position bounds come from the run's ``margins``,
-        the saturation from its longest streak, the tracking from its largest error.
-        The timing bounds (deadline misses, the plan's age) belong to the real-time
-        loop and are not judged here. None for a run without margins (no samples)."""
-        m = summary.get("margins") or {}
-        if m.get("joint_speed_fraction") is None:
+    def excess(self, margins: dict | None, error_max_mm: float | None) -> dict[str, float] | None:
+        """How far a twin run went past each bound these watchdogs hold, by the bound's
+        name and in its unit: above 0, deploy's loop would have stopped there.
+        ``margins`` is the run's (summary.json's): the speed and position bounds come
+        from it, the saturation from its longest streak; ``error_max_mm`` is its largest
+        tracking error. The timing bounds (deadline misses, the plan's age) belong to the
+        real-time loop and are not judged here. None for a run without margins (no
+        samples). A margins table read from a file is untrusted: a value that is not
+        what a run writes raises TypeError, KeyError or AttributeError."""
+        if not margins or margins.get("joint_speed_fraction") is None or error_max_mm is None:
             return None
+        speed = max(float(x) for x in margins["joint_speed_fraction"].values())
+        room = min(float(x) for x in margins["joint_position_margin_rad"].values())
         return {
-            "velocity_fraction": max(m["joint_speed_fraction"].values()) - self.velocity_fraction,
-            "joint_margin_rad": self.joint_margin_rad
-            - min(m["joint_position_margin_rad"].values()),
-            "max_saturated_s": m["saturated_longest_s"] - self.max_saturated_s,
-            "max_tracking_error_m": summary["tracking_error_mm"]["max"] / 1e3
-            - self.max_tracking_error_m,
+            "velocity_fraction": speed - self.velocity_fraction,
+            "joint_margin_rad": self.joint_margin_rad - room,
+            "max_saturated_s": float(margins["saturated_longest_s"]) - self.max_saturated_s,
+            "max_tracking_error_m": float(error_max_mm) / 1e3 - self.max_tracking_error_m,
         }
 
     @classmethod

@@ -81,7 +81,7 @@ def test_what_deploys_watchdogs_would_say_of_a_twin_run(run):
     summary, _, _ = run
     m = summary["margins"]
     w = Watchdogs(velocity_fraction=0.95, joint_margin_rad=0.1)
-    excess = w.excess(summary)
+    excess = w.excess(m, summary["tracking_error_mm"]["max"])
     assert excess == pytest.approx(
         {
             "velocity_fraction": max(m["joint_speed_fraction"].values()) - 0.95,
@@ -92,5 +92,6 @@ def test_what_deploys_watchdogs_would_say_of_a_twin_run(run):
         rel=1e-12,
     )
     # the defaults' wrists pass 0.9 of their speed limit: deploy's dry run stops them
-    assert Watchdogs().excess(summary)["velocity_fraction"] > 0
-    assert Watchdogs().excess({"margins": {"joint_speed_fraction": None}}) is None
+    assert Watchdogs().excess(m, 1.0)["velocity_fraction"] > 0
+    assert Watchdogs().excess({"joint_speed_fraction": None}, 1.0) is None
+    assert Watchdogs().excess(m, None) is None

@@ -457,3 +457,26 @@ def test_a_study_says_which_trials_deploys_watchdogs_would_accept(high):
     # seed 0: the reference too fast, one design trial within every bound, one failed
     assert len(within) == 1 and result["deployable"]["best"]["index"] == within[0]["index"]
     assert result["deployable"]["best"]["J"] == within[0]["J"] < 1.0
+
+
+def test_the_gate_judges_the_trials_margins_by_deploys_watchdogs(prov, tmp_path):
+    from twin_cosim.controller.watchdogs import Watchdogs
+
+    path = tmp_path / "p.toml"
+    margins = prov["metrics"]["margins"]
+    assert set(margins) >= {"joint_speed_fraction", "joint_position_margin_rad"}  # recorded
+    lenient = Watchdogs(velocity_fraction=1.0, max_tracking_error_m=0.5)
+    assert check_provenance(path, prov, TASK, force=False, watchdogs=lenient) == []
+    fast = json.loads(json.dumps(prov))
+    fast["metrics"]["margins"]["joint_speed_fraction"]["wrist_1"] = 1.25
+    with pytest.raises(InputError, match=r"went past deploy's watchdogs \(velocity_fraction by 0"):
+        check_provenance(path, fast, TASK, force=False, watchdogs=lenient)
+    forced = check_provenance(path, fast, TASK, force=True, watchdogs=lenient)
+    assert len(forced) == 1 and "velocity_fraction by 0.25" in forced[0]
+    spoilt = json.loads(json.dumps(prov))
+    spoilt["metrics"]["margins"]["joint_speed_fraction"] = "fast"
+    with pytest.raises(InputError, match=r"its \[provenance.metrics.margins\] cannot be read"):
+        check_provenance(path, spoilt, TASK, force=False, watchdogs=lenient)
+    older = json.loads(json.dumps(prov))
+    del older["metrics"]["margins"]  # a study before margins were recorded: the dry run judges
+    assert check_provenance(path, older, TASK, force=False, watchdogs=lenient) == []

@@ -313,7 +313,7 @@ class TwinProblem:
             "saturated_fraction": s["saturated_fraction"],
             "margins": s["margins"],
             # what deploy's default watchdogs would say of this run (> 0: a stop)
-            "watchdog_excess": Watchdogs().excess(s),
+            "watchdog_excess": Watchdogs().excess(s["margins"], s["tracking_error_mm"]["max"]),
         }
         if self.cost == "tracking-max":
             metrics["L_max"] = s["tracking_error_mm"]["max"]

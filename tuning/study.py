@@ -582,6 +582,8 @@ class Study:
         m = trial["metrics"]
         keys = ("status", "outcome", "reason", "error_mean_mm", "error_max_mm", "iterations")
         metrics = {k: m.get(k) for k in keys}
+        if m.get("margins") is not None:  # what deploy's watchdogs judge (its own bounds)
+            metrics["margins"] = m["margins"]
         if "saturated_fraction" in m:
             metrics.update(saturated_fraction=m["saturated_fraction"], saturated_from="trial")
         else:
