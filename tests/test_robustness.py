@@ -210,6 +210,11 @@ def test_end_to_end_on_a_tiny_budget(tmp_path, capsys, twin_file):
         assert p["failed"] == sum(r["status"] != "ok" for r in mine)
         ok = [r["mean_mm"] for r in mine if r["status"] == "ok"]
         assert p["mean_error_mm"]["worst"] == pytest.approx(max(ok), rel=1e-15)
+        # deploy's default watchdogs, judged on each run that ran to its end
+        stopped = [
+            r for r in mine if r["status"] == "ok" and max(r["watchdog_excess"].values()) > 0
+        ]
+        assert (p["watchdog_stops"], p["watchdogs_unknown"]) == (len(stopped), 0)
         assert p["mean_error_mm"]["median"] == pytest.approx(np.median(ok), rel=1e-15)
     # The default parameters on the nominal twin are a plain run of the same task.
     plain = simulate(
@@ -220,6 +225,9 @@ def test_end_to_end_on_a_tiny_budget(tmp_path, capsys, twin_file):
     assert nominal["status"] == "ok"
     assert abs(nominal["mean_mm"] - plain["mean"]) < 1e-9
     assert abs(nominal["max_mm"] - plain["max"]) < 1e-9
+    # the defaults' wrists pass 0.9 of their speed limit: a watchdog stop, said per twin
+    assert "velocity_fraction" in nominal["watchdogs_past"]
+    assert "watchdog stops" in (out / "report.md").read_text()
     gain = 1.0 - by[("nominal", "tuned")]["mean_mm"] / by[("nominal", "default")]["mean_mm"]
     assert s["improvement"]["nominal"] == pytest.approx(gain, rel=1e-12)
     assert gain > 0.05  # the stiffer gains track better on the nominal twin

@@ -61,6 +61,7 @@ import numpy as np
 from twin_cosim.controller.params import MpcParams, check_params_path
 from twin_cosim.controller.provenance import TunedFile
 from twin_cosim.controller.run_config import FEEDBACK_RATE, RunConfig, describe_task, validate
+from twin_cosim.controller.watchdogs import Watchdogs
 from twin_cosim.tuning.runtime import die_with_parent
 from twin_cosim.tuning.store import jsonl_lines
 from twin_cosim.twin.config_files import describe, is_number, read_mapping
@@ -319,6 +320,8 @@ def _run_one(config: RunConfig) -> dict:
     s = simulate(config, out_dir=None, progress=False).summary
     e = s["tracking_error_mm"]
     return {
+        # deploy's default watchdogs on this run (> 0: its loop would have stopped there)
+        "watchdog_excess": Watchdogs().excess(s["margins"], e["max"]),
         "status": s["status"],
         "reason": s["reason"],
         "exit_code": s["exit_code"],
@@ -433,7 +436,16 @@ def _run_row(record: dict | None) -> dict | None:
     if record is None:
         return None
     keys = ("status", "reason", "mean_mm", "max_mm", "simulated_time")
-    return {k: record.get(k) for k in keys}
+    return {**{k: record.get(k) for k in keys}, "watchdogs_past": watchdogs_past(record)}
+
+
+def watchdogs_past(record: dict) -> list[str] | None:
+    """The bounds of deploy's default watchdogs a run that ended ok went past (empty:
+    within all); None where not recorded (a run of an older check, or one that failed)."""
+    excess = record.get("watchdog_excess")
+    if record.get("status") != "ok" or excess is None:
+        return None
+    return [k for k, v in excess.items() if v > 0.0]
 
 
 def _relative_gain(default: dict | None, tuned: dict | None) -> float | None:
@@ -467,6 +479,9 @@ def summarize(records: list[dict], twins: list[PerturbedTwin], total: int) -> di
             "ok": len(ok),
             "diverged": sum(r["status"] == "diverged" for r in done),
             "failed": len(done) - len(ok),
+            # ran to their end, and deploy's default watchdogs would have stopped them
+            "watchdog_stops": sum(bool(watchdogs_past(r)) for r in ok),
+            "watchdogs_unknown": sum(watchdogs_past(r) is None for r in ok),
             "mean_error_mm": _spread([r["mean_mm"] for r in ok]),
             "max_error_mm": _spread([r["max_mm"] for r in ok]),
         }
@@ -524,6 +539,12 @@ def _mm(x: float | None) -> str:
     return "-" if x is None else f"{x:.3f}"
 
 
+def _stops(s: dict) -> str:
+    """A parameter set's watchdog stops: '3', or '-' where no run recorded them."""
+    known = s["ok"] - s.get("watchdogs_unknown", s["ok"])
+    return "-" if known == 0 and s["ok"] else str(s.get("watchdog_stops", 0))
+
+
 def _pct(x: float | None) -> str:
     return "-" if x is None else f"{100.0 * x:.0f}%"
 
@@ -566,17 +587,17 @@ def report_markdown(summary: dict) -> str:
         f"Mean tracking error of each run on the {n} perturbed twins, over the runs that "
         "ran to their end; failed: diverged or another error.",
         "",
-        "| parameters | nominal mean [mm] | runs | diverged | failed | mean: median [mm] "
-        "| p90 | worst | max: median [mm] | worst |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| parameters | nominal mean [mm] | runs | diverged | failed | watchdog stops "
+        "| mean: median [mm] | p90 | worst | max: median [mm] | worst |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for ps in PARAM_SETS:
         s = summary["params"][ps]
         me, mx = s["mean_error_mm"], s["max_error_mm"]
         lines.append(
             f"| {ps} | {_run_cell(s['nominal'])} | {s['runs']} | {s['diverged']} | "
-            f"{s['failed']} | {_mm(me['median'])} | {_mm(me['p90'])} | {_mm(me['worst'])} | "
-            f"{_mm(mx['median'])} | {_mm(mx['worst'])} |"
+            f"{s['failed']} | {_stops(s)} | {_mm(me['median'])} | {_mm(me['p90'])} | "
+            f"{_mm(me['worst'])} | {_mm(mx['median'])} | {_mm(mx['worst'])} |"
         )
     imp = summary["improvement"]
     lines += ["", "**Improvement** (1 - tuned / default mean error, on the same twin). "]

@@ -213,6 +213,11 @@ def print_summary(s: dict) -> None:
             f"{ps:>7}: nominal {nom}; perturbed mean error median {mm(e['median'])}, "
             f"worst {mm(e['worst'])} mm, max {mm(p['max_error_mm']['worst'])} mm; "
             f"{p['failed']} of {p['runs']} failed ({p['diverged']} diverged)"
+            + (
+                f"; deploy's watchdogs would stop {p['watchdog_stops']} of the rest"
+                if p.get("watchdogs_unknown", p["ok"]) < p["ok"]
+                else ""
+            )
         )
     imp = s["improvement"]
     if imp["nominal"] is not None:
