@@ -49,7 +49,7 @@ from pathlib import Path
 
 import numpy as np
 
-from twin_cosim.twin.config_files import describe, is_number, read_mapping, toml_dumps
+from twin_cosim.twin.config_files import describe, is_number, read_mapping_text, toml_dumps
 from twin_cosim.twin.outcome import InputError
 from twin_cosim.twin.outputs import write_atomic
 
@@ -252,10 +252,15 @@ def check_params_path(path: str | Path) -> None:
 
 def load_params_with_provenance(path: str | Path) -> tuple[MpcParams, dict | None]:
     """(the parameters, the ``[provenance]`` table or None) of a parameter file."""
+    return read_params_file(path)[:2]
+
+
+def read_params_file(path: str | Path) -> tuple[MpcParams, dict | None, str]:
+    """``load_params_with_provenance``'s two and the file's text, from one read."""
     check_params_path(path)
     source = f"params file {str(path)!r}"
     try:
-        data = read_mapping(path, "params file")
+        data, text = read_mapping_text(path, "params file")
     except InputError as e:
         raise ParamsError(str(e)) from None
     has_provenance = PROVENANCE in data
@@ -265,4 +270,4 @@ def load_params_with_provenance(path: str | Path) -> tuple[MpcParams, dict | Non
             f"{source}: provenance must be a table ([provenance] with keys, as the tuner "
             f"writes it), got {describe(provenance)}"
         )
-    return MpcParams.from_dict(data, source=source), provenance
+    return MpcParams.from_dict(data, source=source), provenance, text

@@ -61,7 +61,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import NamedTuple
 
-from twin_cosim.controller.params import MpcParams, load_params_with_provenance, portable
+from twin_cosim.controller.params import MpcParams, portable, read_params_file
 from twin_cosim.controller.run_config import RunConfig, validate
 from twin_cosim.controller.task import TASK_FIELDS
 from twin_cosim.controller.watchdogs import Watchdogs
@@ -126,8 +126,8 @@ class TunedFile:
     @classmethod
     def read(cls, path: str | Path) -> TunedFile:
         """ParamsError (one line) for a file that is missing, a folder or unreadable."""
-        params, provenance = load_params_with_provenance(path)
-        return cls(Path(path), Path(path).read_text(), params, provenance)
+        params, provenance, text = read_params_file(path)
+        return cls(Path(path), text, params, provenance)
 
     @classmethod
     def of(cls, given: str | Path | TunedFile) -> TunedFile:
@@ -268,7 +268,7 @@ def _watchdog_problems(metrics: dict, watchdogs: Watchdogs, trial: str) -> list[
         excess = watchdogs.excess(metrics["margins"], metrics.get("error_max_mm"))
     except (TypeError, KeyError, AttributeError, ValueError):
         return ["its [provenance.metrics.margins] cannot be read"]
-    over = [f"{k} by {v:.3g}" for k, v in (excess or {}).items() if not v <= 0.0]
+    over = [f"{k} by {excess[k]:.3g}" for k in Watchdogs.bounds_past(excess or {})]
     if not over:
         return []
     return [

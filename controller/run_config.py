@@ -77,9 +77,7 @@ class RunConfig:
         task flags: a task's (``TASK_FIELDS``: trajectory, size, center, ...) change
         ``task``, the others this configuration's own."""
         task = {k: changes.pop(k) for k in TASK_FIELDS if k in changes}
-        if "center" in task and isinstance(task["center"], list):
-            task["center"] = tuple(task["center"])
-        return replace(self, task=replace(self.task, **task), **changes)
+        return replace(self, task=Task.from_dict({**asdict(self.task), **task}), **changes)
 
     def robot_description(self) -> Ur10eDescription:
         """The robot the plant simulates and the controller's model carries: the
@@ -152,9 +150,8 @@ def _check_types(config: RunConfig) -> None:
     study.json, a parameter file's provenance) is untrusted, and a string where a number
     belongs would otherwise fail deep in a library (a TypeError, or Crocoddyl crashing
     the process on a horizon of 0)."""
-    if not isinstance(config.task, Task):
+    if not isinstance(config.task, Task):  # its own fields: Task.trajectory_of checks them
         raise ValueError(f"task must be a Task, got {config.task!r}")
-    config.task.check_types()
     for name in _NUMBERS:
         value = getattr(config, name)
         if not (is_number(value) and math.isfinite(value)):

@@ -78,6 +78,11 @@ class Watchdogs:
             "max_tracking_error_m": float(error_max_mm) / 1e3 - self.max_tracking_error_m,
         }
 
+    @staticmethod
+    def bounds_past(excess: dict[str, float]) -> list[str]:
+        """The bounds an ``excess`` went past (a NaN counts as past)."""
+        return [name for name, over in excess.items() if not over <= 0.0]
+
     @classmethod
     def load(cls, path: str | Path | None) -> Watchdogs:
         """The defaults, replaced by the keys of a TOML / YAML / JSON file (None: the

@@ -417,14 +417,15 @@ def test_a_command_reads_the_parameter_file_once(high, tmp_path, monkeypatch, ca
     import twin_cosim.controller.provenance as provenance_module
 
     reads = []
-    read = params_module.load_params_with_provenance
+    read = params_module.read_params_file
 
     def counted(path):
         reads.append(str(path))
         return read(path)
 
-    monkeypatch.setattr(params_module, "load_params_with_provenance", counted)
-    monkeypatch.setattr(provenance_module, "load_params_with_provenance", counted)
+    # every read of a parameter file goes through read_params_file
+    monkeypatch.setattr(params_module, "read_params_file", counted)
+    monkeypatch.setattr(provenance_module, "read_params_file", counted)
     taken = tmp_path / "taken"
     taken.mkdir()
     (taken / "mine.txt").write_text("not a result folder")

@@ -445,7 +445,7 @@ def watchdogs_past(record: dict) -> list[str] | None:
     excess = record.get("watchdog_excess")
     if record.get("status") != "ok" or excess is None:
         return None
-    return [k for k, v in excess.items() if v > 0.0]
+    return Watchdogs.bounds_past(excess)
 
 
 def _relative_gain(default: dict | None, tuned: dict | None) -> float | None:

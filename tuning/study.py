@@ -36,6 +36,7 @@ from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
+from twin_cosim.controller.watchdogs import Watchdogs
 from twin_cosim.tuning.executors import parse_executor
 from twin_cosim.tuning.objective import FAILED_J, objective
 from twin_cosim.tuning.proposers import METHODS, make_proposer
@@ -304,7 +305,7 @@ class Study:
             if t["fidelity"] == fidelity
             and t["status"] == "ok"
             and (e := t["metrics"].get("watchdog_excess")) is not None
-            and max(e.values()) <= 0.0
+            and not Watchdogs.bounds_past(e)
         ]
         best = min(ok, key=lambda t: t["J"]) if ok else None
         return {

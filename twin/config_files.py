@@ -99,6 +99,12 @@ def flag(value: object, where: str, example: str) -> bool:
 
 def read_mapping(path: str | Path, what: str) -> dict:
     """The key/value table in ``path``; ``what`` names the file in errors ("params file")."""
+    return read_mapping_text(path, what)[0]
+
+
+def read_mapping_text(path: str | Path, what: str) -> tuple[dict, str]:
+    """(``read_mapping``'s table, the text it was parsed from): one read, for a caller
+    that keeps the file as it was read."""
     path = Path(path)
     where = f"{what} {str(path)!r}"
     text = _read_text(path, where)
@@ -109,7 +115,7 @@ def read_mapping(path: str | Path, what: str) -> dict:
     data = _parse(text, path.suffix.lower(), where)
     if not isinstance(data, dict):
         raise InputError(f"{where} must hold key = value pairs at its top level, got {_kind(data)}")
-    return data
+    return data, text
 
 
 def _read_text(path: Path, where: str) -> str:
