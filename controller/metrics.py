@@ -51,14 +51,18 @@ def tool_rotation(robot: RobotModel) -> callable:
     start: list[np.ndarray] = []
 
     def angles(rows: np.ndarray) -> np.ndarray:
-        out = np.empty((len(rows), 1))
+        rotations = np.empty((len(rows), 3, 3))
         for k, qk in enumerate(rows[:, 1 : 1 + robot.nq]):
             pin.framesForwardKinematics(robot.model, data, qk)
-            rotation = data.oMf[robot.tool_id].rotation
-            if not start:
-                start.append(rotation.copy())
-            out[k, 0] = np.linalg.norm(pin.log3(start[0].T @ rotation))
-        return out
+            rotations[k] = data.oMf[robot.tool_id].rotation
+        if not start and len(rows):
+            start.append(rotations[0].copy())
+        # the angle of each R0^T R, as atan2(|sin|, cos): exact near 0 and near pi, where
+        # arccos of the trace alone loses digits; vectorised over the chunk
+        a = np.einsum("ji,njk->nik", start[0], rotations) if start else rotations
+        cos = (np.trace(a, axis1=1, axis2=2) - 1.0) / 2.0
+        sin = np.linalg.norm(a[:, [2, 0, 1], [1, 2, 0]] - a[:, [1, 2, 0], [2, 0, 1]], axis=1) / 2
+        return np.arctan2(sin, cos)[:, None]
 
     return angles
 
