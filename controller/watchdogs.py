@@ -25,6 +25,15 @@ _RANGES: dict[str, tuple[float, float, bool, bool, str]] = {
 }
 
 
+def _number(x: object) -> float:
+    """A number as a run writes it; TypeError for anything else (True is not 1)."""
+    from twin_cosim.twin.config_files import is_number
+
+    if not is_number(x):
+        raise TypeError(f"expected a number, got {x!r}")
+    return float(x)
+
+
 def _range_text(lo: float, hi: float, lo_in: bool, hi_in: bool) -> str:
     return f"{'[' if lo_in else '('}{lo:g}, {hi:g}{']' if hi_in else ')'}"
 
@@ -65,17 +74,20 @@ class Watchdogs:
         from it, the saturation from its longest streak; ``error_max_mm`` is its largest
         tracking error. The timing bounds (deadline misses, the plan's age) belong to the
         real-time loop and are not judged here. None for a run without margins (no
-        samples). A margins table read from a file is untrusted: a value that is not
-        what a run writes raises TypeError, KeyError or AttributeError."""
+        samples). A margins table read from a file is untrusted: one that is not what a
+        run writes (not a table, a boolean or a string where a number belongs, a key
+        missing, no joints) raises TypeError, KeyError or ValueError."""
+        if margins is not None and not isinstance(margins, dict):
+            raise TypeError(f"margins must be a table, got {type(margins).__name__}")
         if not margins or margins.get("joint_speed_fraction") is None or error_max_mm is None:
             return None
-        speed = max(float(x) for x in margins["joint_speed_fraction"].values())
-        room = min(float(x) for x in margins["joint_position_margin_rad"].values())
+        speed = max(map(_number, margins["joint_speed_fraction"].values()))
+        room = min(map(_number, margins["joint_position_margin_rad"].values()))
         return {
             "velocity_fraction": speed - self.velocity_fraction,
             "joint_margin_rad": self.joint_margin_rad - room,
-            "max_saturated_s": float(margins["saturated_longest_s"]) - self.max_saturated_s,
-            "max_tracking_error_m": float(error_max_mm) / 1e3 - self.max_tracking_error_m,
+            "max_saturated_s": _number(margins["saturated_longest_s"]) - self.max_saturated_s,
+            "max_tracking_error_m": _number(error_max_mm) / 1e3 - self.max_tracking_error_m,
         }
 
     @staticmethod

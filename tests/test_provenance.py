@@ -474,8 +474,18 @@ def test_the_gate_judges_the_trials_margins_by_deploys_watchdogs(prov, tmp_path)
         check_provenance(path, fast, TASK, force=False, watchdogs=lenient)
     forced = check_provenance(path, fast, TASK, force=True, watchdogs=lenient)
     assert len(forced) == 1 and "velocity_fraction by 0.25" in forced[0]
+    for where, bad in (
+        ("joint_speed_fraction", "fast"),
+        ("joint_speed_fraction", {"wrist_1": True}),  # not a speed of 1
+        ("joint_speed_fraction", {}),
+        ("saturated_longest_s", "0.1"),
+    ):
+        spoilt = json.loads(json.dumps(prov))
+        spoilt["metrics"]["margins"][where] = bad
+        with pytest.raises(InputError, match=r"its \[provenance.metrics.margins\] cannot be read"):
+            check_provenance(path, spoilt, TASK, force=False, watchdogs=lenient)
     spoilt = json.loads(json.dumps(prov))
-    spoilt["metrics"]["margins"]["joint_speed_fraction"] = "fast"
+    spoilt["metrics"]["margins"] = [1.0]
     with pytest.raises(InputError, match=r"its \[provenance.metrics.margins\] cannot be read"):
         check_provenance(path, spoilt, TASK, force=False, watchdogs=lenient)
     older = json.loads(json.dumps(prov))
