@@ -416,8 +416,8 @@ def write_ur_rtde(df: pd.DataFrame, path: str | Path, decimals: int | None = Non
 
 
 def _compression(path: str | Path) -> dict | str:
-    """As the name's suffix says (pandas' "infer"), gzip at level 1: pandas' default (9)
-    took 7 s more for a 60 s log of 17-digit numbers, for a file 7% smaller."""
+    """As the name's suffix says (pandas' "infer"), gzip at level 1: pandas' default,
+    level 9, costs more time than the writing itself for a file a few percent smaller."""
     return {"method": "gzip", "compresslevel": 1} if str(path).endswith(".gz") else "infer"
 
 
