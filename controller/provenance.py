@@ -23,6 +23,9 @@ was tuned for::
                                     # saturated_fraction (saturated_from: trial / rerun),
                                     # margins (summary.json's)
     [provenance.versions]           # twin.versions.versions() at writing
+    [provenance.constraints]        # the study's outcome constraints, if any
+    [provenance.constraints.watchdogs]  # (controller.constraints): the bounds it held
+                                    # every trial to, and max_tool_rotation_rad
 
 A value that is None is absent (TOML has no null): absent reads as "not recorded".
 
@@ -45,6 +48,9 @@ past the stop time the trial ran to (tune --stop-time)
 the parameter values differ from the trial's (edited)         overrides
 the trial's twin run went past deploy's watchdogs (its        overrides
 recorded margins judged by the deploy's bounds)
+the study did not hold its trials to deploy's watchdogs      overrides
+(no ``constraints``: an unconstrained study, e.g. the
+paper's method; or bounds looser than deploy's)
 the twin run did not end ok (diverged, failed)                never
 saturated_fraction above ``SATURATED_MAX``                    never
 ==========================================================  ================
@@ -61,6 +67,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import NamedTuple
 
+from twin_cosim.controller.constraints import OutcomeConstraints
 from twin_cosim.controller.params import MpcParams, portable, read_params_file
 from twin_cosim.controller.run_config import RunConfig, validate
 from twin_cosim.controller.task import TASK_FIELDS
@@ -107,6 +114,9 @@ class Provenance:
     task: dict  # RunConfig.to_dict() without params, plant, twin
     metrics: dict  # the trial's twin run (status ... saturated_fraction, saturated_from)
     versions: dict  # twin.versions.versions() at writing
+    # the study's outcome constraints (controller.constraints: the watchdogs' bounds it held
+    # every trial to, the tool's turn); None: an unconstrained study
+    constraints: dict | None = None
 
     def table(self) -> dict:
         """As written to the file: None values left out (TOML has no null)."""
@@ -214,6 +224,8 @@ def _problems(
             )
         if watchdogs is not None and status == "ok":
             soft += _watchdog_problems(metrics, watchdogs, trial)
+    if watchdogs is not None:
+        soft += _constraint_problems(prov.get("constraints"), watchdogs)
 
     twin = None  # the trial's, where it can be read
     try:
@@ -274,6 +286,27 @@ def _watchdog_problems(metrics: dict, watchdogs: Watchdogs, trial: str) -> list[
     return [
         f"its twin run ({trial}) went past deploy's watchdogs ({', '.join(over)}): the "
         "loop would stop it (tune for gains within them, or --watchdogs with wider bounds)"
+    ]
+
+
+def _constraint_problems(recorded: object, watchdogs: Watchdogs) -> list[str]:
+    """Whether the study held every trial to bounds at least as strict as deploy's
+    watchdogs (``controller.constraints``)."""
+    if recorded is None:
+        return [
+            "its study did not hold its trials to deploy's watchdogs (an unconstrained "
+            "study: --constraints off, the paper's --method saasbo, or one from before "
+            "constraints): tune with the default method"
+        ]
+    try:
+        looser = OutcomeConstraints.from_dict(recorded).looser_than(watchdogs)
+    except (TypeError, KeyError, AttributeError, ValueError):
+        return ["its [provenance.constraints] cannot be read"]
+    if not looser:
+        return []
+    return [
+        f"its study held its trials to bounds looser than deploy's watchdogs "
+        f"({', '.join(looser)}): tune with --watchdogs of this deploy"
     ]
 
 

@@ -34,6 +34,13 @@ def _number(x: object) -> float:
     return float(x)
 
 
+def _nan_or(pick, values) -> float:
+    """``pick`` (max or min) of numbers, NaN if one is NaN (max and min skip a NaN that
+    is not first: a NaN speed would pass as the next joint's)."""
+    xs = [_number(x) for x in values]
+    return math.nan if any(math.isnan(x) for x in xs) else pick(xs)
+
+
 def _range_text(lo: float, hi: float, lo_in: bool, hi_in: bool) -> str:
     return f"{'[' if lo_in else '('}{lo:g}, {hi:g}{']' if hi_in else ')'}"
 
@@ -81,8 +88,8 @@ class Watchdogs:
             raise TypeError(f"margins must be a table, got {type(margins).__name__}")
         if not margins or margins.get("joint_speed_fraction") is None or error_max_mm is None:
             return None
-        speed = max(map(_number, margins["joint_speed_fraction"].values()))
-        room = min(map(_number, margins["joint_position_margin_rad"].values()))
+        speed = _nan_or(max, margins["joint_speed_fraction"].values())
+        room = _nan_or(min, margins["joint_position_margin_rad"].values())
         return {
             "velocity_fraction": speed - self.velocity_fraction,
             "joint_margin_rad": self.joint_margin_rad - room,

@@ -411,6 +411,8 @@ def test_short_real_study_and_report(tmp_path, capsys):
             "--study",
             str(study),
             "--quiet",
+            "--constraints",  # the best by J: no trial of 1 s holds the tool's turn
+            "off",
         ]
     )
     assert rc == 0

@@ -1,5 +1,13 @@
 """Expected improvement, proposed one point at a time with the running trials pending.
 
+In a constrained study the objective's GP and one GP per constraint form a
+``ModelListGP`` and qLogExpectedImprovement takes the constraints (``constraints=``):
+each MC sample's improvement is weighted by a smooth indicator of every constraint
+holding in that sample, so the acquisition is the expected improvement over the best
+feasible trial times the probability of feasibility (Gardner et al. 2014, as BoTorch
+writes it for MC acquisitions). With no feasible trial yet, ``best_f`` is the worst value
+seen and the acquisition seeks feasibility first.
+
 We use BoTorch's qLogExpectedImprovement (log EI: the same maximiser as EI, without its
 vanishing gradients far from the incumbent), maximised over the unit cube with
 multi-start L-BFGS-B. Trials still running are passed as ``X_pending``, so that a worker
@@ -20,6 +28,13 @@ from __future__ import annotations
 import math
 
 CHUNK_BYTES = 256e6
+# Quasi-MC samples of the joint posterior in a constrained proposal (BoTorch's default is
+# 512): one candidate, a handful of outputs (bench/README.md, the constrained study).
+MC_SAMPLES = 32
+# L-BFGS-B restarts of a constrained or risk proposal (8 otherwise): each evaluation
+# takes the posterior of every model, and restarts are evaluated together; on a twin
+# study's 187 trials 4 restarts took 6.0 s against 9.4 s, to the same acquisition value.
+MODELLED_RESTARTS = 4
 
 
 def init_batch_limit(models: int, n: int, raw_samples: int, pending: int = 0) -> int:
@@ -27,6 +42,49 @@ def init_batch_limit(models: int, n: int, raw_samples: int, pending: int = 0) ->
     points, 8 bytes an entry, within CHUNK_BYTES; at least 1, at most raw_samples."""
     side = n + 1 + pending
     return max(1, int(min(raw_samples, CHUNK_BYTES / (8 * models * side * side))))
+
+
+def _model_list(model, constraints):
+    from botorch.models import ModelListGP
+
+    return ModelListGP(model, *(m for m, _ in constraints)) if constraints else model
+
+
+def constraint_checks(constraints: list[tuple[object, list[float]]]) -> list:
+    """BoTorch's constraint callables (at most 0 where one holds) on the outputs after the
+    objective's: output i of the model list against its threshold."""
+    thresholds = [thr for _, group in constraints for thr in group]
+    return [(lambda Z, i=i, thr=thr: Z[..., i] - thr) for i, thr in enumerate(thresholds, 1)]
+
+
+def risk_objective(constraints: list[tuple[object, list[float]]], alpha: float, n_w: int,
+                   infeasible: float):  # fmt: skip
+    """CVaR at ``alpha`` over the ``n_w`` values of w of the objective (output 0) weighted
+    by the feasibility of every constraint in each sample (BoTorch's ``apply_constraints``:
+    ``infeasible`` where one breaks): constraints hold, or the tail says so."""
+    from botorch.acquisition.risk_measures import CVaR
+    from botorch.utils.objective import apply_constraints
+
+    checks = constraint_checks(constraints)
+
+    def weighted(Y):
+        if not checks:
+            return Y[..., 0]
+        return apply_constraints(Y[..., 0], checks, Y, infeasible_cost=-infeasible)
+
+    return CVaR(alpha=alpha, n_w=n_w, preprocessing_function=weighted)
+
+
+def risk_values(model, constraints, X, risk) -> object:
+    """The posterior mean of ``risk_objective`` at each row of X (n, d): how good each
+    point is over the twins of the risk set (the recommendation, and the best so far)."""
+    import torch
+    from botorch.sampling import SobolQMCNormalSampler
+
+    with torch.no_grad():
+        posterior = _model_list(model, constraints).posterior(X.unsqueeze(-2))
+        samples = SobolQMCNormalSampler(torch.Size([4 * MC_SAMPLES]), seed=0)(posterior)
+        return risk(samples).mean(dim=0).squeeze(-1)
 
 
 def propose(
@@ -38,15 +96,48 @@ def propose(
     seed: int = 0,
     num_restarts: int = 8,
     raw_samples: int = 256,
+    constraints: list[tuple[object, list[float]]] = (),
+    risk=None,
 ) -> object:
-    """One candidate (dim,) tensor maximising log EI of a maximisation problem."""
+    """One candidate (dim,) tensor maximising log EI of a maximisation problem;
+    ``constraints``: (model, thresholds) pairs, output j of a model holding where it is
+    at most thresholds[j]. ``risk`` (``risk_objective``): a study of the twin's
+    uncertainty, whose models append the risk set's w to each point themselves."""
     import torch
     from botorch.acquisition.logei import qLogExpectedImprovement
     from botorch.optim import optimize_acqf
 
     torch.manual_seed(seed)
-    acq = qLogExpectedImprovement(model, best_f=best_f, X_pending=pending)
     models = math.prod(getattr(model, "batch_shape", ()))
+    if risk is not None or constraints:
+        num_restarts = min(num_restarts, MODELLED_RESTARTS)
+    if risk is not None:
+        from botorch.sampling import SobolQMCNormalSampler
+
+        acq = qLogExpectedImprovement(
+            _model_list(model, constraints),
+            best_f=best_f,
+            sampler=SobolQMCNormalSampler(torch.Size([MC_SAMPLES])),
+            X_pending=pending,
+            objective=risk,
+        )
+        models = (models + sum(len(g) for _, g in constraints)) * risk.n_w
+    elif constraints:
+        from botorch.acquisition.objective import GenericMCObjective
+        from botorch.sampling import SobolQMCNormalSampler
+
+        checks = constraint_checks(constraints)
+        acq = qLogExpectedImprovement(
+            _model_list(model, constraints),
+            best_f=best_f,
+            sampler=SobolQMCNormalSampler(torch.Size([MC_SAMPLES])),
+            X_pending=pending,
+            objective=GenericMCObjective(lambda Z, X=None: Z[..., 0]),
+            constraints=checks,
+        )
+        models += len(checks)
+    else:
+        acq = qLogExpectedImprovement(model, best_f=best_f, X_pending=pending)
     limit = init_batch_limit(
         models,
         model.train_inputs[0].shape[-2],

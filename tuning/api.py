@@ -13,7 +13,12 @@ from pathlib import Path
 from twin_cosim.tuning.executors import make_executor
 from twin_cosim.tuning.objective import problem_from_description
 from twin_cosim.tuning.store import StudyError, StudyStore
-from twin_cosim.tuning.study import FIDELITY_POLICIES, Study, StudySettings
+from twin_cosim.tuning.study import (
+    FIDELITY_POLICIES,
+    Study,
+    StudySettings,
+    check_constrainable,
+)
 from twin_cosim.twin.outcome import InputError
 
 # Settings added after studies were stored: the value a study without them ran with.
@@ -32,6 +37,7 @@ def run_study(settings: StudySettings, problem, folder: str | Path, progress: bo
     """Run a new study in ``folder`` (which must not hold one); returns result.json's
     summary. ``problem``: a ``TwinProblem`` or a ``SyntheticProblem``."""
     problem.check(FIDELITY_POLICIES[settings.fidelity])
+    check_constrainable(settings, problem)
     StudyStore.check_new(folder)
     with make_executor(settings.executor, settings.workers) as executor:
         store = StudyStore.create(folder, study_record(settings, problem)).lock()

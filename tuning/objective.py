@@ -42,6 +42,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from twin_cosim.controller.constraints import OutcomeConstraints
 from twin_cosim.controller.run_config import realistic_twin
 from twin_cosim.controller.watchdogs import Watchdogs
 from twin_cosim.tuning.space import ParameterSpace
@@ -138,6 +139,22 @@ class TwinProblem:
     robust: int = 0
     robust_seed: int = 0
     robust_stat: str = "mean"
+    # What a trial must keep within to count (controller.constraints): deploy's watchdogs and
+    # the tool's turn; the study models them and reports the best trial within them.
+    # None: the unconstrained objective (the paper's method).
+    constraints: OutcomeConstraints | None = field(default_factory=OutcomeConstraints)
+    # The twin's uncertainty as environmental inputs (tuning.environment): a trial's x is
+    # followed by w, the unit coordinates of the twin it runs on (payload, friction,
+    # delay, armature around the fidelity's twin). None: every trial on the nominal twin.
+    uncertainty: object = None  # tuning.environment.TwinUncertainty
+
+    @property
+    def env_dim(self) -> int:
+        return 0 if self.uncertainty is None else self.uncertainty.dim
+
+    @property
+    def constrained(self) -> bool:
+        return self.constraints is not None
 
     def __post_init__(self) -> None:
         """The number of perturbed twins, checked when the problem is made (before a
@@ -208,6 +225,19 @@ class TwinProblem:
             for f in self.fidelities:  # InputError for what cannot be drawn
                 if names is None or f.name in names:
                     self._check_robust_draw(f)
+        if self.uncertainty is not None:
+            if self.robust:
+                raise InputError("--robust and --uncertainty are two ways of one thing; give one")
+            if self.task.payload_mass:
+                raise InputError(
+                    "--uncertainty draws the payload for each trial; leave --payload out"
+                )
+            for f in self.fidelities:
+                if (names is None or f.name in names) and f.twin.friction is None:
+                    raise InputError(
+                        f"--uncertainty scales the friction of the {f.name}-fidelity twin, "
+                        "and that twin has none; tune on the realistic twin, or drop it"
+                    )
         if self.time_term not in TIME_TERMS:
             raise InputError(
                 f"unknown time term {self.time_term!r}; choose one of {', '.join(TIME_TERMS)}"
@@ -265,9 +295,24 @@ class TwinProblem:
         return simulate(config, out_dir=None, progress=False)
 
     def evaluate(self, x: np.ndarray, fidelity: str) -> dict:
+        """A trial's metrics: x the unit-cube parameters, followed by w (the twin's
+        factors, ``env_dim`` of them) in a study of the twin's uncertainty."""
         if self.robust:
             return self._evaluate_robust(x, fidelity)
+        if len(x) > self.dim:
+            return self._evaluate_on(x[: self.dim], x[self.dim :], fidelity)
         return self._metrics(self.simulate(self.space.params(x), fidelity).summary)
+
+    def _evaluate_on(self, x: np.ndarray, w: np.ndarray, fidelity: str) -> dict:
+        from twin_cosim.controller.closed_loop import simulate
+
+        if self.uncertainty is None or len(w) != self.env_dim:
+            raise ValueError(f"{len(w)} environmental inputs for a problem with {self.env_dim}")
+        config = self.config(self.space.params(x), fidelity)
+        twin = self.uncertainty.twin(self.fidelity(fidelity).twin, w)
+        metrics = self._metrics(simulate(replace(config, twin=twin), None, progress=False).summary)
+        metrics["factors"] = self.uncertainty.factors(w)
+        return metrics
 
     def _evaluate_robust(self, x: np.ndarray, fidelity: str) -> dict:
         from twin_cosim.controller.closed_loop import simulate
@@ -289,6 +334,13 @@ class TwinProblem:
             if isinstance(value, float) and key not in ("simulated_time",):
                 out[key] = float(pick([r[key] for r in runs]))
         out["error_max_mm"] = float(np.max([r["error_max_mm"] for r in runs]))
+        if self.constraints is not None:  # a constraint holds on every twin or not at all
+            values = [r["constraints"] for r in runs]
+            out["constraints"] = (
+                None
+                if any(v is None for v in values)
+                else {k: max(v[k] for v in values) for k in values[0]}
+            )
         out["robust_error_mean_mm"] = [r["error_mean_mm"] for r in runs]
         return out
 
@@ -315,6 +367,11 @@ class TwinProblem:
             # what deploy's default watchdogs would say of this run (> 0: a stop)
             "watchdog_excess": Watchdogs().excess(s["margins"], s["tracking_error_mm"]["max"]),
         }
+        if self.constraints is not None:
+            turn = math.radians(abs(self.task.task.tilt_deg))  # the task's own turn
+            metrics["constraints"] = self.constraints.values(
+                s["margins"], s["tracking_error_mm"]["max"], turn
+            )
         if self.cost == "tracking-max":
             metrics["L_max"] = s["tracking_error_mm"]["max"]
         return metrics
@@ -332,6 +389,8 @@ class TwinProblem:
             "cost": self.cost,
             "time_term": self.time_term,
             "robust": {"twins": self.robust, "seed": self.robust_seed, "stat": self.robust_stat},
+            "constraints": None if self.constraints is None else self.constraints.to_dict(),
+            "uncertainty": None if self.uncertainty is None else self.uncertainty.to_dict(),
         }
 
 
@@ -340,13 +399,27 @@ class SyntheticProblem:
     """A cheap stand-in with few active dimensions, for tests and for trying the tuner:
     L = 1 + 20 ((x_a - 0.2)^2 + (x_b - 0.7)^2) over the 12-D unit cube, where only
     ``active`` = (a, b) matter; x_0 > ``fail_above`` "diverges". The "high" fidelity is shifted
-    by ``high_shift`` along both active axes. Each call sleeps ``delay`` seconds."""
+    by ``high_shift`` along both active axes. With ``min_x_a`` a trial holds its one
+    constraint where x_a >= min_x_a (value min_x_a - x_a). With ``uncertainty`` (a
+    ``RiskSet``) x is followed by one environmental input w in [0, 1] (nominal 0.5),
+    and L gains 40 w^2 (1 - x_a)^2: the nominal optimum is at x_a = 0.47, the CVaR-0.75
+    one at x_a = 0.65. Each call sleeps ``delay`` seconds."""
 
     active: tuple[int, int] = (4, 8)
     high_shift: float = 0.05
     delay: float = 0.0
     fail_above: float = 0.97
     dim: int = 12
+    min_x_a: float | None = None
+    uncertainty: object = None  # tuning.environment.RiskSet
+
+    @property
+    def constrained(self) -> bool:
+        return self.min_x_a is not None
+
+    @property
+    def env_dim(self) -> int:
+        return 0 if self.uncertainty is None else self.uncertainty.dim
 
     def reference_x(self) -> np.ndarray:
         return np.full(self.dim, 0.5)
@@ -361,7 +434,13 @@ class SyntheticProblem:
         a, b = self.active
         shift = self.high_shift if fidelity == "high" else 0.0
         L = 1.0 + 20.0 * ((x[a] - 0.2 - shift) ** 2 + (x[b] - 0.7 - shift) ** 2)
-        return {"status": "ok", "outcome": "ok", "reason": None, "L": float(L), "S": 1.0}
+        if self.uncertainty is not None:
+            w = float(x[self.dim]) if len(x) > self.dim else 0.5
+            L += 40.0 * w**2 * (1.0 - x[a]) ** 2
+        out = {"status": "ok", "outcome": "ok", "reason": None, "L": float(L), "S": 1.0}
+        if self.min_x_a is not None:
+            out["constraints"] = {"min_x_a": float(self.min_x_a - x[a])}
+        return out
 
     def check(self, names: tuple[str, ...] | None = None) -> None:
         """Nothing to check: every field has a safe meaning."""
@@ -373,12 +452,15 @@ class SyntheticProblem:
             "high_shift": self.high_shift,
             "delay": self.delay,
             "fail_above": self.fail_above,
+            "min_x_a": self.min_x_a,
+            "uncertainty": None if self.uncertainty is None else self.uncertainty.to_dict(),
         }
 
 
 def problem_from_description(desc: dict) -> TwinProblem | SyntheticProblem:
     """The problem a study.json describes (what ``describe()`` wrote)."""
     from twin_cosim.controller.closed_loop import RunConfig
+    from twin_cosim.tuning.environment import RiskSet, TwinUncertainty
 
     if desc["kind"] == "synthetic":
         return SyntheticProblem(
@@ -386,8 +468,11 @@ def problem_from_description(desc: dict) -> TwinProblem | SyntheticProblem:
             high_shift=desc["high_shift"],
             delay=desc["delay"],
             fail_above=desc["fail_above"],
+            min_x_a=desc.get("min_x_a"),
+            uncertainty=None if desc.get("uncertainty") is None else RiskSet(**desc["uncertainty"]),
         )
     task = {k: v for k, v in desc["task"].items() if k not in ("plant", "twin")}  # older files
+    c, u = desc.get("constraints"), desc.get("uncertainty")
     return TwinProblem(
         task=RunConfig.from_dict(task),
         space=ParameterSpace.from_dict(desc["space"]),
@@ -397,6 +482,9 @@ def problem_from_description(desc: dict) -> TwinProblem | SyntheticProblem:
         robust=desc.get("robust", {}).get("twins", 0),
         robust_seed=desc.get("robust", {}).get("seed", 0),
         robust_stat=desc.get("robust", {}).get("stat", "mean"),
+        # older studies: unconstrained
+        constraints=None if c is None else OutcomeConstraints.from_dict(c),
+        uncertainty=None if u is None else TwinUncertainty.from_dict(u),
     )
 
 

@@ -19,39 +19,109 @@ from twin_cosim.tuning.objective import FAILED_J
 from twin_cosim.tuning.surrogates import SURROGATES, make_surrogate
 
 METHODS = (*SURROGATES, "ax-saasbo")
+# The methods whose GP is one model: its posterior and the constraints' make one model
+# list for BoTorch's constrained acquisition. The SAAS ensembles and Ax's strategy run the
+# paper's unconstrained objective.
+CONSTRAINED_METHODS = ("gp", "vanilla")
 # (trials when fitted, seconds, whether the hyperparameters were inferred anew)
 Fit = tuple[int, float, bool]
 
 
 class SurrogateProposer:
-    def __init__(self, surrogate) -> None:
+    """One of our GPs for the objective and, in a constrained study, one GP of the same
+    kind per group of constraints that share their inputs (``Study.constraint_data``:
+    a batched GP with an output and hyperparameters per constraint, fitted at once),
+    each with its own refit schedule."""
+
+    def __init__(self, surrogate, make=None) -> None:
         self.surrogate = surrogate
+        self._make = make  # () -> a new surrogate of the kind, for a constraint
+        self.constraint_surrogates: dict[tuple[str, ...], object] = {}
+        self._constraints: list[tuple[object, list[float]]] = []  # (model, thresholds)
         self._fitted_on = -1
 
     def lengthscales(self) -> np.ndarray | None:
         return self.surrogate.lengthscales()
+
+    def fit(self, study) -> Fit | None:
+        """Fit the GPs to the study's trials (None: they are fitted to these already)."""
+        n = len(study.trials)
+        if self._fitted_on == n:  # a proposal ahead and the next one share a fit
+            return None
+        X, y, _ = study.training_data()
+        self.surrogate.fit(X, y, seed=study.s.seed + n)
+        seconds, full = self.surrogate.last.seconds, self.surrogate.last.full_fit
+        self._constraints = []
+        for names, Xc, C, thr in study.constraint_data():  # a new set of them: a new GP
+            s = self.constraint_surrogates.setdefault(names, self._make())
+            s.fit(Xc, C, seed=study.s.seed + n)
+            seconds += s.last.seconds
+            self._constraints.append((s.model, thr))
+        if study.env is not None:  # each point is judged over the risk set's twins
+            from botorch.models.transforms.input import AppendFeatures
+
+            W = torch_tensor(study.env.risk_set(study.s.seed))
+            for model in (self.surrogate.model, *(m for m, _ in self._constraints)):
+                model.input_transform = AppendFeatures(feature_set=W)
+        self._fitted_on = n
+        return (n, seconds, full)
+
+    def _risk(self, study, y):
+        from twin_cosim.tuning.acquisition import risk_objective
+
+        env = study.env
+        return risk_objective(self._constraints, env.alpha, env.n_w, float(y.min()) - 1.0)
 
     def propose(self, study, fidelity: str) -> tuple[np.ndarray, Fit | None]:
         import torch
 
         from twin_cosim.tuning.acquisition import propose
 
-        X, y = study.training_data()
+        fit = self.fit(study)
+        X, y, trials = study.training_data()
         n = len(study.trials)
-        fit = None
-        if self._fitted_on != n:  # a proposal ahead and the next one share a fit
-            self.surrogate.fit(X, y, seed=study.s.seed + n)
-            fit = (n, self.surrogate.last.seconds, self.surrogate.last.full_fit)
-            self._fitted_on = n
         two = len(study.fidelities) == 2
         fix_val = 1.0 if fidelity == "high" else 0.0
-        cur = torch.tensor([(r[-1] == fix_val) if two else True for r in X.tolist()])
-        best_f = float(y[cur].max())
+        here = [(t["fidelity"] == "high") == (fix_val == 1.0) if two else True for t in trials]
+        dim = X.shape[1] - (study.env.dim if study.env is not None else 0)
+        risk = None
+        if study.env is not None:  # the best so far: the best risk over the trials' x
+            risk = self._risk(study, y)
+            best_f = float(self.risk_values(study, [t for h, t in zip(here, trials) if h]).max())
+        else:
+            feasible = [h and study.feasible(t) for h, t in zip(here, trials)]
+            # the best feasible value; none yet: the worst, and the acquisition seeks it
+            pick = feasible if any(feasible) else here
+            values = y[torch.tensor(pick)]
+            best_f = float(values.max() if any(feasible) else values.min())
         pending = [t["x"] + ([fix_val] if two else []) for t in study.running.values()]
         p = torch.tensor(pending, dtype=torch.double) if pending else None
-        fixed = {X.shape[1] - 1: fix_val} if two else None
-        x = propose(self.surrogate.model, best_f, X.shape[1], p, fixed, seed=study.s.seed + n)
+        fixed = {dim - 1: fix_val} if two else None
+        x = propose(
+            self.surrogate.model, best_f, dim, p, fixed, seed=study.s.seed + n,
+            constraints=self._constraints, risk=risk,
+        )  # fmt: skip
         return x[: study.problem.dim].numpy(), fit
+
+    def risk_values(self, study, trials: list[dict]) -> np.ndarray:
+        """A study of the twin's uncertainty: the posterior risk measure of each trial's
+        parameters (at its fidelity) over the risk set's twins, from a fit to every trial."""
+        from twin_cosim.tuning.acquisition import risk_values
+
+        self.fit(study)
+        _, y, _ = study.training_data()
+        two = len(study.fidelities) == 2
+        rows = [t["x"] + ([1.0 if t["fidelity"] == "high" else 0.0] if two else []) for t in trials]
+        values = risk_values(
+            self.surrogate.model, self._constraints, torch_tensor(rows), self._risk(study, y)
+        )
+        return values.numpy()
+
+
+def torch_tensor(rows) -> object:
+    import torch
+
+    return torch.tensor(np.asarray(rows), dtype=torch.double)
 
 
 class AxProposer:
@@ -92,5 +162,9 @@ def make_proposer(
     if method == "ax-saasbo":
         return AxProposer(warmup, samples, thinning)
     if method in SURROGATES:
-        return SurrogateProposer(make_surrogate(method, warmup, samples, thinning, refit_every))
+
+        def make():
+            return make_surrogate(method, warmup, samples, thinning, refit_every)
+
+        return SurrogateProposer(make(), make)
     raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")

@@ -26,7 +26,7 @@ class SpaceError(InputError):
 # name, lower, upper: 12 entries in the order of MpcParams.theta().
 DEFAULT_BOUNDS: tuple[tuple[str, float, float], ...] = (
     ("w_pos", 1e3, 1e6),
-    ("w_rot", 1e-6, 1e-2),
+    ("w_rot", 1e-6, 1e4),
     ("w_tau", 1e-4, 1e-1),
     ("w_v", 1e-5, 1e-1),
     ("Kp", 1e-2, 1e3),

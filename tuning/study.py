@@ -36,10 +36,11 @@ from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
+from twin_cosim.controller.constraints import CLIP, OutcomeConstraints
 from twin_cosim.controller.watchdogs import Watchdogs
 from twin_cosim.tuning.executors import parse_executor
 from twin_cosim.tuning.objective import FAILED_J, objective
-from twin_cosim.tuning.proposers import METHODS, make_proposer
+from twin_cosim.tuning.proposers import CONSTRAINED_METHODS, METHODS, make_proposer
 from twin_cosim.tuning.runtime import torch_threads
 from twin_cosim.tuning.space import MAX_SEED, SEED_RANGE, latin_hypercube
 from twin_cosim.tuning.store import StudyStore
@@ -61,6 +62,28 @@ MINIMA = {"iterations": 0, "seed": 0, "n_init": 2}  # the other integers: >= 1
 # points (96 GB) ran out of memory after the folder was created. 100 000 points is far
 # beyond what a GP can be fitted on (its cost grows as n^3).
 MAXIMA = {"seed": MAX_SEED, "n_init": 100_000}
+
+
+# A constrained study models a constraint once a trial's value came above this (log of
+# quantity over bound: within a factor e of it).
+NEAR = -1.0
+
+
+def torch_cat(columns: list) -> object:
+    import torch
+
+    return torch.cat(columns, dim=-1)
+
+
+def standardised(values: list[float]):
+    """(z (n, 1) tensor, mean, std): values less their mean over their standard
+    deviation (1 where they are all one value)."""
+    import torch
+
+    y = torch.tensor(values, dtype=torch.double).unsqueeze(-1)
+    std = float(y.std()) if len(y) > 1 and float(y.std()) > 0 else 1.0
+    mean = float(y.mean())
+    return (y - mean) / std, mean, std
 
 
 class ReferenceFailed(StopSimulation):
@@ -234,6 +257,25 @@ def preset_settings(name: str, settings: dict, problem: dict | None = None) -> t
     return {**settings, **p.settings}, {**problem, **p.problem}
 
 
+def check_constrainable(settings: StudySettings, problem) -> None:
+    """InputError for a constrained problem and a method that models no constraints."""
+    if getattr(problem, "uncertainty", None) is not None and settings.method not in (
+        CONSTRAINED_METHODS
+    ):
+        raise InputError(
+            f"method {settings.method} models no environmental inputs; tune the twin's "
+            f"uncertainty with method {' or '.join(CONSTRAINED_METHODS)}",
+            names=("method", "uncertainty"),
+        )
+    if getattr(problem, "constrained", False) and settings.method not in CONSTRAINED_METHODS:
+        raise InputError(
+            f"method {settings.method} models no outcome constraints (the paper's "
+            f"unconstrained objective); give a problem without constraints, or method "
+            f"{' or '.join(CONSTRAINED_METHODS)}",
+            names=("method", "constraints"),
+        )
+
+
 class Study:
     def __init__(self, settings: StudySettings, problem, store: StudyStore, executor) -> None:
         self.s = settings
@@ -241,7 +283,12 @@ class Study:
         self.store = store
         self.executor = executor
         self.fidelities = FIDELITY_POLICIES[settings.fidelity]
+        check_constrainable(settings, problem)
+        # trials must hold the problem's outcome constraints to count (controller.constraints)
+        self.constrained = bool(getattr(problem, "constrained", False))
         self.design = latin_hypercube(settings.n_init, problem.dim, settings.seed)
+        # a study of the twin's uncertainty (tuning.environment): each trial's twin, w
+        self.env = getattr(problem, "uncertainty", None)
         self.proposer = make_proposer(
             settings.method,
             settings.nuts_warmup,
@@ -287,9 +334,17 @@ class Study:
             if t["kind"] == "bo" and (fidelity is None or t["fidelity"] == fidelity)
         ]
 
+    def feasible(self, trial: dict) -> bool:
+        """Whether a trial counts: it ran to its end and, in a constrained study, held
+        every constraint."""
+        if trial["status"] != "ok":
+            return False
+        return not self.constrained or OutcomeConstraints.holds(trial["metrics"].get("constraints"))
+
     def best(self, fidelity: str | None = None) -> dict | None:
+        """The feasible trial of least J at this fidelity (default: the current one)."""
         f = fidelity or self.current_fidelity()
-        ok = [t for t in self.trials if t["fidelity"] == f and t["status"] == "ok"]
+        ok = [t for t in self.trials if t["fidelity"] == f and self.feasible(t)]
         return min(ok, key=lambda t: t["J"]) if ok else None
 
     def deployable(self, fidelity: str) -> dict | None:
@@ -318,7 +373,7 @@ class Study:
         best = math.inf
         since = 0
         for t in [t for t in self.trials if t["fidelity"] == fidelity]:
-            if t["J"] < best * (1.0 - IMPROVEMENT):
+            if self.feasible(t) and t["J"] < best * (1.0 - IMPROVEMENT):
                 best = t["J"]
                 since = 0
             elif t["kind"] == "bo":
@@ -349,7 +404,7 @@ class Study:
             for t in self._promotion_sources():
                 key = f"promote:{t['key']}"
                 if not self._done(key):
-                    return self._task("promote", key, np.array(t["x"]), f)
+                    return self._task("promote", key, np.array(t["x"]), f, t.get("w"))
         if any(t["kind"] in ("design", "promote", "reference") for t in self.running.values()):
             return None  # the surrogate waits for the whole design
         n_bo = len(self._bo()) + sum(t["kind"] == "bo" for t in self.running.values())
@@ -366,7 +421,7 @@ class Study:
         i = n_bo  # after a crash the trials in flight may have finished out of order
         while self._done(f"bo:{i}"):
             i += 1
-        return {"kind": "bo", "key": f"bo:{i}", "x": None, "fidelity": f}
+        return self._task("bo", f"bo:{i}", None, f)
 
     def prepare_ahead(self) -> bool:
         """While every worker is busy: propose the next BO point now (fit included), so
@@ -394,7 +449,8 @@ class Study:
             for t in self.trials
             if t["fidelity"] == "low" and t["status"] == "ok" and t["kind"] != "reference"
         ]
-        return sorted(low, key=lambda t: t["J"])[: self.s.promote_top]
+        # the feasible first: promoted points are the candidates for the reported best
+        return sorted(low, key=lambda t: (not self.feasible(t), t["J"]))[: self.s.promote_top]
 
     def stopped_early(self) -> bool:
         return (
@@ -402,26 +458,85 @@ class Study:
             and self.stall(self.current_fidelity()) >= self.s.patience
         )
 
-    def _task(self, kind: str, key: str, x: np.ndarray, fidelity: str) -> dict:
-        return {"kind": kind, "key": key, "x": [float(v) for v in x], "fidelity": fidelity}
+    def _task(self, kind: str, key: str, x: np.ndarray | None, fidelity: str, w=None) -> dict:
+        """A task; in a study of the twin's uncertainty with its twin ``w``: the nominal
+        one for the reference, the Sobol sequence's point for a design or BO trial (by its
+        number: the same after a resume), the source's for a promotion."""
+        task = {
+            "kind": kind, "key": key, "fidelity": fidelity,
+            "x": None if x is None else [float(v) for v in x],
+        }  # fmt: skip
+        if self.env is not None:
+            if w is None:
+                if kind == "reference":
+                    w = self.nominal_w(fidelity)
+                else:
+                    i = int(key.split(":")[1]) + (self.s.n_init if kind == "bo" else 0)
+                    w = self.env.sobol(1, self.s.seed, skip=i)[0]
+            task["w"] = [float(v) for v in w]
+        return task
+
+    def nominal_w(self, fidelity: str) -> np.ndarray:
+        twin = self.problem.fidelity(fidelity).twin if hasattr(self.problem, "fidelity") else None
+        return self.env.nominal(twin)
 
     # -- surrogate and proposals --------------------------------------------------------
-    def training_data(self):
-        """(X, y) tensors: unit-cube inputs (+ fidelity), standardised -log J."""
+    def _inputs(self, trials: list[dict]):
+        """Unit-cube inputs (+ the fidelity indicator with two fidelities), a tensor."""
         import torch
 
         two = len(self.fidelities) == 2
-        X, y = [], []
-        for t in self.trials:
-            row = list(t["x"]) + ([1.0 if t["fidelity"] == "high" else 0.0] if two else [])
-            X.append(row)
-            # A run worse than a failure is modelled as a failure: one bad outlier
-            # (J in the thousands) would otherwise flatten the standardised surface.
-            y.append(-math.log(min(max(t["J"], 1e-12), FAILED_J)))
-        X = torch.tensor(X, dtype=torch.double)
-        y = torch.tensor(y, dtype=torch.double).unsqueeze(-1)
-        std = y.std() if len(y) > 1 and y.std() > 0 else torch.tensor(1.0, dtype=torch.double)
-        return X, (y - y.mean()) / std
+        rows = [
+            list(t["x"])
+            + ([1.0 if t["fidelity"] == "high" else 0.0] if two else [])
+            + list(t.get("w", []))  # last: BoTorch's AppendFeatures appends the risk set
+            for t in trials
+        ]
+        return torch.tensor(rows, dtype=torch.double).reshape(len(rows), -1)
+
+    def training_data(self):
+        """(X, y, trials) tensors: unit-cube inputs (+ fidelity), standardised -log J,
+        and the trials they are. Unconstrained, every trial, a failed one at J = 10 (the
+        paper's); constrained, the trials that ran to their end: a divergence is a
+        constraint broken (``constraint_data``), not a value of J."""
+        trials = self.trials
+        if self.constrained:
+            trials = [t for t in trials if t["status"] == "ok"]
+        # A run worse than a failure is modelled as a failure: one bad outlier
+        # (J in the thousands) would otherwise flatten the standardised surface.
+        y = [-math.log(min(max(t["J"], 1e-12), FAILED_J)) for t in trials]
+        return self._inputs(trials), standardised(y)[0], trials
+
+    def constraint_data(self) -> list[tuple[tuple[str, ...], object, object, list[float]]]:
+        """What the surrogates of a constrained study model, in groups that share their
+        inputs: (names, X, C (n, k) standardised, thresholds), constraint j holding where
+        C[:, j] <= thresholds[j]. The watchdogs' and the tool's constraints over every
+        trial with values: a run that failed has them up to where it stopped, and there
+        they break (a divergence runs past the speed limit first: on the twin, every
+        failed trial of a study broke one). Where a failed trial broke none (it failed
+        for another reason), ``ran`` (1 failed, -1 ran) is modelled over every trial too.
+        A constraint no trial came near (every value below ``NEAR``: a joint margin of
+        metres, a torque never saturated) is held as holding, not modelled."""
+        if not self.constrained:
+            return []
+        out = []
+        rows = [t for t in self.trials if t["metrics"].get("constraints")]
+        names = sorted({k for t in rows for k in t["metrics"]["constraints"]})
+        values = {n: [float(t["metrics"]["constraints"].get(n, CLIP)) for t in rows] for n in names}
+        near = tuple(n for n in names if max(values[n]) >= NEAR)
+        if near:
+            columns = [standardised(values[n]) for n in near]
+            C = torch_cat([z for z, _, _ in columns])
+            out.append((near, self._inputs(rows), C, [-m / sd for _, m, sd in columns]))
+        unseen = [
+            t for t in self.trials
+            if t["status"] != "ok"
+            and not any(t["metrics"].get("constraints", {}).get(n, 0.0) > 0.0 for n in near)
+        ]  # fmt: skip
+        if unseen:
+            z, mean, std = standardised([-1.0 if t["status"] == "ok" else 1.0 for t in self.trials])
+            out.append((("ran",), self._inputs(self.trials), z, [-mean / std]))
+        return out
 
     def _propose(self, fidelity: str) -> np.ndarray:
         x, fit = self.proposer.propose(self, fidelity)
@@ -468,7 +583,9 @@ class Study:
                     if task is None:
                         break
                     task["started"] = time.time()
-                    handle = self.executor.submit(self.problem, task["x"], task["fidelity"])
+                    # the trial's twin after its parameters (the reference: the nominal twin)
+                    x = task["x"] + (task.get("w", []) if task["kind"] != "reference" else [])
+                    handle = self.executor.submit(self.problem, x, task["fidelity"])
                     self.running[handle] = task
                 if not self.running:
                     break
@@ -540,7 +657,7 @@ class Study:
             if any(t["fidelity"] == self.fidelities[-1] for t in self.trials)
             else self.fidelities[0]
         )
-        best = self.best(final)
+        best = self.best(final) if self.env is None else self.recommend(final)
         ls = self.proposer.lengthscales()
         summary = {
             "method": self.s.method,
@@ -551,6 +668,7 @@ class Study:
             "best_fidelity": final,
             "best": best,
             "deployable": self.deployable(final),
+            "constraints": self.constraint_summary(final),
             "reference": self.reference(final),
             "fit_seconds": [list(f) for f in self.fit_seconds],
             # Where the wall time of the sitting went: workers simulating, the main process
@@ -567,6 +685,45 @@ class Study:
             params.save(self.store.folder / "best_params.toml", self.provenance(best, params))
         return summary
 
+    def recommend(self, fidelity: str, tries: int = 3) -> dict | None:
+        """A study of the twin's uncertainty: the trial at ``fidelity`` whose parameters
+        have the best posterior risk measure over the risk set's twins, re-run on the
+        nominal twin (its metrics are that run's, J against the reference's); the next
+        best where the re-run fails or breaks a constraint, ``tries`` of them at most.
+        Its own run (one twin of the range, drawn for it) is kept as ``trial_metrics``."""
+        ok = [t for t in self.trials if t["fidelity"] == fidelity and t["status"] == "ok"]
+        if not ok:
+            return None
+        values = self.proposer.risk_values(self, ok)
+        ref = self.reference(fidelity)
+        for k in np.argsort(-values)[:tries]:
+            t = ok[int(k)]
+            metrics = self.problem.evaluate(np.array(t["x"]), fidelity)  # the nominal twin
+            chosen = {
+                **t, "metrics": metrics, "trial_metrics": t["metrics"],
+                "J": objective(metrics, ref["metrics"], self.s.alpha), "risk": float(values[k]),
+            }  # fmt: skip
+            if self.feasible(chosen):
+                return chosen
+        return None
+
+    def constraint_summary(self, fidelity: str) -> dict | None:
+        """A constrained study's bounds, how many trials at ``fidelity`` held them, and
+        which the reference (the defaults) broke there; None unconstrained."""
+        if not self.constrained:
+            return None
+        c = getattr(self.problem, "constraints", None)
+        here = [t for t in self.trials if t["fidelity"] == fidelity]
+        ref = next((t for t in here if t["kind"] == "reference"), None)
+        return {
+            "bounds": None if c is None else c.to_dict(),
+            "feasible": sum(self.feasible(t) for t in here),
+            "trials": len(here),
+            "reference_broke": None
+            if ref is None
+            else OutcomeConstraints.past(ref["metrics"].get("constraints")),
+        }
+
     def provenance(self, trial: dict, params) -> dict:
         """best_params.toml's ``[provenance]`` (``controller/provenance.py`` lists the
         keys and the deploy gate that reads them): the study, the trial, the twin it ran
@@ -580,11 +737,14 @@ class Study:
         from twin_cosim.twin.versions import versions
 
         fidelity = self.problem.fidelity(trial["fidelity"]).to_dict()
+        constraints = self.problem.constraints if self.constrained else None
         m = trial["metrics"]
         keys = ("status", "outcome", "reason", "error_mean_mm", "error_max_mm", "iterations")
         metrics = {k: m.get(k) for k in keys}
         if m.get("margins") is not None:  # what deploy's watchdogs judge (its own bounds)
             metrics["margins"] = m["margins"]
+        if m.get("constraints") is not None:
+            metrics["constraints"] = m["constraints"]
         if "saturated_fraction" in m:
             metrics.update(saturated_fraction=m["saturated_fraction"], saturated_from="trial")
         else:
@@ -602,6 +762,7 @@ class Study:
             task=self.problem.describe()["task"],
             metrics=metrics,
             versions=versions(),
+            constraints=None if constraints is None else constraints.to_dict(),
         ).table()
 
     def _part_of_the_task(self, fidelity: str) -> bool:

@@ -12,7 +12,8 @@ Exit codes (the README lists the same table):
  4    ``COMPONENT_FAILED``   a component failed (an FMU returned fmi2Error, a solver
                              raised); the message names the component; log kept
  5    ``OUTSIDE_THRESHOLDS`` ``validate``: the twin is outside the thresholds against the
-                             log (the report is written and says which)
+                             log (the report is written and says which); ``tune``: no
+                             trial held the study's constraints (no best_params.toml)
  6    ``STOPPED``            ``deploy``: a watchdog stopped the robot or the twin
                              (summary.json says which and why); everything kept
 130   ``INTERRUPTED``        Ctrl-C (SIGINT); partial results kept

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import os
 import shlex
 import sys
@@ -26,6 +27,7 @@ from pathlib import Path
 
 from twin_cosim.cli import FLAG_OF
 from twin_cosim.cli.task_args import add_task_arguments, flags_of, task_fields
+from twin_cosim.controller.constraints import DEFAULT_MAX_TOOL_ROTATION_DEG
 from twin_cosim.tuning.proposers import METHODS
 from twin_cosim.tuning.study import (
     FIDELITY_POLICIES,
@@ -37,6 +39,8 @@ from twin_cosim.tuning.study import (
 from twin_cosim.tuning.surrogates import AUTO_EVERY, AUTO_FROM, AUTO_REFIT
 from twin_cosim.twin.outcome import InputError
 
+# what a study keeps from its start: a resume refuses them
+STUDY_FIXED = ("constraints", "max_tool_rotation", "watchdogs", "uncertainty", "risk_alpha")
 # argparse dest -> StudySettings field
 SETTING_FLAGS = {
     FLAG_OF[f.name][2:].replace("-", "_"): f.name for f in dataclasses.fields(StudySettings)
@@ -60,7 +64,7 @@ def add_tune_command(sub: argparse._SubParsersAction) -> None:
             "what they describe (not with --fidelity ideal). Exit codes: 0 "
             "done, 2 bad input (nothing written), 3 / 4 the reference trial (default "
             "parameters) diverged / failed (the study folder keeps the trials that ran), "
-            "130 / 143 interrupted."
+            "5 no trial held the constraints (no best_params.toml), 130 / 143 interrupted."
         ),
     )
     p.add_argument(
@@ -240,6 +244,54 @@ def add_tune_command(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="seed of the design, the fits and the acquisition (default 0)",
     )
+    p.add_argument(
+        "--uncertainty",
+        default=None,
+        metavar="off|ranges|FILE",
+        help="ranges: tune for the robot you may have at the cost of one simulation per "
+        "trial: each trial runs on one twin drawn from robustness's ranges (payload 0-5 kg, "
+        "friction and armature x0.5-x2, delay 2-8 ms in whole periods; FILE: a ranges file "
+        "as robustness --ranges reads), the GPs take the twin's factors as inputs, and the "
+        "acquisition maximises the CVaR (--risk-alpha) over a set of 16 twins; the best is "
+        "the trial whose parameters have the best CVaR, re-run on the nominal twin. off "
+        "(default): every trial on the nominal twin",
+    )
+    p.add_argument(
+        "--risk-alpha",
+        type=float,
+        default=None,
+        metavar="ALPHA",
+        help="--uncertainty: the CVaR's level, the mean over the worst 1 - ALPHA of the "
+        "twins (default 0.75: the worst quarter)",
+    )
+    p.add_argument(
+        "--constraints",
+        type=_on_off,
+        default=None,
+        metavar="on|off",
+        help="on (the default with --method gp or vanilla): every trial is judged by "
+        "deploy's watchdogs (speed, saturation, position margin, tracking; --watchdogs) and "
+        "the tool's turn (--max-tool-rotation) as outcome constraints the tuner models, and "
+        "the best reported and written is the best trial within them; off (the default, "
+        "and the only choice, with the paper's saasbo, saasbo-map and ax-saasbo): the "
+        "unconstrained objective",
+    )
+    p.add_argument(
+        "--max-tool-rotation",
+        type=float,
+        default=None,
+        metavar="DEG",
+        help="constraints: the tool's largest turn from its start orientation, degrees "
+        f"(plus the task's own --tilt; default {DEFAULT_MAX_TOOL_ROTATION_DEG:g})",
+    )
+    p.add_argument(
+        "--watchdogs",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="constraints: the watchdogs file deploy will use (TOML/YAML/JSON; default: "
+        "deploy's default bounds)",
+    )
     add_task_arguments(p, defaults=False)
     p.add_argument(
         "--mpc-latency",
@@ -302,6 +354,15 @@ def cmd_tune(a: argparse.Namespace) -> int:
                 f"study {str(a.resume)!r} was started with --problem "
                 f"{stored['problem']['kind']}, not {a.problem}; start a new --study"
             )
+        given_constraints = [
+            f"--{k.replace('_', '-')}" for k in STUDY_FIXED if getattr(a, k) is not None
+        ]
+        if given_constraints:
+            raise InputError(
+                f"{', '.join(given_constraints)}: a study keeps the constraints and the "
+                "twin's uncertainty it began with (study.json); drop them, or start a new "
+                "--study"
+            )
         problem = with_flags(stored_problem, a)
         if a.mpc_latency is not None and a.problem != "synthetic":
             problem = _with_latency(problem, a.mpc_latency)
@@ -315,7 +376,7 @@ def cmd_tune(a: argparse.Namespace) -> int:
         _refuse_twin_flags_at_ideal(a, settings.fidelity)
         folder = a.study or Path("studies") / f"{settings.method}-seed{settings.seed}"
         tuning.StudyStore.check_new(folder)  # before the latency is measured (seconds)
-        problem = new_problem(a, settings.seed)
+        problem = new_problem(a, settings.seed, settings.method)
         if a.problem != "synthetic":
             _check_fidelity_fmus(problem, FIDELITY_POLICIES[settings.fidelity])
             problem.check(FIDELITY_POLICIES[settings.fidelity])  # before the measurement
@@ -323,6 +384,10 @@ def cmd_tune(a: argparse.Namespace) -> int:
         with _resume_hint(folder):
             result = tuning.run_study(settings, problem, folder, progress=not a.quiet)
     _print_result(result, Path(folder), problem)
+    if result.get("best") is None and result.get("constraints"):
+        from twin_cosim.twin.outcome import ExitCode
+
+        return ExitCode.OUTSIDE_THRESHOLDS
     return 0
 
 
@@ -376,8 +441,10 @@ def _refuse_twin_flags_at_ideal(a: argparse.Namespace, fidelity: str | None) -> 
         )
 
 
-def new_problem(a: argparse.Namespace, seed: int):
+def new_problem(a: argparse.Namespace, seed: int, method: str = "gp"):
     """The problem a new study's flags describe."""
+    from dataclasses import replace
+
     from twin_cosim.controller.closed_loop import RunConfig
     from twin_cosim.tuning.objective import SyntheticProblem, TwinProblem
 
@@ -385,7 +452,56 @@ def new_problem(a: argparse.Namespace, seed: int):
         _refuse_with_synthetic(a)
         return SyntheticProblem(delay=0.05)
     # --robust's twins are drawn from the study's seed
-    return with_flags(TwinProblem(task=RunConfig(seed=seed), robust_seed=seed), a)
+    problem = TwinProblem(task=RunConfig(seed=seed), robust_seed=seed)
+    problem = replace(problem, constraints=_constraints(a, method), uncertainty=_uncertainty(a))
+    return with_flags(problem, a)
+
+
+def _uncertainty(a: argparse.Namespace):
+    """The twin's uncertainty of a new study (None: the nominal twin)."""
+    from twin_cosim.tuning.environment import TwinUncertainty
+    from twin_cosim.tuning.robustness import DEFAULT_RANGES, load_ranges
+
+    if a.uncertainty in (None, "off"):
+        if a.risk_alpha is not None:
+            raise InputError("--risk-alpha acts only with --uncertainty; drop it or add it")
+        return None
+    ranges = DEFAULT_RANGES if a.uncertainty == "ranges" else load_ranges(a.uncertainty)
+    alpha = 0.75 if a.risk_alpha is None else a.risk_alpha
+    return TwinUncertainty(alpha=alpha, ranges=ranges)
+
+
+def _constraints(a: argparse.Namespace, method: str):
+    """The outcome constraints of a new study (None: unconstrained): on by default with
+    the methods that model them, off with the paper's."""
+    from twin_cosim.controller.constraints import OutcomeConstraints
+    from twin_cosim.controller.watchdogs import Watchdogs
+    from twin_cosim.tuning.proposers import CONSTRAINED_METHODS
+
+    on = a.constraints if a.constraints is not None else method in CONSTRAINED_METHODS
+    given = [f for f, v in (("--max-tool-rotation", a.max_tool_rotation),
+                            ("--watchdogs", a.watchdogs)) if v is not None]  # fmt: skip
+    if not on:
+        if a.constraints is None and given:
+            raise InputError(
+                f"{', '.join(given)}: no effect with --method {method}, which tunes the "
+                "paper's unconstrained objective; drop them, or use --method gp"
+            )
+        if given:
+            raise InputError(f"{', '.join(given)}: no effect with --constraints off; drop them")
+        return None
+    if method not in CONSTRAINED_METHODS:
+        raise InputError(
+            f"--constraints on: --method {method} models no constraints (the paper's "
+            f"unconstrained objective); use --method {' or '.join(CONSTRAINED_METHODS)}"
+        )
+    rotation = a.max_tool_rotation
+    if rotation is not None and not (0.0 < rotation <= 180.0):
+        raise InputError(f"--max-tool-rotation must be in (0, 180] degrees, got {rotation:g}")
+    return OutcomeConstraints(
+        Watchdogs.load(a.watchdogs),
+        math.radians(DEFAULT_MAX_TOOL_ROTATION_DEG if rotation is None else rotation),
+    )
 
 
 def with_flags(problem, a: argparse.Namespace):
@@ -430,7 +546,8 @@ def _task_fields(a: argparse.Namespace, base_twin=None) -> dict:
 
 def _refuse_with_synthetic(a: argparse.Namespace) -> None:
     given = [f"--{k}" for k in ("bounds", "cost") if getattr(a, k) is not None]
-    for flag in ("time_term", "robust", "robust_stat"):
+    for flag in ("time_term", "robust", "robust_stat", "constraints", "max_tool_rotation",
+                 "watchdogs", "uncertainty", "risk_alpha"):  # fmt: skip
         if getattr(a, flag, None) is not None:
             given.append("--" + flag.replace("_", "-"))
     if getattr(a, "mpc_latency", None) is not None:
@@ -467,6 +584,21 @@ def _print_result(result: dict, folder: Path, problem) -> None:
         f"study: {folder} ({result['trials']} trials, {result['failed']} failed"
         f"{', stopped early' if result['stopped_early'] else ''})"
     )
+    c = result.get("constraints")
+    if c:
+        turn = math.degrees(c["bounds"]["max_tool_rotation_rad"]) if c["bounds"] else None
+        broke = c["reference_broke"]
+        print(
+            "constraints (deploy's watchdogs"
+            + (f", the tool's turn <= {turn:.3g} deg" if turn is not None else "")
+            + f"): {c['feasible']} of {c['trials']} trials at {result['best_fidelity']} "
+            "fidelity held them" + (f"; the defaults broke {', '.join(broke)}" if broke else "")
+        )
+        if not best:
+            print(
+                "no trial held every constraint: nothing was written to best_params.toml "
+                "(widen --bounds or the constraints, or give the study more --iterations)"
+            )
     if best:
         m = best["metrics"]
         line = f"best J = {best['J']:.4f} at {best['fidelity']} fidelity (default = 1)"
@@ -477,6 +609,11 @@ def _print_result(result: dict, folder: Path, problem) -> None:
                 f" (default {ref['error_mean_mm']:.2f} / {ref['error_max_mm']:.2f})"
             )
         print(line)
+        if "risk" in best:
+            print(
+                f"  (trial {best['index']}: the best CVaR over the twins' uncertainty, "
+                f"{best['risk']:.3f} in the GP's units, re-run on the nominal twin)"
+            )
         deployable = result.get("deployable")
         if deployable is not None:
             d = deployable["best"]
