@@ -183,9 +183,14 @@ def test_a_study_of_the_uncertainty_finds_the_robust_point_not_the_nominal_one(t
     best = result["best"]
     assert 0.58 < best["x"][4] < 0.72, best["x"]
     trials = [json.loads(line) for line in (tmp_path / "r" / "trials.jsonl").open()]
-    # one w per trial: the reference at the nominal, the others from the Sobol sequence
-    assert trials[0]["w"] == [0.5] and len({t["w"][0] for t in trials}) == len(trials)
+    # one w per trial: the reference at the nominal, the design's from the Sobol
+    # sequence, each BO trial's the risk set's twin where its x is likeliest to do worst
+    design = [t["w"][0] for t in trials if t["kind"] == "design"]
+    assert trials[0]["w"] == [0.5] and len(set(design)) == len(design) == 10
+    risk_set = RiskSet().risk_set(0)[:, 0].tolist()
+    assert all(t["w"][0] in risk_set for t in trials if t["kind"] == "bo")
     assert best["trial_metrics"] is not None and math.isfinite(best["risk"])
+    assert best["checked_on"]["w"][0] in risk_set
 
 
 def test_a_study_of_the_uncertainty_runs_each_trial_on_its_own_twin(tmp_path):
@@ -208,3 +213,14 @@ def test_a_study_of_the_uncertainty_runs_each_trial_on_its_own_twin(tmp_path):
     assert "factors" not in best["metrics"] and math.isfinite(best["risk"])
     assert "factors" in best["trial_metrics"]
     assert OutcomeConstraints.holds(best["metrics"]["constraints"])
+
+
+def test_the_report_tells_constrained_and_uncertain_studies_apart():
+    from twin_cosim.tuning.report import method_label
+
+    base = {"method": "gp", "n_init": 100, "iterations": 80, "fidelity": "low-high"}
+    problem = {"constraints": OutcomeConstraints().to_dict(), "uncertainty": {"alpha": 0.75}}
+    assert method_label({**base, "problem": {"constraints": None}}) == "gp, 100+80, low-high"
+    assert method_label({**base, "problem": problem}) == (
+        "gp, 100+80, low-high, constrained, uncertainty (CVaR 0.75)"
+    )

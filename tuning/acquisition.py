@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 CHUNK_BYTES = 256e6
 # Quasi-MC samples of the joint posterior in a constrained proposal (BoTorch's default is
 # 512): one candidate, a handful of outputs (bench/README.md, the constrained study).
@@ -35,6 +37,11 @@ MC_SAMPLES = 32
 # takes the posterior of every model, and restarts are evaluated together; on a twin
 # study's 187 trials 4 restarts took 6.0 s against 9.4 s, to the same acquisition value.
 MODELLED_RESTARTS = 4
+# The sigmoid's temperature of a constraint's feasibility, in the constraint GP's
+# standardised units: BoTorch's 1e-3 is a step whose gradients stall L-BFGS-B; at 0.1 a
+# proposal on 109 trials of a study of the uncertainty took 2.9 s against 14.1, to as
+# good a CVaR (judged at 1e-3).
+CONSTRAINT_ETA = 0.1
 
 
 def init_batch_limit(models: int, n: int, raw_samples: int, pending: int = 0) -> int:
@@ -70,7 +77,7 @@ def risk_objective(constraints: list[tuple[object, list[float]]], alpha: float, 
     def weighted(Y):
         if not checks:
             return Y[..., 0]
-        return apply_constraints(Y[..., 0], checks, Y, infeasible_cost=-infeasible)
+        return apply_constraints(Y[..., 0], checks, Y, -infeasible, eta=CONSTRAINT_ETA)
 
     return CVaR(alpha=alpha, n_w=n_w, preprocessing_function=weighted)
 
@@ -85,6 +92,18 @@ def risk_values(model, constraints, X, risk) -> object:
         posterior = _model_list(model, constraints).posterior(X.unsqueeze(-2))
         samples = SobolQMCNormalSampler(torch.Size([4 * MC_SAMPLES]), seed=0)(posterior)
         return risk(samples).mean(dim=0).squeeze(-1)
+
+
+def twin_values(model, constraints, x, risk) -> np.ndarray:
+    """Posterior samples (S, n_w) of the feasibility-weighted value of the point x (d,)
+    on each twin of the risk set (before the risk measure reduces them)."""
+    import torch
+    from botorch.sampling import SobolQMCNormalSampler
+
+    with torch.no_grad():
+        posterior = _model_list(model, constraints).posterior(x.reshape(1, 1, -1))
+        samples = SobolQMCNormalSampler(torch.Size([4 * MC_SAMPLES]), seed=0)(posterior)
+        return risk.preprocessing_function(samples).reshape(samples.shape[0], -1).numpy()
 
 
 def propose(
@@ -134,6 +153,7 @@ def propose(
             X_pending=pending,
             objective=GenericMCObjective(lambda Z, X=None: Z[..., 0]),
             constraints=checks,
+            eta=CONSTRAINT_ETA,
         )
         models += len(checks)
     else:
@@ -153,5 +173,7 @@ def propose(
         raw_samples=raw_samples,
         fixed_features=fixed or None,
         options={"maxiter": 200, "init_batch_limit": limit},
+        # a line search that stops short is a fine candidate; a retry doubles the cost
+        retry_on_optimization_warning=risk is None and not constraints,
     )
     return x.detach()[0]

@@ -54,7 +54,7 @@ class RiskSet:
     ``dim`` of them (a subclass says what they are)."""
 
     alpha: float = 0.75
-    n_w: int = 16
+    n_w: int = 8
 
     def __post_init__(self) -> None:
         if not (isinstance(self.alpha, (int, float)) and 0.0 <= self.alpha < 1.0):

@@ -101,7 +101,21 @@ class SurrogateProposer:
             self.surrogate.model, best_f, dim, p, fixed, seed=study.s.seed + n,
             constraints=self._constraints, risk=risk,
         )  # fmt: skip
-        return x[: study.problem.dim].numpy(), fit
+        if study.env is None:
+            return x[: study.problem.dim].numpy(), fit
+        w = study.env.risk_set(study.s.seed)[self.worst_twin(x, risk)]
+        return np.concatenate([x[: study.problem.dim].numpy(), w]), fit
+
+    def worst_twin(self, x, risk) -> int:
+        """The risk set's twin where x is likeliest to do worst: the lowest lower
+        confidence bound (mean - std over the posterior samples) of its
+        feasibility-weighted value, as StableOpt picks its adversary (Bogunovic et al.
+        2018). A study of the uncertainty runs each BO trial there, so that what the
+        acquisition believes robust is tried where it would fail."""
+        from twin_cosim.tuning.acquisition import twin_values
+
+        values = twin_values(self.surrogate.model, self._constraints, x, risk)
+        return int(np.argmin(values.mean(0) - values.std(0)))
 
     def risk_values(self, study, trials: list[dict]) -> np.ndarray:
         """A study of the twin's uncertainty: the posterior risk measure of each trial's
@@ -116,6 +130,15 @@ class SurrogateProposer:
             self.surrogate.model, self._constraints, torch_tensor(rows), self._risk(study, y)
         )
         return values.numpy()
+
+    def worst_twin_of(self, study, trial: dict) -> np.ndarray:
+        """The w of the risk set's twin where a trial's parameters likely do worst."""
+        self.fit(study)
+        _, y, _ = study.training_data()
+        two = len(study.fidelities) == 2
+        row = trial["x"] + ([1.0 if trial["fidelity"] == "high" else 0.0] if two else [])
+        k = self.worst_twin(torch_tensor(row), self._risk(study, y))
+        return study.env.risk_set(study.s.seed)[k]
 
 
 def torch_tensor(rows) -> object:

@@ -77,12 +77,21 @@ def _label(study: dict) -> str:
 
 def method_label(settings: dict) -> str:
     """The method with what distinguishes its runs (NUTS settings for the fully Bayesian
-    ones, the budget, the fidelities): the group a study's seed belongs to."""
+    ones, the budget, the fidelities, the problem's constraints and twins): the group a
+    study's seed belongs to."""
     m = settings["method"]
     if m in ("saasbo", "ax-saasbo"):
         nuts = (settings[k] for k in ("nuts_warmup", "nuts_samples", "nuts_thinning"))
         m += " NUTS " + "/".join(map(str, nuts))
-    return f"{m}, {settings['n_init']}+{settings['iterations']}, {settings['fidelity']}"
+    label = f"{m}, {settings['n_init']}+{settings['iterations']}, {settings['fidelity']}"
+    problem = settings.get("problem") or {}
+    if problem.get("constraints"):
+        label += ", constrained"
+    if problem.get("uncertainty"):
+        label += f", uncertainty (CVaR {problem['uncertainty']['alpha']:g})"
+    if (problem.get("robust") or {}).get("twins"):
+        label += f", --robust {problem['robust']['twins']}"
+    return label
 
 
 def final_fidelity(study: dict) -> str:

@@ -385,7 +385,10 @@ class Study:
         """The task for a free worker, or None (wait for the running ones, or done)."""
         task = self._plan()
         if task is not None and task["x"] is None:
-            task["x"] = [float(v) for v in self._take_ahead(task["fidelity"])]
+            x = [float(v) for v in self._take_ahead(task["fidelity"])]
+            task["x"] = x[: self.problem.dim]
+            if self.env is not None:  # the proposal's twin: where x may do worst
+                task["w"] = x[self.problem.dim :]
         return task
 
     def _plan(self) -> dict | None:
@@ -688,8 +691,9 @@ class Study:
     def recommend(self, fidelity: str, tries: int = 3) -> dict | None:
         """A study of the twin's uncertainty: the trial at ``fidelity`` whose parameters
         have the best posterior risk measure over the risk set's twins, re-run on the
-        nominal twin (its metrics are that run's, J against the reference's); the next
-        best where the re-run fails or breaks a constraint, ``tries`` of them at most.
+        nominal twin (its metrics are that run's, J against the reference's) and on the
+        risk set's twin where the GPs expect it to do worst (``checked_on``); the next
+        best where either re-run fails or breaks a constraint, ``tries`` of them at most.
         Its own run (one twin of the range, drawn for it) is kept as ``trial_metrics``."""
         ok = [t for t in self.trials if t["fidelity"] == fidelity and t["status"] == "ok"]
         if not ok:
@@ -703,7 +707,12 @@ class Study:
                 **t, "metrics": metrics, "trial_metrics": t["metrics"],
                 "J": objective(metrics, ref["metrics"], self.s.alpha), "risk": float(values[k]),
             }  # fmt: skip
-            if self.feasible(chosen):
+            if not self.feasible(chosen):
+                continue
+            w = self.proposer.worst_twin_of(self, t)
+            worst = self.problem.evaluate(np.concatenate([t["x"], w]), fidelity)
+            chosen["checked_on"] = {"w": w.tolist(), "metrics": worst}
+            if self.feasible({"status": worst["status"], "metrics": worst}):
                 return chosen
         return None
 

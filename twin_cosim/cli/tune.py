@@ -252,8 +252,10 @@ def add_tune_command(sub: argparse._SubParsersAction) -> None:
         "trial: each trial runs on one twin drawn from robustness's ranges (payload 0-5 kg, "
         "friction and armature x0.5-x2, delay 2-8 ms in whole periods; FILE: a ranges file "
         "as robustness --ranges reads), the GPs take the twin's factors as inputs, and the "
-        "acquisition maximises the CVaR (--risk-alpha) over a set of 16 twins; the best is "
-        "the trial whose parameters have the best CVaR, re-run on the nominal twin. off "
+        "acquisition maximises the CVaR (--risk-alpha) over a set of 8 twins, and each BO "
+        "trial runs on the one where its parameters likely do worst; the best is "
+        "the trial whose parameters have the best CVaR, re-run on the nominal twin and on "
+        "its likely worst twin. off "
         "(default): every trial on the nominal twin",
     )
     p.add_argument(
