@@ -193,7 +193,7 @@ def test_a_study_of_the_uncertainty_finds_the_robust_point_not_the_nominal_one(t
     assert best["checked_on"]["w"][0] in risk_set
 
 
-def test_a_study_of_the_uncertainty_runs_each_trial_on_its_own_twin(tmp_path):
+def test_a_study_of_the_uncertainty_runs_each_trial_on_its_own_twin(tmp_path, capsys):
     folder = tmp_path / "u"
     code = main(["tune", "--study", str(folder), "--quiet", "--fidelity", "high",
                  "--init", "3", "--iterations", "1", "--stop-time", "0.3",
@@ -208,6 +208,9 @@ def test_a_study_of_the_uncertainty_runs_each_trial_on_its_own_twin(tmp_path):
     study = json.loads((folder / "study.json").read_text())
     assert study["problem"]["uncertainty"]["alpha"] == 0.75
     assert code == 0
+    out = capsys.readouterr().out
+    assert f"(trial {json.loads((folder / 'result.json').read_text())['best']['index']}: " in out
+    assert "the best CVaR over the twins' uncertainty" in out and "not among them" not in out
     best = json.loads((folder / "result.json").read_text())["best"]
     # the best CVaR's parameters, re-run on the nominal twin, within the constraints there
     assert "factors" not in best["metrics"] and math.isfinite(best["risk"])

@@ -627,8 +627,9 @@ def _print_result(result: dict, folder: Path, problem) -> None:
                     if d is not None
                     else " (deploy's dry run would stop every one)"
                 )
-                + ("" if d is not None and d["index"] == best["index"] else
-                   "; the best above is not among them")
+                # (the best of a study of the uncertainty is judged by its nominal re-run)
+                + ("" if "risk" in best or (d is not None and d["index"] == best["index"])
+                   else "; the best above is not among them")
             )  # fmt: skip
         full = result.get("full_task")
         if full:
