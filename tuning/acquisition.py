@@ -82,28 +82,27 @@ def risk_objective(constraints: list[tuple[object, list[float]]], alpha: float, 
     return CVaR(alpha=alpha, n_w=n_w, preprocessing_function=weighted)
 
 
-def risk_values(model, constraints, X, risk) -> object:
-    """The posterior mean of ``risk_objective`` at each row of X (n, d): how good each
-    point is over the twins of the risk set (the recommendation, and the best so far)."""
+def _samples(model, constraints, X) -> object:
+    """Quasi-MC samples of the model list's joint posterior at X (no gradients)."""
     import torch
     from botorch.sampling import SobolQMCNormalSampler
 
     with torch.no_grad():
-        posterior = _model_list(model, constraints).posterior(X.unsqueeze(-2))
-        samples = SobolQMCNormalSampler(torch.Size([4 * MC_SAMPLES]), seed=0)(posterior)
-        return risk(samples).mean(dim=0).squeeze(-1)
+        posterior = _model_list(model, constraints).posterior(X)
+        return SobolQMCNormalSampler(torch.Size([4 * MC_SAMPLES]), seed=0)(posterior)
+
+
+def risk_values(model, constraints, X, risk) -> object:
+    """The posterior mean of ``risk_objective`` at each row of X (n, d): how good each
+    point is over the twins of the risk set (the recommendation, and the best so far)."""
+    return risk(_samples(model, constraints, X.unsqueeze(-2))).mean(dim=0).squeeze(-1)
 
 
 def twin_values(model, constraints, x, risk) -> np.ndarray:
     """Posterior samples (S, n_w) of the feasibility-weighted value of the point x (d,)
     on each twin of the risk set (before the risk measure reduces them)."""
-    import torch
-    from botorch.sampling import SobolQMCNormalSampler
-
-    with torch.no_grad():
-        posterior = _model_list(model, constraints).posterior(x.reshape(1, 1, -1))
-        samples = SobolQMCNormalSampler(torch.Size([4 * MC_SAMPLES]), seed=0)(posterior)
-        return risk.preprocessing_function(samples).reshape(samples.shape[0], -1).numpy()
+    samples = _samples(model, constraints, x.reshape(1, 1, -1))
+    return risk.preprocessing_function(samples).reshape(samples.shape[0], -1).numpy()
 
 
 def propose(
@@ -130,32 +129,28 @@ def propose(
     models = math.prod(getattr(model, "batch_shape", ()))
     if risk is not None or constraints:
         num_restarts = min(num_restarts, MODELLED_RESTARTS)
-    if risk is not None:
-        from botorch.sampling import SobolQMCNormalSampler
-
-        acq = qLogExpectedImprovement(
-            _model_list(model, constraints),
-            best_f=best_f,
-            sampler=SobolQMCNormalSampler(torch.Size([MC_SAMPLES])),
-            X_pending=pending,
-            objective=risk,
-        )
-        models = (models + sum(len(g) for _, g in constraints)) * risk.n_w
-    elif constraints:
         from botorch.acquisition.objective import GenericMCObjective
         from botorch.sampling import SobolQMCNormalSampler
 
         checks = constraint_checks(constraints)
+        # with a risk measure the constraints weigh inside it (``risk_objective``)
+        how = (
+            {"objective": risk}
+            if risk is not None
+            else {
+                "objective": GenericMCObjective(lambda Z, X=None: Z[..., 0]),
+                "constraints": checks,
+                "eta": CONSTRAINT_ETA,
+            }
+        )
         acq = qLogExpectedImprovement(
             _model_list(model, constraints),
             best_f=best_f,
             sampler=SobolQMCNormalSampler(torch.Size([MC_SAMPLES])),
             X_pending=pending,
-            objective=GenericMCObjective(lambda Z, X=None: Z[..., 0]),
-            constraints=checks,
-            eta=CONSTRAINT_ETA,
+            **how,
         )
-        models += len(checks)
+        models = (models + len(checks)) * (risk.n_w if risk is not None else 1)
     else:
         acq = qLogExpectedImprovement(model, best_f=best_f, X_pending=pending)
     limit = init_batch_limit(

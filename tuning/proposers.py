@@ -38,6 +38,7 @@ class SurrogateProposer:
         self._make = make  # () -> a new surrogate of the kind, for a constraint
         self.constraint_surrogates: dict[tuple[str, ...], object] = {}
         self._constraints: list[tuple[object, list[float]]] = []  # (model, thresholds)
+        self._y_min = 0.0
         self._fitted_on = -1
 
     def lengthscales(self) -> np.ndarray | None:
@@ -49,6 +50,7 @@ class SurrogateProposer:
         if self._fitted_on == n:  # a proposal ahead and the next one share a fit
             return None
         X, y, _ = study.training_data()
+        self._y_min = float(y.min())  # the risk measure's value of an infeasible twin
         self.surrogate.fit(X, y, seed=study.s.seed + n)
         seconds, full = self.surrogate.last.seconds, self.surrogate.last.full_fit
         self._constraints = []
@@ -66,11 +68,11 @@ class SurrogateProposer:
         self._fitted_on = n
         return (n, seconds, full)
 
-    def _risk(self, study, y):
+    def _risk(self, study):
         from twin_cosim.tuning.acquisition import risk_objective
 
         env = study.env
-        return risk_objective(self._constraints, env.alpha, env.n_w, float(y.min()) - 1.0)
+        return risk_objective(self._constraints, env.alpha, env.n_w, self._y_min - 1.0)
 
     def propose(self, study, fidelity: str) -> tuple[np.ndarray, Fit | None]:
         import torch
@@ -86,7 +88,7 @@ class SurrogateProposer:
         dim = X.shape[1] - (study.env.dim if study.env is not None else 0)
         risk = None
         if study.env is not None:  # the best so far: the best risk over the trials' x
-            risk = self._risk(study, y)
+            risk = self._risk(study)
             best_f = float(self.risk_values(study, [t for h, t in zip(here, trials) if h]).max())
         else:
             feasible = [h and study.feasible(t) for h, t in zip(here, trials)]
@@ -123,21 +125,13 @@ class SurrogateProposer:
         from twin_cosim.tuning.acquisition import risk_values
 
         self.fit(study)
-        _, y, _ = study.training_data()
-        two = len(study.fidelities) == 2
-        rows = [t["x"] + ([1.0 if t["fidelity"] == "high" else 0.0] if two else []) for t in trials]
-        values = risk_values(
-            self.surrogate.model, self._constraints, torch_tensor(rows), self._risk(study, y)
-        )
-        return values.numpy()
+        X = study._inputs(trials, with_w=False)
+        return risk_values(self.surrogate.model, self._constraints, X, self._risk(study)).numpy()
 
     def worst_twin_of(self, study, trial: dict) -> np.ndarray:
         """The w of the risk set's twin where a trial's parameters likely do worst."""
         self.fit(study)
-        _, y, _ = study.training_data()
-        two = len(study.fidelities) == 2
-        row = trial["x"] + ([1.0 if trial["fidelity"] == "high" else 0.0] if two else [])
-        k = self.worst_twin(torch_tensor(row), self._risk(study, y))
+        k = self.worst_twin(study._inputs([trial], with_w=False)[0], self._risk(study))
         return study.env.risk_set(study.s.seed)[k]
 
 

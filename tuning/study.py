@@ -484,15 +484,16 @@ class Study:
         return self.env.nominal(twin)
 
     # -- surrogate and proposals --------------------------------------------------------
-    def _inputs(self, trials: list[dict]):
-        """Unit-cube inputs (+ the fidelity indicator with two fidelities), a tensor."""
+    def _inputs(self, trials: list[dict], with_w: bool = True):
+        """Unit-cube inputs (+ the fidelity indicator with two fidelities, + the trial's
+        twin w unless ``with_w`` is false), a tensor."""
         import torch
 
         two = len(self.fidelities) == 2
         rows = [
             list(t["x"])
             + ([1.0 if t["fidelity"] == "high" else 0.0] if two else [])
-            + list(t.get("w", []))  # last: BoTorch's AppendFeatures appends the risk set
+            + (list(t.get("w", [])) if with_w else [])  # last: AppendFeatures appends w
             for t in trials
         ]
         return torch.tensor(rows, dtype=torch.double).reshape(len(rows), -1)
