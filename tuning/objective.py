@@ -403,7 +403,7 @@ class SyntheticProblem:
     constraint where x_a >= min_x_a (value min_x_a - x_a). With ``uncertainty`` (a
     ``RiskSet``) x is followed by one environmental input w in [0, 1] (nominal 0.5),
     and L gains 40 w^2 (1 - x_a)^2: the nominal optimum is at x_a = 0.47, the CVaR-0.75
-    one at x_a = 0.65. Each call sleeps ``delay`` seconds."""
+    one at x_a = 0.69. Each call sleeps ``delay`` seconds."""
 
     active: tuple[int, int] = (4, 8)
     high_shift: float = 0.05

@@ -60,13 +60,17 @@ class SurrogateProposer:
             seconds += s.last.seconds
             self._constraints.append((s.model, thr))
         if study.env is not None:  # each point is judged over the risk set's twins
-            from botorch.models.transforms.input import AppendFeatures
-
-            W = torch_tensor(study.env.risk_set(study.s.seed))
-            for model in (self.surrogate.model, *(m for m, _ in self._constraints)):
-                model.input_transform = AppendFeatures(feature_set=W)
+            self._judge_on(study.env.risk_set(study.s.seed))
         self._fitted_on = n
         return (n, seconds, full)
+
+    def _judge_on(self, twins: np.ndarray) -> None:
+        """Every model appends ``twins`` (n_w, dim) to each point it is asked about."""
+        from botorch.models.transforms.input import AppendFeatures
+
+        W = torch_tensor(twins)
+        for model in (self.surrogate.model, *(m for m, _ in self._constraints)):
+            model.input_transform = AppendFeatures(feature_set=W)
 
     def _risk(self, study):
         from twin_cosim.tuning.acquisition import risk_objective
@@ -105,19 +109,27 @@ class SurrogateProposer:
         )  # fmt: skip
         if study.env is None:
             return x[: study.problem.dim].numpy(), fit
-        w = study.env.risk_set(study.s.seed)[self.worst_twin(x, risk)]
+        w = self.worst_twins(study, x, risk)[0]
         return np.concatenate([x[: study.problem.dim].numpy(), w]), fit
 
-    def worst_twin(self, x, risk) -> int:
-        """The risk set's twin where x is likeliest to do worst: the lowest lower
-        confidence bound (mean - std over the posterior samples) of its
-        feasibility-weighted value, as StableOpt picks its adversary (Bogunovic et al.
-        2018). A study of the uncertainty runs each BO trial there, so that what the
-        acquisition believes robust is tried where it would fail."""
+    def worst_twins(self, study, x, risk, k: int = 1, explore: bool = True) -> np.ndarray:
+        """The ``k`` twins of the study's adversaries (``RiskSet.adversaries``) where x
+        may do worst, worst first, by its feasibility-weighted value over the posterior
+        samples. ``explore``: the lowest lower confidence bounds (mean - std), as
+        StableOpt picks its adversary (Bogunovic et al. 2018); a study of the uncertainty
+        runs each BO trial on the first, so that what the acquisition believes robust is
+        tried where it would fail. Else the lowest means: where the GPs expect the worst
+        (the twins a recommendation is checked on)."""
         from twin_cosim.tuning.acquisition import twin_values
 
-        values = twin_values(self.surrogate.model, self._constraints, x, risk)
-        return int(np.argmin(values.mean(0) - values.std(0)))
+        twins = study.env.adversaries(study.s.seed)
+        self._judge_on(twins)
+        try:
+            values = twin_values(self.surrogate.model, self._constraints, x, risk)
+        finally:
+            self._judge_on(study.env.risk_set(study.s.seed))
+        low = values.mean(0) - (values.std(0) if explore else 0.0)
+        return twins[np.argsort(low)[:k]]
 
     def risk_values(self, study, trials: list[dict]) -> np.ndarray:
         """A study of the twin's uncertainty: the posterior risk measure of each trial's
@@ -128,11 +140,11 @@ class SurrogateProposer:
         X = study._inputs(trials, with_w=False)
         return risk_values(self.surrogate.model, self._constraints, X, self._risk(study)).numpy()
 
-    def worst_twin_of(self, study, trial: dict) -> np.ndarray:
-        """The w of the risk set's twin where a trial's parameters likely do worst."""
+    def worst_twins_of(self, study, trial: dict, k: int) -> np.ndarray:
+        """The w of the ``k`` adversaries where a trial's parameters likely do worst."""
         self.fit(study)
-        k = self.worst_twin(study._inputs([trial], with_w=False)[0], self._risk(study))
-        return study.env.risk_set(study.s.seed)[k]
+        x = study._inputs([trial], with_w=False)[0]
+        return self.worst_twins(study, x, self._risk(study), k, explore=False)
 
 
 def torch_tensor(rows) -> object:

@@ -67,6 +67,9 @@ MAXIMA = {"seed": MAX_SEED, "n_init": 100_000}
 # A constrained study models a constraint once a trial's value came above this (log of
 # quantity over bound: within a factor e of it).
 NEAR = -1.0
+# The recommendation of a study of the uncertainty is re-run on this many adversaries
+# (the risk set and the corners of the ranges) where the GPs expect it to do worst.
+CHECKED_TWINS = 3
 
 
 def torch_cat(columns: list) -> object:
@@ -689,13 +692,14 @@ class Study:
             params.save(self.store.folder / "best_params.toml", self.provenance(best, params))
         return summary
 
-    def recommend(self, fidelity: str, tries: int = 3) -> dict | None:
+    def recommend(self, fidelity: str, tries: int = 3, checks: int = CHECKED_TWINS) -> dict | None:
         """A study of the twin's uncertainty: the trial at ``fidelity`` whose parameters
         have the best posterior risk measure over the risk set's twins, re-run on the
         nominal twin (its metrics are that run's, J against the reference's) and on the
-        risk set's twin where the GPs expect it to do worst (``checked_on``); the next
-        best where either re-run fails or breaks a constraint, ``tries`` of them at most.
-        Its own run (one twin of the range, drawn for it) is kept as ``trial_metrics``."""
+        ``checks`` adversaries where the GPs expect it to do worst (``checked_on``, the
+        worst of them); the next best where a re-run fails or breaks a constraint,
+        ``tries`` of them at most. Its own run (one twin of the range, drawn for it) is
+        kept as ``trial_metrics``."""
         ok = [t for t in self.trials if t["fidelity"] == fidelity and t["status"] == "ok"]
         if not ok:
             return None
@@ -710,10 +714,15 @@ class Study:
             }  # fmt: skip
             if not self.feasible(chosen):
                 continue
-            w = self.proposer.worst_twin_of(self, t)
-            worst = self.problem.evaluate(np.concatenate([t["x"], w]), fidelity)
-            chosen["checked_on"] = {"w": w.tolist(), "metrics": worst}
-            if self.feasible({"status": worst["status"], "metrics": worst}):
+            runs = []  # (J, w, metrics): the check stops at the first twin that breaks
+            for w in self.proposer.worst_twins_of(self, t, checks):
+                m = self.problem.evaluate(np.concatenate([t["x"], w]), fidelity)
+                runs.append((objective(m, ref["metrics"], self.s.alpha), w.tolist(), m))
+                if not self.feasible({"status": m["status"], "metrics": m}):
+                    break
+            _, w, m = max(runs, key=lambda r: r[0])  # the worst twin of the check
+            chosen["checked_on"] = {"w": w, "metrics": m, "twins": len(runs)}
+            if self.feasible({"status": m["status"], "metrics": m}):
                 return chosen
         return None
 
