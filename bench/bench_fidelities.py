@@ -29,7 +29,13 @@ from scipy.stats import spearmanr
 
 from twin_cosim.controller.run_config import RunConfig
 from twin_cosim.tuning.executors import LocalExecutor
-from twin_cosim.tuning.objective import FIDELITIES, Fidelity, TwinProblem, objective
+from twin_cosim.tuning.objective import (
+    FIDELITIES,
+    Fidelity,
+    TwinProblem,
+    objective,
+    run_trial,
+)
 from twin_cosim.tuning.space import latin_hypercube
 
 ALPHA = 0.8
@@ -69,7 +75,9 @@ def main() -> None:
     # the study's workers: they ignore Ctrl-C (the parent stops them), so an interrupted
     # run is never stored as a trial
     with LocalExecutor(a.workers) as pool, store.open("a") as fh:
-        pending = {pool.submit(problem, list(map(float, x)), f): (k, f) for k, x, f in todo}
+        pending = {
+            pool.submit(run_trial, problem, list(map(float, x)), f): (k, f) for k, x, f in todo
+        }
         while pending:
             for token, m in pool.wait(list(pending)):
                 k, f = pending.pop(token)

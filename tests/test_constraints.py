@@ -231,3 +231,28 @@ def test_the_report_tells_constrained_and_uncertain_studies_apart():
     assert method_label({**base, "problem": problem}) == (
         "gp, 100+80, low-high, constrained, uncertainty (CVaR 0.75)"
     )
+
+
+def test_a_twin_files_uncertainty_is_what_tune_tunes_over(tmp_path, capsys):
+    from dataclasses import replace
+
+    from twin_cosim.controller.run_config import realistic_twin
+    from twin_cosim.twin.uncertainty import Ranges
+
+    twin = tmp_path / "calibrated.toml"
+    known = Ranges(delay_s=(0.004, 0.004))  # a calibration that knows the delay
+    twin.write_text(replace(realistic_twin()[1], uncertainty=known).to_toml())
+    base = ["tune", "--quiet", "--fidelity", "high", "--init", "2", "--iterations", "0",
+            "--stop-time", "0.3", "--mpc-latency", "0.0005", "--twin", str(twin)]  # fmt: skip
+    paper = tmp_path / "paper"
+    assert main([*base, "--study", str(paper), "--method", "saasbo-map"]) == 2
+    err = capsys.readouterr().err
+    assert "the twin file's [uncertainty] is tuned over by --method gp or vanilla" in err
+    assert "give --uncertainty off" in err and not paper.exists()
+    folder = tmp_path / "u"
+    code = main([*base, "--study", str(folder), "--max-tool-rotation", "60"])
+    assert code == 0, capsys.readouterr()
+    study = json.loads((folder / "study.json").read_text())
+    assert study["problem"]["uncertainty"]["ranges"] == known.to_dict()
+    trials = [json.loads(line) for line in (folder / "trials.jsonl").open()]
+    assert {t["metrics"]["factors"]["delay_s"] for t in trials[1:]} == {0.004}

@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -606,3 +607,52 @@ def test_start_values_are_refused_for_the_tuned_plant_that_has_none(tmp_path, ca
     rc, stdout, err = _cli(args, capsys)
     assert rc == 2 and "--start-value sets parameters of an FMU plant; the pinocchio" in err
     assert err.count("\n") == 1 and not out.exists() and not stdout
+
+
+def test_the_twin_files_uncertainty_is_the_box_unless_ranges_replace_it(tmp_path, capsys):
+    from twin_cosim.twin.uncertainty import Ranges
+
+    twin = tmp_path / "calibrated.toml"
+    known = Ranges(delay_s=(0.006, 0.006), payload_kg=(1.0, 1.0))
+    twin.write_text(replace(BASE, uncertainty=known).to_toml())
+    params = tmp_path / "p.toml"
+    params.write_text("w_pos = 3e5\n")
+    out = tmp_path / "rob"
+    rc, stdout, _ = _cli([*_tiny(params, twin, out), *QUICK, "--stop-time", "0.1"], capsys)
+    assert rc == 0, stdout
+    s = json.loads((out / "summary.json").read_text())
+    assert s["inputs"]["ranges"] == known.to_dict()
+    record = json.loads((out / "robustness.json").read_text())
+    for t in record["twins"][1:]:
+        assert (t["factors"]["delay_s"], t["factors"]["payload_kg"]) == (0.006, 1.0)
+        # a perturbed twin is one twin of the box: its file carries no box of its own
+        assert "uncertainty" not in (out / "twins" / f"{t['name']}.toml").read_text()
+    ranges = tmp_path / "ranges.toml"
+    ranges.write_text("delay_s = [0.002, 0.002]\n")
+    out2 = tmp_path / "rob2"
+    args = [*_tiny(params, twin, out2), *QUICK, "--stop-time", "0.1", "--ranges", str(ranges)]
+    assert _cli(args, capsys)[0] == 0
+    s = json.loads((out2 / "summary.json").read_text())
+    assert s["inputs"]["ranges"]["delay_s"] == [0.002, 0.002]
+    assert s["inputs"]["ranges"]["payload_kg"] == [0.0, 5.0]  # --ranges's, not the twin's
+
+
+def test_a_check_runs_on_a_studys_executors_local_or_ray(tmp_path, capsys, twin_file):
+    params = tmp_path / "p.toml"
+    params.write_text("w_pos = 3e5\n")
+    bad = [*_tiny(params, twin_file, tmp_path / "bad"), *QUICK, "--executor", "rayy"]
+    rc, _, err = _cli(bad, capsys)
+    assert rc == 2 and "unknown executor 'rayy'; use local, ray or ray://HOST:PORT" in err
+    assert not (tmp_path / "bad").exists()
+    pytest.importorskip("ray")
+    means = {}
+    for executor in ("local", "ray"):
+        out = tmp_path / executor
+        args = [*_tiny(params, twin_file, out), *QUICK, "--stop-time", "0.1"]
+        assert _cli([*args, "--executor", executor], capsys)[0] == 0
+        assert json.loads((out / "summary.json").read_text())["inputs"]["executor"] == executor
+        runs = [json.loads(x) for x in (out / "runs.jsonl").read_text().splitlines()]
+        means[executor] = {(r["twin"], r["params"]): r["mean_mm"] for r in runs}
+    assert len(means["ray"]) == 6 and means["ray"].keys() == means["local"].keys()
+    for k, v in means["local"].items():
+        assert abs(means["ray"][k] - v) < 1e-9, k  # the same runs, wherever they ran

@@ -236,3 +236,25 @@ def test_the_payload_bound_is_what_the_arm_cannot_hold_stretched_out():
 
     assert shoulder_share(12.5) < 0.9
     assert shoulder_share(MAX_PAYLOAD_KG) > 1.2
+
+
+def test_the_uncertainty_table_reads_back_and_bad_ranges_are_refused(tmp_path):
+    from twin_cosim.twin.uncertainty import DEFAULT_RANGES, Ranges
+
+    path = tmp_path / "twin.toml"
+    twin = replace(CALIBRATED, uncertainty=Ranges(delay_s=(0.004, 0.006)))
+    path.write_text(twin.to_toml())
+    back = load_twin_config(path)
+    assert back == twin and back.uncertainty.delay_s == (0.004, 0.006)
+    assert back.uncertainty.payload_kg == DEFAULT_RANGES.payload_kg  # not given: the default
+    bad = {
+        "[uncertainty]\ndelay = [0.002, 0.004]\n": "[uncertainty]: unknown key 'delay'",
+        "[uncertainty]\ndelay_s = [0.003, 0.004]\n": "a whole number of",
+        "[uncertainty]\ndelay_s = [0.006, 0.004]\n": "[uncertainty] delay_s is inverted",
+        "[uncertainty]\nfriction_scale = 2\n": "friction_scale must be [low, high], got 2",
+        "uncertainty = 3\n": "[uncertainty] must be a table of ranges",
+    }
+    for text, message in bad.items():
+        path.write_text(text)
+        with pytest.raises(InputError, match=re.escape(message)):
+            load_twin_config(path)

@@ -1,12 +1,14 @@
 """Where trials run: worker processes on this machine, or a Ray cluster.
 
-Both offer ``submit(problem, x, fidelity) -> handle`` and ``wait(handles) -> done``,
-returning ``(handle, metrics)`` for the finished ones, and are context managers that shut
-down on exit. ``parse_executor`` checks a spec (``local``, ``ray``, ``ray://HOST:PORT``)
+Both offer ``submit(fn, *args) -> handle`` (``fn`` a module-level function that never
+raises: a study's ``objective.run_trial``, a robustness check's run) and ``wait(handles)
+-> done``, returning ``(handle, result)`` for the finished ones, and are context managers
+that shut down on exit. Where a worker is lost, the result is ``died(reason)`` (default:
+a failed trial's metrics). ``parse_executor`` checks a spec (``local``, ``ray``, ``ray://HOST:PORT``)
 before anything is started or written.
 
-A local worker that dies (a segfault in a native library, a SIGKILL) fails only the trial
-it was running: the pool is rebuilt and the trials that were running beside it, whose
+A local worker that dies (a segfault in a native library, a SIGKILL) fails only the job
+it was running: the pool is rebuilt and the jobs that were running beside it, whose
 workers the broken pool terminated, are submitted again.
 
 Ray: ``ray`` starts a local instance with ``workers`` CPUs; ``ray://HOST:PORT`` joins a
@@ -25,9 +27,9 @@ import multiprocessing as mp
 import os
 import signal
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
-from twin_cosim.tuning.objective import run_trial
 from twin_cosim.tuning.runtime import die_with_parent
 from twin_cosim.twin.outcome import InputError
 
@@ -66,38 +68,56 @@ def _require(module: str, message: str) -> None:
 
 
 # -- local worker processes --------------------------------------------------------------
-_started = None  # in a worker: the queue on which it says which trial it runs
+_started = None  # in a worker: the queue on which it says which job it runs
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 def _worker_init(started) -> None:
     global _started
     _started = started
     die_with_parent()
-    # Ctrl-C at a terminal reaches the whole process group: the study (the parent)
-    # handles it and stops the workers; they must not die printing tracebacks.
+    # Ctrl-C at a terminal reaches the whole process group: the parent handles it and
+    # stops the workers; they must not die printing tracebacks.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     # Each worker runs one simulation at a time: one thread per library.
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    for var in _THREAD_VARS:
         os.environ[var] = "1"
 
 
-def _run_reporting(token: int, problem, x: list[float], fidelity: str) -> dict:
+@contextlib.contextmanager
+def _one_thread_per_library() -> Iterator[None]:
+    """Spawned workers inherit the environment: libraries they load while unpickling
+    their first job (before the initializer runs) start single-threaded too."""
+    old = {v: os.environ.get(v) for v in _THREAD_VARS}
+    os.environ.update(dict.fromkeys(_THREAD_VARS, "1"))
+    try:
+        yield
+    finally:
+        for v, x in old.items():
+            if x is None:
+                os.environ.pop(v, None)
+            else:
+                os.environ[v] = x
+
+
+def _run_reporting(token: int, fn: Callable, args: tuple) -> object:
     # A SimpleQueue writes before it returns (a Queue's feeder thread could still hold
-    # the message when a SIGKILL lands, and the dead trial would pass for not started).
+    # the message when a SIGKILL lands, and the dead job would pass for not started).
     _started.put((token, os.getpid()))
-    return run_trial(problem, x, fidelity)
+    return fn(*args)
 
 
 class LocalExecutor:
-    """Worker processes (spawned). Handles are trial tokens (ints): a trial resubmitted
+    """Worker processes (spawned). Handles are job tokens (ints): a job resubmitted
     after a broken pool keeps its token."""
 
     name = "local"
 
-    def __init__(self, workers: int) -> None:
+    def __init__(self, workers: int, died: Callable[[str], dict] | None = None) -> None:
         self.workers = workers
+        self._died = died or _failed_trial
         self._ctx = mp.get_context("spawn")
-        self._started = self._ctx.SimpleQueue()  # (token, pid) from a worker starting a trial
+        self._started = self._ctx.SimpleQueue()  # (token, pid) from a worker starting a job
         self._tokens = itertools.count()
         self._jobs: dict[int, tuple[cf.Future, tuple]] = {}  # token -> (future, args)
         self._pids: dict[int, int] = {}  # token -> pid of the worker that ran it
@@ -105,20 +125,22 @@ class LocalExecutor:
         self._pool = self._new_pool()
 
     def _new_pool(self) -> cf.ProcessPoolExecutor:
-        return cf.ProcessPoolExecutor(
-            max_workers=self.workers,
-            mp_context=self._ctx,
-            initializer=_worker_init,
-            initargs=(self._started,),
-        )
+        with _one_thread_per_library():
+            return cf.ProcessPoolExecutor(
+                max_workers=self.workers,
+                mp_context=self._ctx,
+                initializer=_worker_init,
+                initargs=(self._started,),
+            )
 
-    def submit(self, problem, x: list[float], fidelity: str) -> int:
+    def submit(self, fn: Callable, *args: object) -> int:
         token = next(self._tokens)
-        self._start(token, (problem, x, fidelity))
+        self._start(token, (fn, args))
         return token
 
-    def _start(self, token: int, args: tuple) -> None:
-        self._jobs[token] = (self._pool.submit(_run_reporting, token, *args), args)
+    def _start(self, token: int, job: tuple) -> None:
+        with _one_thread_per_library():
+            self._jobs[token] = (self._pool.submit(_run_reporting, token, *job), job)
 
     def wait(self, handles: list, timeout: float | None = None) -> list[tuple[object, dict]]:
         by_future = {self._jobs[t][0]: t for t in handles}
@@ -137,7 +159,7 @@ class LocalExecutor:
         return out
 
     def _recover(self, broken: list[int]) -> list[tuple[int, dict]]:
-        """Fail the trials whose worker died; resubmit those the broken pool terminated."""
+        """Fail the jobs whose worker died; resubmit those the broken pool terminated."""
         processes = dict(self._pool._processes or {})  # pid -> Process (stdlib internals)
         self._pool.shutdown(wait=True, cancel_futures=True)  # terminates and joins them
         self._read_started()
@@ -153,7 +175,7 @@ class LocalExecutor:
                 self._retried.add(token)
                 self._start(token, args)
             else:
-                failed.append((token, _worker_died(code)))
+                failed.append((token, self._died(_worker_died(code))))
         return failed
 
     def _read_started(self) -> None:
@@ -162,7 +184,7 @@ class LocalExecutor:
             self._pids[token] = pid
 
     def shutdown(self, stop_running: bool = False) -> None:
-        """Cancel the trials not started; with ``stop_running``, also end the running
+        """Cancel the jobs not started; with ``stop_running``, also end the running
         ones (their results are not wanted: the study stops), so that the process does
         not wait for them at exit."""
         if stop_running:
@@ -180,17 +202,21 @@ class LocalExecutor:
         self.shutdown(stop_running=exc_type is not None)
 
 
-def _worker_died(exitcode: int | None) -> dict:
+def _worker_died(exitcode: int | None) -> str:
     if exitcode is not None and exitcode < 0:
         how = f"killed by {signal.Signals(-exitcode).name}"
     else:
         how = f"exit code {exitcode}" if exitcode is not None else "unknown cause"
-    return {
-        "status": "failed",
-        "outcome": "error",
-        "reason": f"worker process died ({how})",
-        "wall": 0.0,
-    }
+    return f"worker process died ({how})"
+
+
+def _failed_trial(reason: str) -> dict:
+    """A trial whose worker was lost: failed, as its own error would have failed it."""
+    return {"status": "failed", "outcome": "error", "reason": reason, "wall": 0.0}
+
+
+def _call(fn: Callable, *args: object) -> object:
+    return fn(*args)
 
 
 # -- Ray ----------------------------------------------------------------------------------
@@ -200,7 +226,9 @@ class RayExecutor:
 
     name = "ray"
 
-    def __init__(self, workers: int, address: str | None = None) -> None:
+    def __init__(
+        self, workers: int, address: str | None = None, died: Callable[[str], dict] | None = None
+    ) -> None:
         import ray
 
         self._ray = ray
@@ -228,11 +256,12 @@ class RayExecutor:
                     with contextlib.suppress(Exception):
                         ray.shutdown()  # whatever the failed session left
                     time.sleep(JOIN_RETRY_S)
-        self._remote = ray.remote(num_cpus=1)(run_trial)
+        self._remote = ray.remote(num_cpus=1)(_call)
+        self._died = died or _failed_trial
         self.workers = workers
 
-    def submit(self, problem, x: list[float], fidelity: str):
-        return self._remote.remote(problem, x, fidelity)
+    def submit(self, fn: Callable, *args: object):
+        return self._remote.remote(fn, *args)
 
     def wait(self, handles: list, timeout: float | None = None) -> list[tuple[object, dict]]:
         ready, _ = self._ray.wait(list(handles), num_returns=1, timeout=timeout)
@@ -241,10 +270,7 @@ class RayExecutor:
             try:
                 out.append((h, self._ray.get(h)))
             except Exception as e:
-                reason = f"ray: {e}".splitlines()[0]
-                out.append(
-                    (h, {"status": "failed", "outcome": "error", "reason": reason, "wall": 0.0})
-                )
+                out.append((h, self._died(f"ray: {e}".splitlines()[0])))
         return out
 
     def shutdown(self) -> None:
@@ -258,9 +284,12 @@ class RayExecutor:
         self.shutdown()
 
 
-def make_executor(spec: str, workers: int) -> LocalExecutor | RayExecutor:
-    """Start the executor a spec names (``parse_executor``)."""
+def make_executor(
+    spec: str, workers: int, died: Callable[[str], dict] | None = None
+) -> LocalExecutor | RayExecutor:
+    """Start the executor a spec names (``parse_executor``); ``died``: the result of a
+    job whose worker was lost, from the reason (default: a failed trial's metrics)."""
     parsed = parse_executor(spec)
     if parsed.kind == "local":
-        return LocalExecutor(workers)
-    return RayExecutor(workers, parsed.address)
+        return LocalExecutor(workers, died)
+    return RayExecutor(workers, parsed.address, died)

@@ -39,20 +39,16 @@ run of a task on it.
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import contextlib
 import glob
 import hashlib
 import json
 import math
-import multiprocessing as mp
 import numbers
 import os
 import re
 import shutil
-import signal
 import sys
-from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -62,105 +58,30 @@ from twin_cosim.controller.params import MpcParams, check_params_path
 from twin_cosim.controller.provenance import TunedFile
 from twin_cosim.controller.run_config import FEEDBACK_RATE, RunConfig, describe_task, validate
 from twin_cosim.controller.watchdogs import Watchdogs
-from twin_cosim.tuning.runtime import die_with_parent
+from twin_cosim.tuning.executors import make_executor, parse_executor
 from twin_cosim.tuning.store import jsonl_lines
-from twin_cosim.twin.config_files import describe, is_number, read_mapping
 from twin_cosim.twin.model import Ur10eDescription
 from twin_cosim.twin.outcome import ExitCode, InputError, deferred_signals, interrupt_code, one_line
 from twin_cosim.twin.outputs import ResultFolder
-from twin_cosim.twin.twin_config import (
-    MAX_ARMATURE,
-    MAX_DELAY,
-    MAX_PAYLOAD_KG,
-    PayloadParams,
-    TwinConfig,
-    check_delay_period,
+from twin_cosim.twin.twin_config import MAX_ARMATURE, PayloadParams, TwinConfig
+from twin_cosim.twin.uncertainty import (
+    DEFAULT_RANGES,
+    FACTORS,
+    LOG_UNIFORM,
+    Ranges,
+    load_ranges,
 )
 from twin_cosim.twin.versions import versions
 
-# The factors, in the order of the Latin hypercube's columns (a seed's design depends on it).
-FACTORS = ("payload_kg", "friction_scale", "delay_s", "armature_scale")
-LOG_UNIFORM = frozenset({"friction_scale", "armature_scale"})
 PARAM_SETS = ("default", "tuned")
 NOMINAL = "nominal"
 MARKER = "robustness.json"  # what a robustness folder holds: ResultFolder's marker
-EXAMPLES = {
-    "payload_kg": "payload_kg = [0.0, 5.0]",
-    "friction_scale": "friction_scale = [0.5, 2.0]",
-    "delay_s": "delay_s = [0.002, 0.008]",
-    "armature_scale": "armature_scale = [0.5, 2.0]",
-}
 # Below this improvement on the nominal twin, a share of it kept says nothing (a 0.4%
 # gain made a 0.3% loss "-75% kept" and a 1% one "-6235%"): not computed.
 KEPT_MIN_GAIN = 0.05
-MAX_RUN_TRIES = 3  # a run whose worker process dies this often is recorded as an error
 
 
 # -- the perturbations --------------------------------------------------------------------
-def _check_range(name: str, value: object, where: str) -> tuple[float, float]:
-    """[low, high] of one factor, checked: every bad value is refused naming ``where``."""
-    example = EXAMPLES[name]
-    if not (isinstance(value, (list, tuple)) and len(value) == 2 and all(map(is_number, value))):
-        raise InputError(
-            f"{where} must be [low, high], got {describe(value)}; write e.g. {example}"
-        )
-    lo, hi = (float(x) for x in value)
-    if not (math.isfinite(lo) and math.isfinite(hi)):
-        raise InputError(f"{where} must be finite numbers, got {list(value)!r}; e.g. {example}")
-    if lo > hi:
-        raise InputError(f"{where} is inverted: [{lo:g}, {hi:g}]; give [low, high], e.g. {example}")
-    if name == "payload_kg" and not (lo >= 0.0 and hi <= MAX_PAYLOAD_KG):
-        raise InputError(
-            f"{where} must lie in [0, {MAX_PAYLOAD_KG:g}] kg, got [{lo:g}, {hi:g}]; e.g. {example}"
-        )
-    if name in LOG_UNIFORM and not lo > 0.0:
-        raise InputError(f"{where} must be scale factors > 0, got [{lo:g}, {hi:g}]; e.g. {example}")
-    if name == "delay_s":
-        if not (lo >= 0.0 and hi <= MAX_DELAY):
-            raise InputError(
-                f"{where} must lie in [0, {MAX_DELAY:g}] s, got [{lo:g}, {hi:g}]; e.g. {example}"
-            )
-        for x in (lo, hi):
-            check_delay_period(x, where)
-    return lo, hi
-
-
-@dataclass(frozen=True)
-class Ranges:
-    """The box the perturbed twins are drawn from: [low, high] per factor (a range with
-    low == high fixes the factor)."""
-
-    payload_kg: tuple[float, float] = (0.0, 5.0)
-    friction_scale: tuple[float, float] = (0.5, 2.0)
-    delay_s: tuple[float, float] = (0.002, 0.008)
-    armature_scale: tuple[float, float] = (0.5, 2.0)
-
-    def __post_init__(self) -> None:
-        for name in FACTORS:
-            object.__setattr__(self, name, _check_range(name, getattr(self, name), name))
-
-    def to_dict(self) -> dict[str, list[float]]:
-        return {name: list(getattr(self, name)) for name in FACTORS}
-
-    @classmethod
-    def from_dict(cls, data: dict, source: str = "ranges") -> Ranges:
-        """Any subset of the four factors; an unknown key is refused, never ignored (a
-        misspelt factor would silently keep its default range)."""
-        unknown = sorted(str(k) for k in set(data) - set(FACTORS))
-        if unknown:
-            raise InputError(
-                f"{source}: unknown key {unknown[0]!r}; the keys are {', '.join(FACTORS)}"
-            )
-        return cls(**{k: _check_range(k, v, f"{source} {k}") for k, v in data.items()})
-
-
-DEFAULT_RANGES = Ranges()
-
-
-def load_ranges(path: str | Path) -> Ranges:
-    """A ranges file (TOML, or YAML/JSON by extension): ``factor = [low, high]`` for any
-    of ``FACTORS``; the others keep ``DEFAULT_RANGES``."""
-    return Ranges.from_dict(read_mapping(path, "ranges file"), f"ranges file {str(path)!r}")
 
 
 @dataclass(frozen=True)
@@ -229,6 +150,7 @@ def apply_factors(base: TwinConfig, factors: dict[str, float]) -> TwinConfig:
         friction=friction,
         delay=factors["delay_s"],
         armature=tuple(a * factors["armature_scale"] for a in armature),
+        uncertainty=None,  # one twin of the box, not the box
     )
 
 
@@ -285,34 +207,6 @@ class _Job:
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
-
-
-def _worker_init() -> None:
-    die_with_parent()  # a check killed outright must not leave its workers running
-    # Ctrl-C at a terminal reaches the whole process group: the parent handles it and
-    # ends the workers, which must not die printing tracebacks.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    for var in _THREAD_VARS:  # one simulation per worker: one thread per library
-        os.environ[var] = "1"
-
-
-@contextlib.contextmanager
-def _one_thread_per_library() -> Iterator[None]:
-    """Spawned workers inherit the environment: libraries they load while unpickling
-    their first job (before the initializer runs) start single-threaded too."""
-    old = {v: os.environ.get(v) for v in _THREAD_VARS}
-    os.environ.update(dict.fromkeys(_THREAD_VARS, "1"))
-    try:
-        yield
-    finally:
-        for v, x in old.items():
-            if x is None:
-                os.environ.pop(v, None)
-            else:
-                os.environ[v] = x
-
-
 def _run_one(config: RunConfig) -> dict:
     """One run in a worker: what the robustness summary needs of its summary."""
     from twin_cosim.controller.closed_loop import simulate
@@ -339,63 +233,39 @@ def _failed(reason: str) -> dict:
     return {"status": "error", "reason": reason, "exit_code": int(ExitCode.COMPONENT_FAILED)}
 
 
-def _new_pool(workers: int) -> cf.ProcessPoolExecutor:
-    return cf.ProcessPoolExecutor(
-        max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_worker_init
-    )
-
-
-def _stop_pool(pool: cf.ProcessPoolExecutor, stop_running: bool) -> None:
-    if stop_running:  # their results are not wanted: do not wait for them
-        for proc in list((getattr(pool, "_processes", None) or {}).values()):
-            with contextlib.suppress(ProcessLookupError, OSError):
-                proc.terminate()
-    pool.shutdown(wait=True, cancel_futures=True)
+def _run_job(config: RunConfig) -> dict:
+    """A worker's run; never raises: an error is that run's record."""
+    try:
+        return _run_one(config)
+    except Exception as e:
+        return _failed(f"{type(e).__name__}: {one_line(e)}")
 
 
 def _run_all(
-    jobs: list[_Job], log_path: Path, workers: int, progress: bool
+    jobs: list[_Job], log_path: Path, workers: int, progress: bool, executor: str = "local"
 ) -> tuple[list[dict], BaseException | None]:
-    """Run ``jobs`` in ``workers`` spawned processes; each finished run is appended to
-    ``log_path`` (one JSON line, fsync'd) before the next is recorded. Returns the
-    records and the interruption (Ctrl-C / SIGTERM) that ended it early, if one did."""
+    """Run ``jobs`` on a study's executor (``tuning.executors``: ``workers`` spawned
+    processes, or Ray), ``workers`` at a time; each finished run is appended to
+    ``log_path`` (one JSON line, fsync'd) before the next is recorded. A run whose
+    worker dies is recorded as an error. Returns the records and the interruption
+    (Ctrl-C / SIGTERM) that ended it early, if one did."""
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=len(jobs), unit="run", desc="robustness", file=sys.stderr)
     records: list[dict] = []
-    pending = list(range(len(jobs)))
-    tries = [0] * len(jobs)
-    running: dict[cf.Future, int] = {}
+    pending = list(jobs)
     interrupted: BaseException | None = None
-    with _one_thread_per_library():
-        pool = _new_pool(workers)
     try:
-        with open(log_path, "a") as log:
+        with make_executor(executor, workers, died=_failed) as ex, open(log_path, "a") as log:
+            running: dict[object, _Job] = {}
             while pending or running:
-                with _one_thread_per_library():
-                    while pending and len(running) < workers:
-                        i = pending.pop(0)
-                        running[pool.submit(_run_one, jobs[i].config)] = i
-                done, _ = cf.wait(list(running), return_when=cf.FIRST_COMPLETED)
-                broken = False
-                for future in done:
-                    i = running.pop(future)
-                    try:
-                        result = future.result()
-                    except cf.process.BrokenProcessPool:
-                        # A worker died (a segfault in a native library, a kill): every run
-                        # in the pool fails with it; each gets tries of its own.
-                        tries[i] += 1
-                        broken = True
-                        if tries[i] < MAX_RUN_TRIES:
-                            pending.insert(0, i)
-                            continue
-                        result = _failed(f"worker process died {tries[i]} times")
-                    except Exception as e:
-                        result = _failed(f"{type(e).__name__}: {one_line(e)}")
-                    job = jobs[i]
+                while pending and len(running) < workers:
+                    job = pending.pop(0)
+                    running[ex.submit(_run_job, job.config)] = job
+                for handle, result in ex.wait(list(running)):
+                    job = running.pop(handle)
                     record = {"twin": job.twin, "params": job.params, "run": job.key, **result}
                     # Written whole, and recorded here exactly when it is in the file.
                     with deferred_signals():
@@ -407,16 +277,9 @@ def _run_all(
                         failed = sum(r["status"] != "ok" for r in records)
                         bar.set_postfix_str(f"{failed} failed", refresh=False)
                         bar.update(1)
-                if broken:
-                    pending[:0] = running.values()
-                    running.clear()
-                    _stop_pool(pool, stop_running=True)
-                    with _one_thread_per_library():
-                        pool = _new_pool(workers)
     except KeyboardInterrupt as e:  # Ctrl-C, or SIGTERM (twin.outcome.Terminated)
         interrupted = e
     finally:
-        _stop_pool(pool, stop_running=interrupted is not None or bool(running))
         if bar is not None:
             bar.close()
     return records, interrupted
@@ -804,6 +667,7 @@ def run_robustness(
     seed: int = 0,
     ranges: Ranges = DEFAULT_RANGES,
     workers: int | None = None,
+    executor: str = "local",
     overwrite: bool = False,
     progress: bool = True,
     conditions: str | None = None,
@@ -811,8 +675,9 @@ def run_robustness(
     """The parameters of ``params_file`` (the ``best_params.toml`` a study wrote) and
     the defaults (``MpcParams()``), each on ``task``'s twin (the nominal one) and on
     ``twins`` perturbed twins (``perturbed_twins(task.twin, twins, seed, ranges)``),
-    ``task``'s plant and trajectory for all; ``workers`` spawned processes (default:
-    every core). ``conditions`` says where ``task`` came from (kept in the inputs).
+    ``task``'s plant and trajectory for all; ``workers`` at a time on ``executor`` (a
+    study's: ``tuning.executors``; default every core, local processes). ``conditions``
+    says where ``task`` came from (kept in the inputs).
 
     Every input is checked, the plant started once, before ``out`` is created. ``out``
     is a ``ResultFolder`` (whole or untouched; an earlier robustness check there is
@@ -837,6 +702,7 @@ def run_robustness(
     if workers is None:
         workers = os.cpu_count() or 1
     _check_workers(workers)
+    parse_executor(executor)
     nominal = nominal_twin(task.twin)
     all_twins = [nominal, *perturbed_twins(task.twin, twins, seed, ranges)]
     sets = {"default": MpcParams(), "tuned": tuned}
@@ -856,6 +722,7 @@ def run_robustness(
         "mpc_latency": task.mpc_latency,
         "conditions": conditions,
         "workers": workers,
+        "executor": executor,
     }
     staging = folder.open()
     try:
@@ -885,7 +752,7 @@ def run_robustness(
         raise
 
     # From here on the staging folder is kept on any failure: runs.jsonl holds what ran.
-    records, interrupted = _run_all(jobs, staging / "runs.jsonl", workers, progress)
+    records, interrupted = _run_all(jobs, staging / "runs.jsonl", workers, progress, executor)
     return _finish(folder, records, interrupted, all_twins, len(jobs), inputs, record)
 
 
@@ -937,14 +804,20 @@ _DERIVED = ("summary.json", "report.md", "robustness.png")
 
 
 def resume_robustness(
-    out: str | Path, *, workers: int | None = None, progress: bool = True
+    out: str | Path,
+    *,
+    workers: int | None = None,
+    executor: str | None = None,
+    progress: bool = True,
 ) -> dict:
     """Go on with the robustness check in ``out`` (a folder ``run_robustness`` wrote,
     interrupted, or the ``OUT.partial-PID`` folder a killed one left): the runs not in
     its ``runs.jsonl`` are run with what it ran with (``robustness.json``), appended
     there, and the folder is written again whole, in place of ``OUT`` (a partial folder
     is removed once it is). A check with every run done runs nothing (its summary is
-    returned, with ``resumed`` 0). ``workers``: default the check's own."""
+    returned, with ``resumed`` 0). ``workers``, ``executor``: default the check's own."""
+    if executor is not None:
+        parse_executor(executor)
     source = _left_by_a_kill(Path(out))
     partial = re.fullmatch(r"(.+)\.partial-(\d+)", source.name)
     final = source.with_name(partial.group(1)) if partial else source
@@ -963,6 +836,7 @@ def resume_robustness(
         ]
         inputs = {k: record[k] for k in _INPUT_KEYS}
         inputs["workers"] = int(record["workers"])
+        inputs["executor"] = executor or str(record.get("executor", "local"))
     except InputError:
         raise
     except (KeyError, TypeError, ValueError, AttributeError) as e:
@@ -1002,7 +876,9 @@ def resume_robustness(
     except BaseException:
         folder.discard()
         raise
-    new, interrupted = _run_all(left, staging / "runs.jsonl", inputs["workers"], progress)
+    new, interrupted = _run_all(
+        left, staging / "runs.jsonl", inputs["workers"], progress, inputs["executor"]
+    )
     summary = _finish(folder, done + new, interrupted, twins, len(jobs), inputs, record)
     if partial:
         shutil.rmtree(source, ignore_errors=True)

@@ -39,7 +39,7 @@ import numpy as np
 from twin_cosim.controller.constraints import CLIP, OutcomeConstraints
 from twin_cosim.controller.watchdogs import Watchdogs
 from twin_cosim.tuning.executors import parse_executor
-from twin_cosim.tuning.objective import FAILED_J, objective
+from twin_cosim.tuning.objective import FAILED_J, objective, run_trial
 from twin_cosim.tuning.proposers import CONSTRAINED_METHODS, METHODS, make_proposer
 from twin_cosim.tuning.runtime import torch_threads
 from twin_cosim.tuning.space import MAX_SEED, SEED_RANGE, latin_hypercube
@@ -592,7 +592,7 @@ class Study:
                     task["started"] = time.time()
                     # the trial's twin after its parameters (the reference: the nominal twin)
                     x = task["x"] + (task.get("w", []) if task["kind"] != "reference" else [])
-                    handle = self.executor.submit(self.problem, x, task["fidelity"])
+                    handle = self.executor.submit(run_trial, self.problem, x, task["fidelity"])
                     self.running[handle] = task
                 if not self.running:
                     break

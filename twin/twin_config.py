@@ -33,6 +33,8 @@ A twin file (``--twin FILE``, TOML); a table turns its block on, its keys are op
     [noise]
     q_std = 2e-5          # rad
     v_std = 1e-3          # rad/s
+    [uncertainty]         # what a calibration does not know (twin.uncertainty)
+    delay_s = [0.004, 0.006]  # s; payload_kg, friction_scale, armature_scale too
 """
 
 from __future__ import annotations
@@ -42,22 +44,16 @@ from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from twin_cosim.twin.bounds import MAX_DELAY, MAX_PAYLOAD_KG, check_delay_period
 from twin_cosim.twin.config_files import describe, flag, is_number, number, read_mapping, toml_dumps
 from twin_cosim.twin.friction import FrictionParams
 from twin_cosim.twin.outcome import InputError
-from twin_cosim.twin.ur10e_params import CONTROL_PERIOD
+from twin_cosim.twin.uncertainty import Ranges
 
 if TYPE_CHECKING:  # pinocchio is imported where a robot is built, not with a twin file
     from twin_cosim.twin.model import DhDeltas, Ur10eDescription
 
-TABLES = ("payload", "armature", "kinematics", "friction", "delay", "noise")
-MAX_DELAY = 1.0  # s: anything longer is a typo (ms for s), not an actuator
-# The heaviest payload any command takes (a twin file's [payload], serve's and validate's
-# --payload): twice the UR10e's rated 12.5 kg. With the arm stretched out, gravity alone
-# then asks 1.25 times the model's shoulder torque limit (412 N m against 330; 0.81 at
-# 12.5 kg), so neither the plant nor the controller can hold the arm there, and a
-# larger number is a typo (g for kg) or another robot.
-MAX_PAYLOAD_KG = 25.0
+TABLES = ("payload", "armature", "kinematics", "friction", "delay", "noise", "uncertainty")
 # Typo guards, far beyond any tool's centre of mass and any geared joint's rotor.
 MAX_PAYLOAD_COM_M = 1.0
 MAX_ARMATURE = 10.0  # kg m^2
@@ -98,6 +94,9 @@ class TwinConfig:
     payload: PayloadParams | None = None
     armature: tuple[float, ...] | None = None
     kinematics: DhDeltas | None = None
+    # What the twin does not know (twin.uncertainty.Ranges): the box tune --uncertainty
+    # and robustness draw from; no part of the simulated twin itself.
+    uncertainty: Ranges | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "delay", _delay_seconds(self.delay, "delay"))
@@ -135,6 +134,8 @@ class TwinConfig:
             d["delay"] = {"seconds": self.delay}
         if self.noise is not None:
             d["noise"] = asdict(self.noise)
+        if self.uncertainty is not None:
+            d["uncertainty"] = self.uncertainty.to_dict()
         return d
 
     def to_toml(self) -> str:
@@ -169,7 +170,10 @@ class TwinConfig:
         kinematics = (
             _kinematics(d["kinematics"], f"{source} [kinematics]") if "kinematics" in d else None
         )
-        return cls(friction, delay, noise, payload, armature, kinematics)
+        uncertainty = None
+        if "uncertainty" in d:
+            uncertainty = Ranges.from_dict(d["uncertainty"], f"{source} [uncertainty]")
+        return cls(friction, delay, noise, payload, armature, kinematics, uncertainty)
 
 
 def _payload_mass(value: object, where: str) -> float:
@@ -260,17 +264,6 @@ def _delay_seconds(value: object, where: str) -> float:
     if seconds > MAX_DELAY:
         raise InputError(f"{where} must be at most {MAX_DELAY:g} s, got {value!r}")
     return seconds
-
-
-def check_delay_period(delay: float, source: str = "twin") -> None:
-    """The delay block holds whole 2 ms control periods; anything else would be rounded.
-    ``source`` names where the delay came from (a flag, a twin file) in the error."""
-    periods = delay / CONTROL_PERIOD
-    if abs(periods - round(periods)) > 1e-9:
-        raise InputError(
-            f"{source}: delay {delay:g} s is not a whole number of "
-            f"{CONTROL_PERIOD * 1e3:g} ms control periods; e.g. 0.004"
-        )
 
 
 def _delay_table(table: object, where: str) -> float:

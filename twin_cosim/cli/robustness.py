@@ -24,7 +24,8 @@ def add_robustness_command(sub: argparse._SubParsersAction) -> None:
             "study wrote) and with the defaults on the nominal twin and on "
             "--twins perturbed twins: a Latin hypercube from --seed over payload 0-5 kg, "
             "friction x0.5-x2, actuation delay 2-8 ms (whole 2 ms periods) and armature "
-            "x0.5-x2 (--ranges FILE to change them). The task, plant, nominal twin and MPC "
+            "x0.5-x2 (the nominal twin file's [uncertainty] table where it has one; --ranges "
+            "FILE to change them). The task, plant, nominal twin and MPC "
             "latency are those the parameters were tuned with (the file's [provenance]); "
             "the task and twin flags given change them (--delay alone changes that twin's "
             "delay; --twin FILE replaces it). For a file without provenance: the flags, "
@@ -70,12 +71,19 @@ def add_robustness_command(sub: argparse._SubParsersAction) -> None:
         help="runs at a time, one process each (default: every core; a resumed check: its own)",
     )
     p.add_argument(
+        "--executor",
+        default=None,
+        help="where the runs go, as tune's: local (default), ray (a local Ray instance) or "
+        "ray://HOST:PORT (a resumed check: its own)",
+    )
+    p.add_argument(
         "--ranges",
         type=Path,
         default=None,
         metavar="FILE",
         help="TOML/YAML/JSON: [low, high] of payload_kg, friction_scale, delay_s, "
-        "armature_scale (any of them; the others keep their defaults)",
+        "armature_scale (any of them; the others keep their defaults); replaces the "
+        "twin file's [uncertainty]",
     )
     p.add_argument(
         "--out",
@@ -140,7 +148,9 @@ def cmd_robustness(a: argparse.Namespace) -> int:
     given = task_fields(a, base_twin=tuned.config.twin if tuned is not None else None)
     flags = flags_of({k: v for k, v in given.items() if k != "payload_mass"})
     task, conditions = nominal_run(params_file, given, a.seed, a.mpc_latency, flags)
-    ranges = load_ranges(a.ranges) if a.ranges is not None else DEFAULT_RANGES
+    # the box: --ranges, else the nominal twin's own [uncertainty], else the defaults
+    ranges = load_ranges(a.ranges) if a.ranges is not None else task.twin.uncertainty
+    ranges = DEFAULT_RANGES if ranges is None else ranges
     out = a.out if a.out is not None else default_out(a.params)
     s = run_robustness(
         params_file or a.params,
@@ -150,6 +160,7 @@ def cmd_robustness(a: argparse.Namespace) -> int:
         seed=a.seed,
         ranges=ranges,
         workers=a.workers,
+        executor=a.executor or "local",
         overwrite=a.overwrite,
         progress=not a.quiet,
         conditions=conditions,
@@ -172,7 +183,7 @@ def _said(s: dict) -> int:
 def _resume(a: argparse.Namespace) -> int:
     from twin_cosim.tuning.robustness import resume_robustness
 
-    kept = ("command", "func", "resume", "workers", "quiet")  # the rest is in the record
+    kept = ("command", "func", "resume", "workers", "executor", "quiet")  # the rest: the record
     given = [
         f"--{k.replace('_', '-')}"
         for k, v in vars(a).items()
@@ -184,7 +195,7 @@ def _resume(a: argparse.Namespace) -> int:
             f"{', '.join(given)} cannot apply; leave {'them' if len(given) > 1 else 'it'} out, "
             "or start a new check into another --out"
         )
-    s = resume_robustness(a.resume, workers=a.workers, progress=not a.quiet)
+    s = resume_robustness(a.resume, workers=a.workers, executor=a.executor, progress=not a.quiet)
     if s["resumed"] == 0 and s["status"] == "complete":  # nothing was left
         print(f"{a.resume}: every run was done; nothing was left to run")
     elif s["resumed"]:

@@ -247,16 +247,18 @@ def add_tune_command(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--uncertainty",
         default=None,
-        metavar="off|ranges|FILE",
-        help="ranges: tune for the robot you may have at the cost of one simulation per "
-        "trial: each trial runs on one twin drawn from robustness's ranges (payload 0-5 kg, "
-        "friction and armature x0.5-x2, delay 2-8 ms in whole periods; FILE: a ranges file "
-        "as robustness --ranges reads), the GPs take the twin's factors as inputs, and the "
-        "acquisition maximises the CVaR (--risk-alpha) over a set of 8 twins, and each BO "
-        "trial runs on the one where its parameters likely do worst; the best is "
-        "the trial whose parameters have the best CVaR, re-run on the nominal twin and on "
-        "its likely worst twin. off "
-        "(default): every trial on the nominal twin",
+        metavar="on|off|ranges|FILE",
+        help="on: tune for the robot you may have at the cost of one simulation per "
+        "trial: each trial runs on one twin drawn from the twin file's [uncertainty] "
+        "table, else from robustness's ranges (payload 0-5 kg, friction and armature "
+        "x0.5-x2, delay 2-8 ms in whole periods; ranges: those even with a table; FILE: a "
+        "ranges file as robustness --ranges reads), the GPs take the twin's factors as "
+        "inputs, the acquisition maximises the CVaR (--risk-alpha) over a set of 8 twins, "
+        "and each BO trial runs on the twin where its parameters likely do worst (the set "
+        "and the ranges' corners); the best is the trial whose parameters have the best "
+        "CVaR, re-run on the nominal twin and on the 3 twins where it likely does worst. "
+        "off: every trial on the nominal twin. Default: on where the --twin file has an "
+        "[uncertainty] table, else off",
     )
     p.add_argument(
         "--risk-alpha",
@@ -455,20 +457,34 @@ def new_problem(a: argparse.Namespace, seed: int, method: str = "gp"):
         return SyntheticProblem(delay=0.05)
     # --robust's twins are drawn from the study's seed
     problem = TwinProblem(task=RunConfig(seed=seed), robust_seed=seed)
-    problem = replace(problem, constraints=_constraints(a, method), uncertainty=_uncertainty(a))
-    return with_flags(problem, a)
+    problem = with_flags(replace(problem, constraints=_constraints(a, method)), a)
+    return replace(problem, uncertainty=_uncertainty(a, problem.fidelity("high").twin, method))
 
 
-def _uncertainty(a: argparse.Namespace):
-    """The twin's uncertainty of a new study (None: the nominal twin)."""
+def _uncertainty(a: argparse.Namespace, twin, method: str):
+    """The twin's uncertainty of a new study (None: the nominal twin): --uncertainty's,
+    by default the twin file's ``[uncertainty]`` where it has one."""
     from twin_cosim.tuning.environment import TwinUncertainty
-    from twin_cosim.tuning.robustness import DEFAULT_RANGES, load_ranges
+    from twin_cosim.tuning.proposers import CONSTRAINED_METHODS
+    from twin_cosim.twin.uncertainty import DEFAULT_RANGES, load_ranges
 
-    if a.uncertainty in (None, "off"):
+    given = a.uncertainty
+    if given is None and twin.uncertainty is not None:
+        if method not in CONSTRAINED_METHODS:
+            raise InputError(
+                f"the twin file's [uncertainty] is tuned over by --method "
+                f"{' or '.join(CONSTRAINED_METHODS)}; give --uncertainty off to tune "
+                f"--method {method} on the nominal twin"
+            )
+        given = "on"
+    if given in (None, "off"):
         if a.risk_alpha is not None:
             raise InputError("--risk-alpha acts only with --uncertainty; drop it or add it")
         return None
-    ranges = DEFAULT_RANGES if a.uncertainty == "ranges" else load_ranges(a.uncertainty)
+    if given == "on":
+        ranges = twin.uncertainty if twin.uncertainty is not None else DEFAULT_RANGES
+    else:
+        ranges = DEFAULT_RANGES if given == "ranges" else load_ranges(given)
     alpha = 0.75 if a.risk_alpha is None else a.risk_alpha
     return TwinUncertainty(alpha=alpha, ranges=ranges)
 
