@@ -1,8 +1,8 @@
 """The tuner apart from the twin: simple regret on synthetic functions embedded in 12-D.
 
     .venv/bin/python bench/bench_synthetic.py [--functions branin2 hartmann6]
-        [--methods saasbo-map ax-default ax-saasbo] [--seeds 0 1 2] [--init 10]
-        [--iterations 30] [--out bench/results/synthetic]
+        [--embeddings 0 1] [--methods saasbo-map ax-default ax-saasbo] [--seeds 0 1 2]
+        [--init 10] [--iterations 30] [--out bench/results/synthetic]
     .venv/bin/python bench/bench_synthetic.py --table [--out DIR]
 
 The SAASBO paper's kind of problem (Eriksson & Jankowiak 2021): a standard function of a
@@ -13,8 +13,10 @@ inert. Functions (BoTorch's test functions, scaled from [0, 1] to their usual do
 - ``hartmann6``: Hartmann-6 (6 active variables), optimum -3.32237;
 - ``levy4``:     Levy-4 on [-10, 10]^4 (4 active variables, many local minima), optimum 0.
 
-The active variables sit at indices drawn once (``numpy.random.default_rng(1234)``
-permutation of 0..11, its first k), the same for every method and seed.
+The active variables sit at indices drawn once per embedding e
+(``numpy.random.default_rng(1234 + e)`` permutation of 0..11, its first k; ``--embeddings``,
+default 0), the same for every method and seed: another embedding is another problem
+for a model whose lengthscales or design favour some dimensions.
 
 Every method gets the same Latin-hypercube design (``tuning.space.latin_hypercube``, seed
 s) and then proposes one point at a time, sequentially, minimising the raw function value:
@@ -64,13 +66,14 @@ METHODS = ("saasbo-map", "gp", "vanilla", "ax-default", "ax-saasbo")
 class EmbeddedFunction:
     """f(x) for x in [0, 1]^12: a BoTorch test function of the active variables."""
 
-    def __init__(self, name: str) -> None:
+    def __init__(self, name: str, embedding: int = 0) -> None:
         import botorch.test_functions.synthetic as synthetic
 
         cls, kwargs, k, optimum = FUNCTIONS[name]
-        self.name, self.optimum = name, optimum
+        self.name, self.optimum, self.embedding = name, optimum, embedding
         self.f = getattr(synthetic, cls)(**kwargs)
-        self.active = np.sort(np.random.default_rng(ACTIVE_SEED).permutation(DIM)[:k])
+        rng = np.random.default_rng(ACTIVE_SEED + embedding)
+        self.active = np.sort(rng.permutation(DIM)[:k])
         self.low, self.high = (self.f.bounds[i].numpy() for i in (0, 1))
 
     def __call__(self, x: np.ndarray) -> float:
@@ -130,7 +133,7 @@ def run_one(fn: EmbeddedFunction, method: str, seed: int, args) -> dict:
         X, f = np.vstack([X, x]), np.append(f, fn(x))
         regret = f.min() - fn.optimum
         print(
-            f"\r{fn.name} {method} seed {seed}: BO {i + 1}/{args.iterations} "
+            f"\r{fn.name}/e{fn.embedding} {method} seed {seed}: BO {i + 1}/{args.iterations} "
             f"regret {regret:.4g} ({seconds[-1]:.1f} s)   ",
             end="", file=sys.stderr, flush=True,
         )  # fmt: skip
@@ -144,6 +147,7 @@ def run_one(fn: EmbeddedFunction, method: str, seed: int, args) -> dict:
         "iterations": args.iterations,
         "refit_every": args.refit_every if not method.startswith("ax-") else None,
         "nuts": list(args.nuts) if method == "ax-saasbo" else None,
+        "embedding": fn.embedding,
         "active": fn.active.tolist(),
         "regret": float(best[-1]),
         "regret_curve": best.tolist(),
@@ -158,21 +162,42 @@ def stored_runs(out: Path) -> list[dict]:
     return [json.loads(line) for path in sorted(out.glob("*.jsonl")) for line in path.open()]
 
 
+def _key(r: dict) -> tuple[str, int, str, int]:
+    return r["function"], r.get("embedding", 0), r["method"], r["seed"]
+
+
 def table(out: Path) -> None:
+    """Per problem (function, embedding) and method; then per method over the whole set:
+    the median and the worst of the runs' regrets, each run's regret divided by the
+    median regret of every method on its problem (so that no function's scale weighs
+    more than another's)."""
     runs = stored_runs(out)
-    print("| function | method | seeds | regret median | worst | mean | wall median [s] |")
-    print("|---|---|---|---|---|---|---|")
-    for name in FUNCTIONS:
+    print(
+        "| function | embedding | method | seeds | regret median | worst | mean | wall median [s] |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    problems = sorted(
+        {_key(r)[:2] for r in runs}, key=lambda p: (list(FUNCTIONS).index(p[0]), p[1])
+    )
+    scaled: dict[str, list[float]] = {}
+    for name, e in problems:
+        here = [r for r in runs if _key(r)[:2] == (name, e)]
+        scale = statistics.median(r["regret"] for r in here) or 1.0
         for method in METHODS:
-            rs = [r for r in runs if r["function"] == name and r["method"] == method]
+            rs = [r for r in here if r["method"] == method]
             if not rs:
                 continue
             reg = [r["regret"] for r in rs]
             wall = [r["wall_s"] for r in rs]
+            scaled.setdefault(method, []).extend(x / scale for x in reg)
             print(
-                f"| {name} | {method} | {len(rs)} | {statistics.median(reg):.4g} | "
+                f"| {name} | {e} | {method} | {len(rs)} | {statistics.median(reg):.4g} | "
                 f"{max(reg):.4g} | {statistics.fmean(reg):.4g} | {statistics.median(wall):.1f} |"
             )
+    print("\n| method | runs | regret / problem median: median | worst |")
+    print("|---|---|---|---|")
+    for method, xs in scaled.items():
+        print(f"| {method} | {len(xs)} | {statistics.median(xs):.3g} | {max(xs):.3g} |")
 
 
 def _refit(text: str) -> int | str:
@@ -185,6 +210,7 @@ def main(argv: list[str] | None = None) -> int:
                     choices=list(FUNCTIONS))  # fmt: skip
     ap.add_argument("--methods", nargs="+", default=["saasbo-map", "ax-default", "ax-saasbo"],
                     choices=METHODS)  # fmt: skip
+    ap.add_argument("--embeddings", nargs="+", type=int, default=[0])
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     ap.add_argument("--init", type=int, default=10)
     ap.add_argument("--iterations", type=int, default=30)
@@ -204,16 +230,17 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(args.threads)
     args.out.mkdir(parents=True, exist_ok=True)
-    done = {(r["function"], r["method"], r["seed"]) for r in stored_runs(args.out)}
+    done = {_key(r) for r in stored_runs(args.out)}
     for seed in args.seeds:
         for name in args.functions:
-            fn = EmbeddedFunction(name)
-            for method in args.methods:
-                if (name, method, seed) in done:
-                    continue
-                result = run_one(fn, method, seed, args)
-                with path.open("a") as fh:
-                    fh.write(json.dumps(result) + "\n")
+            for e in args.embeddings:
+                fn = EmbeddedFunction(name, e)
+                for method in args.methods:
+                    if (name, e, method, seed) in done:
+                        continue
+                    result = run_one(fn, method, seed, args)
+                    with path.open("a") as fh:
+                        fh.write(json.dumps(result) + "\n")
     table(args.out)
     return 0
 

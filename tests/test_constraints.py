@@ -178,8 +178,7 @@ def test_no_trial_within_the_constraints_writes_no_parameters(tmp_path, capsys):
 def test_a_study_of_the_uncertainty_finds_the_robust_point_not_the_nominal_one(tmp_path):
     """L gains 40 w^2 (1 - x_a)^2 with w uniform in [0, 1]: the nominal optimum (w = 0.5)
     is at x_a = 0.47, CVaR-0.75's at 0.69 (over the 8-twin risk set too), the worst
-    case's (w = 1) at 0.73; one evaluation per trial. BO trials run on their worst
-    twin, so the estimate leans to the worst case."""
+    case's (w = 1) at 0.73; one evaluation per trial."""
     settings = StudySettings(n_init=10, iterations=15, fidelity="low", workers=1, seed=0)
     result = run_study(settings, SyntheticProblem(uncertainty=RiskSet()), tmp_path / "r")
     best = result["best"]
@@ -189,12 +188,12 @@ def test_a_study_of_the_uncertainty_finds_the_robust_point_not_the_nominal_one(t
     # sequence, each BO trial's the risk set's twin where its x is likeliest to do worst
     design = [t["w"][0] for t in trials if t["kind"] == "design"]
     assert trials[0]["w"] == [0.5] and len(set(design)) == len(design) == 10
-    adversaries = RiskSet().adversaries(0)[:, 0].tolist()
-    assert adversaries[-2:] == [0.0, 1.0]  # the risk set, then the cube's corners
-    assert all(t["w"][0] in adversaries for t in trials if t["kind"] == "bo")
+    risk_set = RiskSet().risk_set(0)[:, 0].tolist()
+    assert all(t["w"][0] in risk_set for t in trials if t["kind"] == "bo")
     assert best["trial_metrics"] is not None and math.isfinite(best["risk"])
-    # checked where it does worst: w = 1, the corner no Sobol point of the set reaches
-    assert best["checked_on"]["w"] == [1.0] and best["checked_on"]["twins"] == 3
+    # checked on 3 twins of the set, the worst of them kept: L grows with w
+    assert best["checked_on"]["twins"] == 3 and best["checked_on"]["w"][0] in risk_set
+    assert best["checked_on"]["w"][0] >= sorted(risk_set)[-3]
 
 
 def test_a_study_of_the_uncertainty_runs_each_trial_on_its_own_twin(tmp_path, capsys):

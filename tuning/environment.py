@@ -79,13 +79,6 @@ class RiskSet:
         """The ``n_w`` values of w the risk measure is taken over (not the trials')."""
         return self.sobol(self.n_w, seed + 1)
 
-    def adversaries(self, seed: int) -> np.ndarray:
-        """Where a BO trial and the recommendation's check may run: the risk set and the
-        corners of w's cube, the twins a Sobol set of ``n_w`` rarely holds and a robust
-        controller most often fails on (the longest delay with the lightest arm)."""
-        corners = np.array(np.meshgrid(*[[0.0, 1.0]] * self.dim)).reshape(self.dim, -1).T
-        return np.vstack([self.risk_set(seed), corners])
-
     def nominal(self, base: object = None) -> np.ndarray:
         """The w of the nominal case (the reference trial's)."""
         return np.full(self.dim, 0.5)

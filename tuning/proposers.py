@@ -60,17 +60,13 @@ class SurrogateProposer:
             seconds += s.last.seconds
             self._constraints.append((s.model, thr))
         if study.env is not None:  # each point is judged over the risk set's twins
-            self._judge_on(study.env.risk_set(study.s.seed))
+            from botorch.models.transforms.input import AppendFeatures
+
+            W = torch_tensor(study.env.risk_set(study.s.seed))
+            for model in (self.surrogate.model, *(m for m, _ in self._constraints)):
+                model.input_transform = AppendFeatures(feature_set=W)
         self._fitted_on = n
         return (n, seconds, full)
-
-    def _judge_on(self, twins: np.ndarray) -> None:
-        """Every model appends ``twins`` (n_w, dim) to each point it is asked about."""
-        from botorch.models.transforms.input import AppendFeatures
-
-        W = torch_tensor(twins)
-        for model in (self.surrogate.model, *(m for m, _ in self._constraints)):
-            model.input_transform = AppendFeatures(feature_set=W)
 
     def _risk(self, study):
         from twin_cosim.tuning.acquisition import risk_objective
@@ -113,21 +109,17 @@ class SurrogateProposer:
         return np.concatenate([x[: study.problem.dim].numpy(), w]), fit
 
     def worst_twins(self, study, x, risk, k: int = 1, explore: bool = True) -> np.ndarray:
-        """The ``k`` twins of the study's adversaries (``RiskSet.adversaries``) where x
-        may do worst, worst first, by its feasibility-weighted value over the posterior
-        samples. ``explore``: the lowest lower confidence bounds (mean - std), as
-        StableOpt picks its adversary (Bogunovic et al. 2018); a study of the uncertainty
-        runs each BO trial on the first, so that what the acquisition believes robust is
-        tried where it would fail. Else the lowest means: where the GPs expect the worst
-        (the twins a recommendation is checked on)."""
+        """The ``k`` twins of the risk set where x may do worst, worst first, by its
+        feasibility-weighted value over the posterior samples. ``explore``: the lowest
+        lower confidence bounds (mean - std), as StableOpt picks its adversary (Bogunovic
+        et al. 2018); a study of the uncertainty runs each BO trial on the first, so that
+        what the acquisition believes robust is tried where it would fail. Else the
+        lowest means: where the GPs expect the worst (the twins a recommendation is
+        checked on: by the bound, the check went where the GPs knew least)."""
         from twin_cosim.tuning.acquisition import twin_values
 
-        twins = study.env.adversaries(study.s.seed)
-        self._judge_on(twins)
-        try:
-            values = twin_values(self.surrogate.model, self._constraints, x, risk)
-        finally:
-            self._judge_on(study.env.risk_set(study.s.seed))
+        twins = study.env.risk_set(study.s.seed)
+        values = twin_values(self.surrogate.model, self._constraints, x, risk)
         low = values.mean(0) - (values.std(0) if explore else 0.0)
         return twins[np.argsort(low)[:k]]
 
@@ -141,7 +133,8 @@ class SurrogateProposer:
         return risk_values(self.surrogate.model, self._constraints, X, self._risk(study)).numpy()
 
     def worst_twins_of(self, study, trial: dict, k: int) -> np.ndarray:
-        """The w of the ``k`` adversaries where a trial's parameters likely do worst."""
+        """The w of the ``k`` twins of the risk set where a trial's parameters likely do
+        worst."""
         self.fit(study)
         x = study._inputs([trial], with_w=False)[0]
         return self.worst_twins(study, x, self._risk(study), k, explore=False)

@@ -67,8 +67,8 @@ MAXIMA = {"seed": MAX_SEED, "n_init": 100_000}
 # A constrained study models a constraint once a trial's value came above this (log of
 # quantity over bound: within a factor e of it).
 NEAR = -1.0
-# The recommendation of a study of the uncertainty is re-run on this many adversaries
-# (the risk set and the corners of the ranges) where the GPs expect it to do worst.
+# The recommendation of a study of the uncertainty is re-run on this many twins of the
+# risk set, where the GPs expect it to do worst.
 CHECKED_TWINS = 3
 
 
@@ -696,10 +696,10 @@ class Study:
         """A study of the twin's uncertainty: the trial at ``fidelity`` whose parameters
         have the best posterior risk measure over the risk set's twins, re-run on the
         nominal twin (its metrics are that run's, J against the reference's) and on the
-        ``checks`` adversaries where the GPs expect it to do worst (``checked_on``, the
-        worst of them); the next best where a re-run fails or breaks a constraint,
-        ``tries`` of them at most. Its own run (one twin of the range, drawn for it) is
-        kept as ``trial_metrics``."""
+        ``checks`` twins of the risk set where the GPs expect it to do worst
+        (``checked_on``, the worst of them); the next best where a re-run fails or breaks
+        a constraint, ``tries`` of them at most. Its own run (one twin of the range, drawn
+        for it) is kept as ``trial_metrics``."""
         ok = [t for t in self.trials if t["fidelity"] == fidelity and t["status"] == "ok"]
         if not ok:
             return None

@@ -254,8 +254,8 @@ def add_tune_command(sub: argparse._SubParsersAction) -> None:
         "x0.5-x2, delay 2-8 ms in whole periods; ranges: those even with a table; FILE: a "
         "ranges file as robustness --ranges reads), the GPs take the twin's factors as "
         "inputs, the acquisition maximises the CVaR (--risk-alpha) over a set of 8 twins, "
-        "and each BO trial runs on the twin where its parameters likely do worst (the set "
-        "and the ranges' corners); the best is the trial whose parameters have the best "
+        "and each BO trial runs on the twin of the set where its parameters likely do worst; "
+        "the best is the trial whose parameters have the best "
         "CVaR, re-run on the nominal twin and on the 3 twins where it likely does worst. "
         "off: every trial on the nominal twin. Default: on where the --twin file has an "
         "[uncertainty] table, else off",
@@ -613,8 +613,15 @@ def _print_result(result: dict, folder: Path, problem) -> None:
             "fidelity held them" + (f"; the defaults broke {', '.join(broke)}" if broke else "")
         )
         if not best:
+            what = (
+                "no trial held every constraint"
+                if getattr(problem, "uncertainty", None) is None
+                else "no parameters of the best 3 by CVaR held every constraint on the "
+                "nominal twin and on their 3 likely worst twins (narrow the ranges, "
+                "--uncertainty)"
+            )
             print(
-                "no trial held every constraint: nothing was written to best_params.toml "
+                f"{what}: nothing was written to best_params.toml "
                 "(widen --bounds or the constraints, or give the study more --iterations)"
             )
     if best:
