@@ -714,15 +714,17 @@ class Study:
             }  # fmt: skip
             if not self.feasible(chosen):
                 continue
-            runs = []  # (J, w, metrics): the check stops at the first twin that breaks
+            runs, held = [], True  # (J, w, metrics); the check stops where one breaks
             for w in self.proposer.worst_twins_of(self, t, checks):
                 m = self.problem.evaluate(np.concatenate([t["x"], w]), fidelity)
                 runs.append((objective(m, ref["metrics"], self.s.alpha), w.tolist(), m))
-                if not self.feasible({"status": m["status"], "metrics": m}):
+                held = self.feasible({"status": m["status"], "metrics": m})
+                if not held:
                     break
-            _, w, m = max(runs, key=lambda r: r[0])  # the worst twin of the check
+            # the twin that broke it, else the worst of the check
+            _, w, m = runs[-1] if not held else max(runs, key=lambda r: r[0])
             chosen["checked_on"] = {"w": w, "metrics": m, "twins": len(runs)}
-            if self.feasible({"status": m["status"], "metrics": m}):
+            if held:
                 return chosen
         return None
 
