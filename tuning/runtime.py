@@ -24,6 +24,9 @@ def torch_threads(workers_here: int) -> Iterator[int]:
     (bench/README.md). Restores the previous count on exit."""
     import torch
 
+    # GPyTorch's interpolation builds sparse tensors of its own, valid by construction;
+    # said explicitly, torch stops warning once per process that the checks are off.
+    torch.sparse.check_sparse_tensor_invariants.disable()
     before = torch.get_num_threads()
     threads = max(1, (os.cpu_count() or 1) - workers_here)
     torch.set_num_threads(threads)
