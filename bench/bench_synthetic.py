@@ -167,37 +167,48 @@ def _key(r: dict) -> tuple[str, int, str, int]:
 
 
 def table(out: Path) -> None:
-    """Per problem (function, embedding) and method; then per method over the whole set:
-    the median and the worst of the runs' regrets, each run's regret divided by the
-    median regret of every method on its problem (so that no function's scale weighs
-    more than another's)."""
+    """Per problem (function, embedding) and method; then, for the methods that ran on
+    every problem, the median and the worst over the whole set of each run's regret
+    divided by the median regret of those methods on its problem (so that no function's
+    scale weighs more than another's)."""
     runs = stored_runs(out)
     print(
         "| function | embedding | method | seeds | regret median | worst | mean | wall median [s] |"
     )
     print("|---|---|---|---|---|---|---|---|")
-    problems = sorted(
-        {_key(r)[:2] for r in runs}, key=lambda p: (list(FUNCTIONS).index(p[0]), p[1])
-    )
-    scaled: dict[str, list[float]] = {}
+    order = list(FUNCTIONS)
+    problems = sorted({_key(r)[:2] for r in runs}, key=lambda p: (order.index(p[0]), p[1]))
     for name, e in problems:
-        here = [r for r in runs if _key(r)[:2] == (name, e)]
-        scale = statistics.median(r["regret"] for r in here) or 1.0
         for method in METHODS:
-            rs = [r for r in here if r["method"] == method]
+            rs = [r for r in runs if _key(r)[:3] == (name, e, method)]
             if not rs:
                 continue
             reg = [r["regret"] for r in rs]
             wall = [r["wall_s"] for r in rs]
-            scaled.setdefault(method, []).extend(x / scale for x in reg)
             print(
                 f"| {name} | {e} | {method} | {len(rs)} | {statistics.median(reg):.4g} | "
                 f"{max(reg):.4g} | {statistics.fmean(reg):.4g} | {statistics.median(wall):.1f} |"
             )
-    print("\n| method | runs | regret / problem median: median | worst |")
-    print("|---|---|---|---|")
+    everywhere = [
+        m for m in METHODS if all(any(_key(r)[:3] == (*p, m) for r in runs) for p in problems)
+    ]
+    if len(everywhere) < 2:
+        return
+    scaled: dict[str, list[float]] = {m: [] for m in everywhere}
+    for p in problems:
+        here = [r for r in runs if _key(r)[:2] == p and r["method"] in everywhere]
+        scale = statistics.median(r["regret"] for r in here) or 1.0
+        for r in here:
+            scaled[r["method"]].append(r["regret"] / scale)
+    names = ", ".join(everywhere)
+    print(f"\nOver the {len(problems)} problems, regret / the problem's median of {names}:\n")
+    print("| method | runs | median | worst | mean |")
+    print("|---|---|---|---|---|")
     for method, xs in scaled.items():
-        print(f"| {method} | {len(xs)} | {statistics.median(xs):.3g} | {max(xs):.3g} |")
+        print(
+            f"| {method} | {len(xs)} | {statistics.median(xs):.3g} | {max(xs):.3g} | "
+            f"{statistics.fmean(xs):.3g} |"
+        )
 
 
 def _refit(text: str) -> int | str:

@@ -307,6 +307,7 @@ class Study:
         self._ahead: tuple[str, np.ndarray] | None = None
         # Proposals made while a worker waited / while every worker was busy.
         self.proposals = {"critical": 0, "ahead": 0}
+        self._progress = False  # run's: a status line for the re-runs after the trials
 
     # -- state derived from the stored trials -------------------------------------------
     def _done(self, key: str) -> bool:
@@ -553,6 +554,7 @@ class Study:
 
     # -- the loop -----------------------------------------------------------------------
     def run(self, progress: bool = True) -> dict:
+        self._progress = progress
         total = 1 + self.s.n_init + self.s.iterations
         if len(self.fidelities) == 2:
             total += 1 + self.s.promote_top  # the high-fidelity reference, the promotions
@@ -707,6 +709,7 @@ class Study:
         ref = self.reference(fidelity)
         for k in np.argsort(-values)[:tries]:
             t = ok[int(k)]
+            self._status(f"checking trial {t['index']}'s parameters on the nominal twin")
             metrics = self.problem.evaluate(np.array(t["x"]), fidelity)  # the nominal twin
             chosen = {
                 **t, "metrics": metrics, "trial_metrics": t["metrics"],
@@ -715,7 +718,8 @@ class Study:
             if not self.feasible(chosen):
                 continue
             runs, held = [], True  # (J, w, metrics); the check stops where one breaks
-            for w in self.proposer.worst_twins_of(self, t, checks):
+            for i, w in enumerate(self.proposer.worst_twins_of(self, t, checks), 1):
+                self._status(f"checking trial {t['index']}'s parameters on twin {i} of {checks}")
                 m = self.problem.evaluate(np.concatenate([t["x"], w]), fidelity)
                 runs.append((objective(m, ref["metrics"], self.s.alpha), w.tolist(), m))
                 held = self.feasible({"status": m["status"], "metrics": m})
@@ -727,6 +731,12 @@ class Study:
             if held:
                 return chosen
         return None
+
+    def _status(self, text: str) -> None:
+        if self._progress:
+            import sys
+
+            print(text, file=sys.stderr, flush=True)
 
     def constraint_summary(self, fidelity: str) -> dict | None:
         """A constrained study's bounds, how many trials at ``fidelity`` held them, and
@@ -795,6 +805,7 @@ class Study:
         user would see, not those of the first third."""
         out = {"fidelity": fidelity, "task_fraction": 1.0}
         for name, p in (("default", self.problem.task.params), ("best", params)):
+            self._status(f"running the {name} parameters on the whole task")
             s = self._rerun(p, fidelity, full_task=True)
             e = s.get("tracking_error_mm") or {}
             out[name] = {
