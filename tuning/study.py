@@ -68,8 +68,10 @@ MAXIMA = {"seed": MAX_SEED, "n_init": 100_000}
 # quantity over bound: within a factor e of it).
 NEAR = -1.0
 # The recommendation of a study of the uncertainty is re-run on this many twins of the
-# risk set, where the GPs expect it to do worst.
+# risk set, where the GPs expect it to do worst; of the trials with the best posterior
+# risk, this many are tried (3 tries gave no parameters on seed 1: bench/README.md).
 CHECKED_TWINS = 3
+CHECKED_CANDIDATES = 8
 
 
 def torch_cat(columns: list) -> object:
@@ -694,7 +696,9 @@ class Study:
             params.save(self.store.folder / "best_params.toml", self.provenance(best, params))
         return summary
 
-    def recommend(self, fidelity: str, tries: int = 3, checks: int = CHECKED_TWINS) -> dict | None:
+    def recommend(
+        self, fidelity: str, tries: int = CHECKED_CANDIDATES, checks: int = CHECKED_TWINS
+    ) -> dict | None:
         """A study of the twin's uncertainty: the trial at ``fidelity`` whose parameters
         have the best posterior risk measure over the risk set's twins, re-run on the
         nominal twin (its metrics are that run's, J against the reference's) and on the

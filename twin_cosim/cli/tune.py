@@ -256,7 +256,8 @@ def add_tune_command(sub: argparse._SubParsersAction) -> None:
         "inputs, the acquisition maximises the CVaR (--risk-alpha) over a set of 8 twins, "
         "and each BO trial runs on the twin of the set where its parameters likely do worst; "
         "the best is the trial whose parameters have the best "
-        "CVaR, re-run on the nominal twin and on the 3 twins where it likely does worst. "
+        "CVaR, re-run on the nominal twin and on the 3 twins where it likely does worst "
+        "(else the next best, 8 at most). "
         "off: every trial on the nominal twin. Default: on where the --twin file has an "
         "[uncertainty] table, else off",
     )
@@ -597,6 +598,8 @@ def _errors(full: dict) -> str:
 
 
 def _print_result(result: dict, folder: Path, problem) -> None:
+    from twin_cosim.tuning.study import CHECKED_CANDIDATES, CHECKED_TWINS
+
     best = result.get("best")
     print(
         f"study: {folder} ({result['trials']} trials, {result['failed']} failed"
@@ -616,9 +619,9 @@ def _print_result(result: dict, folder: Path, problem) -> None:
             what = (
                 "no trial held every constraint"
                 if getattr(problem, "uncertainty", None) is None
-                else "no parameters of the best 3 by CVaR held every constraint on the "
-                "nominal twin and on their 3 likely worst twins (narrow the ranges, "
-                "--uncertainty)"
+                else f"no parameters of the best {CHECKED_CANDIDATES} by CVaR held every "
+                f"constraint on the nominal twin and on their {CHECKED_TWINS} likely worst "
+                "twins (narrow the ranges, --uncertainty)"
             )
             print(
                 f"{what}: nothing was written to best_params.toml "
