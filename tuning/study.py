@@ -709,6 +709,7 @@ class Study:
         ok = [t for t in self.trials if t["fidelity"] == fidelity and t["status"] == "ok"]
         if not ok:
             return None
+        self._status(f"the best posterior CVaR: the GPs over {len(self.trials)} trials")
         values = self.proposer.risk_values(self, ok)
         ref = self.reference(fidelity)
         for k in np.argsort(-values)[:tries]:
