@@ -35,6 +35,14 @@ def _open_loop(plant, steps: int = 250) -> np.ndarray:
         plant.teardown()
 
 
+def _each_refused(path, bad: dict[str, str]) -> None:
+    """Each twin file text of ``bad`` is refused with its message."""
+    for text, message in bad.items():
+        path.write_text(text)
+        with pytest.raises(InputError, match=re.escape(message)):
+            load_twin_config(path)
+
+
 def test_tables_read_back_equal_and_bad_values_are_refused(tmp_path):
     path = tmp_path / "twin.toml"
     path.write_text(CALIBRATED.to_toml())
@@ -54,10 +62,7 @@ def test_tables_read_back_equal_and_bad_values_are_refused(tmp_path):
         "[armature]\nvalues = [0.1, 0.1, 0.1, 0.1, 0.1, 50]\n": "at most 10 kg m^2 per joint",
         "[payloads]\nmass = 2\n": "unknown table 'payloads'; use payload, armature, kinematics",
     }
-    for text, message in bad.items():
-        path.write_text(text)
-        with pytest.raises(InputError, match=re.escape(message)):
-            load_twin_config(path)
+    _each_refused(path, bad)
 
 
 def test_every_plant_honours_the_payload_centre_of_mass_and_the_armature(fmu_path):
@@ -254,7 +259,4 @@ def test_the_uncertainty_table_reads_back_and_bad_ranges_are_refused(tmp_path):
         "[uncertainty]\nfriction_scale = 2\n": "friction_scale must be [low, high], got 2",
         "uncertainty = 3\n": "[uncertainty] must be a table of ranges",
     }
-    for text, message in bad.items():
-        path.write_text(text)
-        with pytest.raises(InputError, match=re.escape(message)):
-            load_twin_config(path)
+    _each_refused(path, bad)
