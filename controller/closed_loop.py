@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from twin_cosim.controller import native
 from twin_cosim.controller.components import FeedbackComponent, MpcComponent
 from twin_cosim.controller.feedback import FeedbackLaw
 from twin_cosim.controller.metrics import summarize, tool_positions, tool_rotation, tracking_error
@@ -135,6 +136,7 @@ def assemble(config: RunConfig) -> ClosedLoop:
             sample_period=1.0 / FEEDBACK_RATE,
             # Twice UR's joint speed limits: beyond them the simulation has blown up.
             v_max=2.0 * robot.v_max,
+            bounds=native.bounds_test(),
         ),
         FEEDBACK_RATE,
     )
@@ -166,7 +168,7 @@ def _recorder(
     signals["sat"] = (fb_c.outputs["saturated"], ["saturated"])
     derived["p_des"] = (["p_des_x", "p_des_y", "p_des_z"], lambda rows: traj.sample(rows[:, 0])[0])
     derived["tool_rotation"] = (["tool_rotation"], tool_rotation(robot))
-    return TimeSeriesRecorder(signals, derived=derived)
+    return TimeSeriesRecorder(signals, derived=derived, gather=native.row_gatherer())
 
 
 def simulate(

@@ -91,17 +91,16 @@ class FeedbackComponent(Component):
 
     def setup(self, t0_ns: int) -> None:
         self._q, self._v, self._plan = self.inputs["q"], self.inputs["v"], self.inputs["plan"]
-        self._tau, self._u = self.outputs["tau"], self.outputs["u"]
-        self._p, self._sat = self.outputs["p"], self.outputs["saturated"]
-        self._command = self.law.bind(self._q, self._v, self._tau, self._u, self._p)
+        out = self.outputs
+        self._command = self.law.bind(
+            self._q, self._v, out["tau"], out["u"], out["p"], out["saturated"]
+        )
 
     def step(self, t_ns: int, dt_ns: int) -> None:
         sol = self._plan.at(t_ns)
         if sol is None:
             raise StopSimulation("feedback ran before the first MPC solution", t_ns, "error")
-        sat = self._command(sol, t_ns * 1e-9)
-        if not math.isfinite(self._tau @ self._tau):
+        if not self._command(sol, t_ns * 1e-9):
             raise ComponentError(
                 f"feedback computed a non-finite torque at t = {t_ns * 1e-9:.3f} s", t_ns
             )
-        self._sat[0] = 1.0 if sat else 0.0

@@ -14,6 +14,7 @@ plant) adds g(q) back.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -148,13 +149,20 @@ class FeedbackLaw:
         tau: np.ndarray,
         u_sat: np.ndarray,
         p: np.ndarray,
+        saturated: np.ndarray,
     ) -> Callable[[MpcSolution, float], bool]:
         """``command`` over buffers given once: ``step(sol, t)`` reads q and v, writes tau,
-        sat(u~) and p, and returns whether u~ was saturated. A law has one binding (a new
-        one replaces it). Compiled, the step is one call into C++."""
+        sat(u~), p and ``saturated[0]`` (1.0 when u~ was saturated, else 0.0), and returns
+        whether tau is finite. A law has one binding (a new one replaces it). Compiled,
+        the step is one call into C++."""
         if self._compiled is None:
-            return lambda sol, t: self.command(sol, t, q, v, tau, u_sat, p)
-        self._compiled.bind(q, v, tau, u_sat, p)
+
+            def step(sol: MpcSolution, t: float) -> bool:
+                saturated[0] = 1.0 if self.command(sol, t, q, v, tau, u_sat, p) else 0.0
+                return math.isfinite(tau @ tau)
+
+            return step
+        self._compiled.bind(q, v, tau, u_sat, p, saturated)
         return self._compiled.step
 
     def _terms(self, sol: MpcSolution, t: float, q: np.ndarray, v: np.ndarray):

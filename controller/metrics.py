@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+from twin_cosim.controller import native
 from twin_cosim.controller.run_config import FEEDBACK_RATE, RunConfig
 from twin_cosim.controller.trajectories import Trajectory
 from twin_cosim.twin.limits import JointLimits
@@ -31,14 +32,27 @@ def run_status(outcome: RunOutcome) -> tuple[str, ExitCode]:
     return "ok", ExitCode.OK
 
 
+def tool_placements(robot: RobotModel, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """tool0's positions (n, 3) and rotations (n, 3, 3) at joint configurations q (n, nq):
+    one forward kinematics a row, compiled where the module is (``_native``), else
+    through Pinocchio's binding (the reference, the same arithmetic)."""
+    q = np.ascontiguousarray(q, dtype=float)
+    ext = native.module()
+    if ext is not None:
+        positions, rotations = ext.frame_placements(robot.model, robot.tool_id, q)
+        return positions, rotations.reshape(-1, 3, 3)
+    data = robot.create_data()
+    positions, rotations = np.empty((len(q), 3)), np.empty((len(q), 3, 3))
+    for k, qk in enumerate(q):
+        pin.forwardKinematics(robot.model, data, qk)
+        placement = pin.updateFramePlacement(robot.model, data, robot.tool_id)
+        positions[k], rotations[k] = placement.translation, placement.rotation
+    return positions, rotations
+
+
 def tool_positions(robot: RobotModel, q: np.ndarray) -> np.ndarray:
     """tool0 positions (n, 3) of joint configurations q (n, nq)."""
-    data = robot.create_data()
-    out = np.empty((len(q), 3))
-    for k, qk in enumerate(q):
-        pin.framesForwardKinematics(robot.model, data, qk)
-        out[k] = data.oMf[robot.tool_id].translation
-    return out
+    return tool_placements(robot, q)[0]
 
 
 def tool_rotation(robot: RobotModel) -> callable:
@@ -47,14 +61,10 @@ def tool_rotation(robot: RobotModel) -> callable:
     for rows of chunks given in order. A gripper, a cable or a camera on the flange
     turns with it; the paper's task holds the orientation, so this is what the MPC's
     orientation weight lets go."""
-    data = robot.create_data()
     start: list[np.ndarray] = []
 
     def angles(rows: np.ndarray) -> np.ndarray:
-        rotations = np.empty((len(rows), 3, 3))
-        for k, qk in enumerate(rows[:, 1 : 1 + robot.nq]):
-            pin.framesForwardKinematics(robot.model, data, qk)
-            rotations[k] = data.oMf[robot.tool_id].rotation
+        rotations = tool_placements(robot, rows[:, 1 : 1 + robot.nq])[1]
         if not start and len(rows):
             start.append(rotations[0].copy())
         # the angle of each R0^T R, as atan2(|sin|, cos): exact near 0 and near pi, where

@@ -12,6 +12,7 @@ import os
 import sys
 from types import ModuleType
 
+from twin_cosim.twin.observers import BoundsTest, RowGatherer, gather_rows, within_bounds
 from twin_cosim.twin.outcome import InputError
 
 _loaded: list[ModuleType | None] = []
@@ -45,3 +46,21 @@ def module() -> ModuleType | None:
             _native = None
         _loaded.append(_native)
     return _loaded[0]
+
+
+def row_gatherer() -> RowGatherer:
+    """The recorder's per-sample copy (``TimeSeriesRecorder(gather=...)``): compiled, or
+    numpy's ``gather_rows``."""
+    ext = module()
+    if ext is None:
+        return gather_rows
+    return lambda signals, chunk: ext.RowGather(list(signals), chunk, len(chunk)).write
+
+
+def bounds_test() -> BoundsTest:
+    """The divergence monitor's per-sample test (``DivergenceMonitor(bounds=...)``):
+    compiled, or Python's ``within_bounds``."""
+    ext = module()
+    if ext is None:
+        return within_bounds
+    return lambda q, v, lo, hi, v_hi=None: ext.StateBounds(q, v, lo, hi, v_hi).within

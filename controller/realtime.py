@@ -159,8 +159,8 @@ def run_realtime(
     rows = np.full((n_periods, len(COLUMNS)), np.nan)
     nq = robot.nq
     q, v = np.zeros(nq), np.zeros(nq)
-    tau, u, p = np.zeros(nq), np.zeros(nq), np.zeros(3)
-    command = law.bind(q, v, tau, u, p)  # q, v read in place by io.read
+    tau, u, p, saturated = np.zeros(nq), np.zeros(nq), np.zeros(3), np.zeros(1)
+    command = law.bind(q, v, tau, u, p, saturated)  # q, v read in place by io.read
     guard = _Guard(w, robot)
     k = 0
     previous = 0.0  # when the period before began (monotonic clock)
@@ -192,7 +192,8 @@ def run_realtime(
                     newer = block.read_plan()
                     if newer is not None:
                         seq, sol = newer
-                sat = command(sol, t)
+                command(sol, t)  # a non-finite tau: the guard's first check
+                sat = saturated[0] == 1.0
                 p_des = trajectory.positions(np.array([t]))[0]
                 error = float(np.linalg.norm(p - p_des))
                 age = t - sol.t0

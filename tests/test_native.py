@@ -15,10 +15,12 @@ import pytest
 from twin_cosim.controller import native
 from twin_cosim.controller.closed_loop import simulate
 from twin_cosim.controller.feedback import FeedbackLaw
+from twin_cosim.controller.metrics import tool_placements
 from twin_cosim.controller.mpc import MpcSolution, TorqueMpc
 from twin_cosim.controller.params import MpcParams
 from twin_cosim.controller.run_config import RunConfig
 from twin_cosim.controller.trajectories import make_trajectory
+from twin_cosim.twin.observers import gather_rows, within_bounds
 
 Q0 = np.array([0.3, -1.2, 1.4, -1.5, -1.5, 0.2])
 
@@ -189,34 +191,108 @@ def test_a_wrong_compiled_setting_is_the_users_error_before_anything_is_written(
 
 def test_a_bound_step_is_the_command_and_refuses_wrong_buffers(robot, python_path):
     """``bind``: the compiled step over the component's own arrays writes what ``command``
-    writes (a new plan read when another is given); arrays it cannot use are refused."""
+    writes and the saturation flag (a new plan read when another is given), and says
+    whether tau is finite; arrays it cannot use are refused."""
     law = FeedbackLaw(robot, MpcParams(Kp=2.0, Kd=0.3))
     with python_path:
         reference = FeedbackLaw(robot, MpcParams(Kp=2.0, Kd=0.3))
     q, v = Q0 + 0.01, np.full(6, 0.2)
-    tau, u, p = np.zeros(6), np.zeros(6), np.zeros(3)
-    step = law.bind(q, v, tau, u, p)
-    python_out = np.zeros(6), np.zeros(6), np.zeros(3)
+    tau, u, p, sat = np.zeros(6), np.zeros(6), np.zeros(3), np.full(1, 7.0)
+    step = law.bind(q, v, tau, u, p, sat)
+    python_out = np.zeros(6), np.zeros(6), np.zeros(3), np.full(1, 7.0)
     python_step = reference.bind(q, v, *python_out)  # the Python path's binding
     rng = np.random.default_rng(5)
     plans_seen: list[MpcSolution] = []
+    flags = set()
     for i in range(3):
         xs = np.hstack([Q0 + 0.02 * rng.standard_normal((21, 6)), rng.standard_normal((21, 6))])
         sol = MpcSolution(t0=0.004 * i, dt=0.0025, xs=xs, us=rng.uniform(-50, 50, (20, 6)))
+        sol.us[:, 0] *= 1.0 if i < 2 else 100.0  # the last plan saturates the base
         for t in (0.004 * i, 0.004 * i + 0.003):
             # command and the binding share the compiled law's plan: mixed, each its own
             other = np.zeros(6), np.zeros(6), np.zeros(3)
-            law.command(plans_seen[-1] if plans_seen else sol, t, q, v, *other)
-            assert step(sol, t) == python_step(sol, t)
-            for a, b in zip(python_out, (tau, u, p)):
+            saturated = law.command(plans_seen[-1] if plans_seen else sol, t, q, v, *other)
+            assert step(sol, t) is python_step(sol, t) is True
+            for a, b in zip(python_out, (tau, u, p, sat)):
                 np.testing.assert_allclose(b, a, rtol=0, atol=1e-12)
             assert np.abs(tau).max() > 1.0  # gravity and the plan's torques: written
+            flags.add(sat[0])
+            if not plans_seen:
+                assert sat[0] == (1.0 if saturated else 0.0)
         plans_seen.append(sol)
+    assert flags == {0.0, 1.0}
+    # A plan that makes a torque non-finite: both say so (and the flag: saturated, as a
+    # NaN counts).
+    bad_plan = MpcSolution(t0=0.0, dt=0.0025, xs=xs, us=np.full((20, 6), np.nan))
+    assert step(bad_plan, 0.0) is python_step(bad_plan, 0.0) is False
+    assert sat[0] == python_out[3][0] == 1.0
     for bad, why in (
         (np.zeros(6, dtype=np.float32), "a contiguous float64 array of 6"),
         (np.zeros(12)[::2], None),
         (np.zeros(5), "a contiguous float64 array of 6"),
     ):
         with pytest.raises((ValueError, BufferError)) as e:
-            law.bind(q, v, bad, u, p)
+            law.bind(q, v, bad, u, p, sat)
         assert why is None or why in str(e.value)
+    with pytest.raises(ValueError, match="saturated: a contiguous float64 array of 1"):
+        law.bind(q, v, tau, u, p, np.zeros(2))
+
+
+def test_the_recorders_compiled_rows_are_numpys():
+    """The compiled row writer copies what ``gather_rows`` copies, any signal sizes, and
+    refuses a row outside the chunk and a signal it cannot read in place."""
+    rng = np.random.default_rng(3)
+    signals = (rng.standard_normal(6), rng.standard_normal(3), np.array([np.nan]), np.ones(2))
+    chunks = np.zeros((4, 13)), np.zeros((4, 13))
+    writers = native.row_gatherer()(signals, chunks[0]), gather_rows(signals, chunks[1])
+    for n in range(4):
+        for s in signals:
+            s[:] = rng.standard_normal(s.size)
+        for w in writers:
+            w(n, 0.002 * n)
+    np.testing.assert_array_equal(chunks[0], chunks[1])
+    assert chunks[0][3, 0] == 0.006 and chunks[0][3, 7] == signals[1][0]
+    with pytest.raises(IndexError, match="row out of the chunk"):
+        writers[0](4, 0.0)
+    with pytest.raises(ValueError, match="signal 1: a contiguous float64 array"):
+        native.row_gatherer()((signals[0], np.zeros(6, dtype=np.float32)), np.zeros((2, 13)))
+
+
+@pytest.mark.parametrize("v_hi", [None, np.full(6, 2.0)])
+def test_the_monitors_compiled_test_is_pythons(v_hi):
+    """The compiled bounds test answers as ``within_bounds`` on states in, on and beyond
+    the bounds, and non-finite ones, with and without a speed bound."""
+    lo, hi = np.full(6, -1.0), np.full(6, 1.0)
+    q, v = np.zeros(6), np.zeros(6)
+    tests = native.bounds_test()(q, v, lo, hi, v_hi), within_bounds(q, v, lo, hi, v_hi)
+    cases = [(0, 0.0, 0.0), (1, 1.0, 0.0), (2, 1.0 + 1e-15, 0.0), (3, -1.0, -2.0),
+             (4, 0.0, 2.5), (5, np.nan, 0.0), (0, 0.0, np.inf), (1, 0.0, np.nan),
+             (2, -np.inf, 0.0)]  # fmt: skip
+    answers = []
+    for j, qj, vj in cases:
+        q[:], v[:] = 0.0, 0.0
+        q[j], v[j] = qj, vj
+        answers.append(tests[0]())
+        assert answers[-1] is tests[1](), (j, qj, vj)
+    speed_bound = v_hi is not None
+    assert answers == [True, True, False, True, not speed_bound, False, False, False, False]
+
+
+def test_tool_placements_are_pinocchios_own(robot, python_path):
+    """The compiled forward kinematics of the recorded rows gives Pinocchio's binding's
+    placements exactly (the same arithmetic)."""
+    import pinocchio as pin
+
+    q = Q0 + 0.3 * np.random.default_rng(2).standard_normal((50, 6))
+    positions, rotations = tool_placements(robot, q)
+    with python_path:
+        reference = tool_placements(robot, q)
+    data = robot.create_data()
+    for k in (0, 49):
+        pin.framesForwardKinematics(robot.model, data, q[k])
+        np.testing.assert_array_equal(positions[k], data.oMf[robot.tool_id].translation)
+        np.testing.assert_array_equal(rotations[k], data.oMf[robot.tool_id].rotation)
+    np.testing.assert_array_equal(positions, reference[0])
+    np.testing.assert_array_equal(rotations, reference[1])
+    with pytest.raises(ValueError, match=r"q must be \(n, nq\)"):
+        native.module().frame_placements(robot.model, robot.tool_id, np.zeros((2, 5)))

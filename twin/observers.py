@@ -22,6 +22,46 @@ from twin_cosim.twin.outcome import deferred_signals
 from twin_cosim.twin.ur10e_params import CONTROL_PERIOD
 
 Derived = tuple[list[str], Callable[[np.ndarray], np.ndarray]]
+# gather(signals, chunk) -> write(n, t): row n of chunk becomes t and the signals' values.
+RowGatherer = Callable[[tuple[np.ndarray, ...], np.ndarray], Callable[[int, float], None]]
+# bounds(q, v, lo, hi, v_hi or None) -> within(): q, v finite, lo <= q <= hi, |v| <= v_hi.
+BoundsTest = Callable[..., Callable[[], bool]]
+
+
+def gather_rows(signals: tuple[np.ndarray, ...], chunk: np.ndarray) -> Callable[[int, float], None]:
+    """The recorder's row writer in numpy (the reference a compiled one is tested against)."""
+
+    def write(n: int, t: float) -> None:
+        row = chunk[n]
+        row[0] = t
+        # One np.concatenate, not a slice assignment per signal.
+        np.concatenate(signals, out=row[1:])
+
+    return write
+
+
+def within_bounds(q, v, lo, hi, v_hi=None) -> Callable[[], bool]:
+    """The monitor's per-sample test in Python (the reference a compiled one is tested
+    against): on Python floats, a quarter of the time of numpy's comparisons and
+    reductions on six-element arrays, the same IEEE comparisons."""
+    n = np.shape(q)
+    lo_, hi_ = np.broadcast_to(lo, n).tolist(), np.broadcast_to(hi, n).tolist()
+    v_hi_ = None if v_hi is None else np.broadcast_to(v_hi, n).tolist()
+    # Finite bounds on q and v reject a non-finite state by themselves (every comparison
+    # with NaN is false, an inf is beyond them): no separate test needed.
+    test_finite = not all(map(math.isfinite, [*lo_, *hi_, *(v_hi_ or [math.inf])]))
+
+    def within() -> bool:
+        qs = q.tolist()
+        ok = all(map(le, lo_, qs)) and all(map(le, qs, hi_))
+        if ok and v_hi_ is not None:
+            ok = all(map(le, map(abs, v.tolist()), v_hi_))
+        if ok and test_finite:
+            # A NaN or inf anywhere makes the sum non-finite.
+            ok = math.isfinite(q @ q + v @ v)
+        return ok
+
+    return within
 
 
 class TimeSeriesRecorder(Observer):
@@ -31,13 +71,15 @@ class TimeSeriesRecorder(Observer):
         path: str | Path | None = None,
         chunk_rows: int = 5000,
         derived: dict[str, Derived] | None = None,
+        gather: RowGatherer = gather_rows,
     ) -> None:
         """signals: name -> (buffer, column names); the buffer is read at each sample.
         derived: name -> (column names, f), columns computed from a whole chunk of the
         raw columns at once (f(rows) -> (len(rows), len(names))), so that values that
         cost a Python loop per sample (a reference, a forward kinematics) are vectorised
         and never computed in the loop. path: .parquet or .csv; None keeps the samples in
-        memory only (it may be set until the run starts)."""
+        memory only (it may be set until the run starts). gather: what copies a sample
+        into the chunk (``gather_rows``, or a compiled one with its contract)."""
         self.signals = list(signals.values())
         self.derived = list((derived or {}).values())
         raw = ["t"] + [c for _, cols in self.signals for c in cols]
@@ -49,15 +91,14 @@ class TimeSeriesRecorder(Observer):
         self._n = 0
         self._chunks: list[np.ndarray] = []
         self._writer = None
-        # The signals, read in one np.concatenate into each row: one call, not one slice
-        # assignment per signal (each a few hundred ns at 500 Hz).
-        self._arrays = tuple(np.ravel(arr) if np.ndim(arr) != 1 else arr for arr, _ in self.signals)
-        for a, (arr, cols) in zip(self._arrays, self.signals):
+        arrays = tuple(np.ravel(arr) if np.ndim(arr) != 1 else arr for arr, _ in self.signals)
+        for a, (arr, cols) in zip(arrays, self.signals):
             if a.size != len(cols) or not np.shares_memory(a, arr):
                 raise ValueError(
                     f"recorded signal {cols}: an array of {len(cols)} the recorder can read "
                     f"in place is needed, got shape {np.shape(arr)}"
                 )
+        self._write = gather(arrays, self._buf)
 
     def setup(self, t0_ns: int) -> None:
         if self.path is not None:
@@ -66,9 +107,7 @@ class TimeSeriesRecorder(Observer):
                 self.path.unlink()
 
     def observe(self, t_ns: int) -> None:
-        row = self._buf[self._n]
-        row[0] = t_ns * 1e-9
-        np.concatenate(self._arrays, out=row[1:])
+        self._write(self._n, t_ns * 1e-9)
         self._n += 1
         if self._n == self.chunk_rows:
             self._flush()
@@ -140,35 +179,25 @@ class DivergenceMonitor(Observer):
         limit_margin: float = 0.0,
         sample_period: float = CONTROL_PERIOD,
         v_max: np.ndarray | None = None,
+        bounds: BoundsTest = within_bounds,
     ) -> None:
+        """bounds: the per-sample test (``within_bounds``, or a compiled one with its
+        contract)."""
         self.q, self.v, self.saturated = q, v, saturated
         self.v_max = None if v_max is None else np.asarray(v_max, dtype=float)
         self.q_lo, self.q_hi = q_min - limit_margin, q_max + limit_margin
-        # The bounds as lists of floats, one per joint, for the per-sample test.
         n = np.shape(q)
-        self._lo = np.broadcast_to(self.q_lo, n).tolist()
-        self._hi = np.broadcast_to(self.q_hi, n).tolist()
-        self._v_hi = None if self.v_max is None else np.broadcast_to(self.v_max, n).tolist()
-        # Finite bounds on q and v reject a non-finite state by themselves (every
-        # comparison with NaN is false, an inf is beyond them): no separate test needed.
-        bounds = [*self._lo, *self._hi, *(self._v_hi or [math.inf])]
-        self._test_finite = not all(map(math.isfinite, bounds))
+        v_hi = None if self.v_max is None else np.broadcast_to(self.v_max, n).astype(float)
+        self._within = bounds(
+            q, v, np.broadcast_to(self.q_lo, n).astype(float),
+            np.broadcast_to(self.q_hi, n).astype(float), v_hi,
+        )  # fmt: skip
         self.max_sat_samples = max(1, round(max_saturation / sample_period))
         self._sat_run = 0
 
     def observe(self, t_ns: int) -> None:
-        # One cheap test per sample (500 Hz); the diagnosis only when one fails. On Python
-        # floats (the same IEEE comparisons as numpy's): a quarter of the time of numpy's
-        # comparisons and reductions on six-element arrays.
-        qs = self.q.tolist()
-        ok = all(map(le, self._lo, qs)) and all(map(le, qs, self._hi))
-        if ok and self._v_hi is not None:
-            ok = all(map(le, map(abs, self.v.tolist()), self._v_hi))
-        if ok and self._test_finite:
-            q, v = self.q, self.v
-            # A NaN or inf anywhere makes the sum non-finite.
-            ok = math.isfinite(q @ q + v @ v)
-        if not ok:
+        # One cheap test per sample (500 Hz); the diagnosis only when it fails.
+        if not self._within():
             self._diagnose(t_ns)
         if self.saturated is not None:
             self._sat_run = self._sat_run + 1 if self.saturated[0] else 0

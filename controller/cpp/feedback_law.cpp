@@ -19,38 +19,13 @@
 namespace bp = boost::python;
 using Eigen::Vector3d;
 using Eigen::VectorXd;
+using twin_cosim::Buffer;
 using twin_cosim::RowMatrix;
 using Matrix6x = Eigen::Matrix<double, 6, Eigen::Dynamic>;
 using In = Eigen::Ref<const VectorXd>;
 using Out = Eigen::Ref<VectorXd>;
 
 namespace {
-
-// A float64 numpy array's memory, held for the life of the binding.
-class Buffer {
- public:
-  Buffer(bp::object array, Py_ssize_t n, const char* name) : array_(array) {
-    if (PyObject_GetBuffer(array.ptr(), &view_, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) != 0) {
-      bp::throw_error_already_set();
-    }
-    const std::string format = view_.format == nullptr ? "B" : view_.format;
-    if (format != "d" || view_.len != n * static_cast<Py_ssize_t>(sizeof(double))) {
-      PyBuffer_Release(&view_);
-      throw std::invalid_argument(std::string(name) + ": a contiguous float64 array of " +
-                                  std::to_string(n) + " is needed");
-    }
-  }
-  ~Buffer() { PyBuffer_Release(&view_); }
-  Buffer(const Buffer&) = delete;
-  Buffer& operator=(const Buffer&) = delete;
-  Eigen::Map<VectorXd> map() {
-    return {static_cast<double*>(view_.buf), static_cast<Eigen::Index>(view_.len / sizeof(double))};
-  }
-
- private:
-  bp::object array_;
-  Py_buffer view_{};
-};
 
 class FeedbackCall {
  public:
@@ -70,9 +45,11 @@ class FeedbackCall {
         J_(Matrix6x::Zero(6, model_.nv)),
         J_star_(Matrix6x::Zero(6, model_.nv)) {}
 
-  // The 500 Hz step over arrays bound once (q, v in; tau, u_sat, p out): the plan an
-  // MpcSolution (read again only when another one is given), whether u~ saturated.
-  void bind(bp::object q, bp::object v, bp::object tau, bp::object u_sat, bp::object p) {
+  // The 500 Hz step over arrays bound once (q, v in; tau, u_sat, p, saturated out): the
+  // plan an MpcSolution (read again only when another one is given); saturated[0] 1.0
+  // when u~ saturated, else 0.0; returns whether every element of tau is finite.
+  void bind(bp::object q, bp::object v, bp::object tau, bp::object u_sat, bp::object p,
+            bp::object saturated) {
     const Py_ssize_t nq = model_.nq, nv = model_.nv;
     bound_.clear();
     bound_.emplace_back(std::make_unique<Buffer>(q, nq, "q"));
@@ -80,13 +57,17 @@ class FeedbackCall {
     bound_.emplace_back(std::make_unique<Buffer>(tau, nv, "tau"));
     bound_.emplace_back(std::make_unique<Buffer>(u_sat, nv, "u_sat"));
     bound_.emplace_back(std::make_unique<Buffer>(p, 3, "p"));
+    bound_.emplace_back(std::make_unique<Buffer>(saturated, 1, "saturated"));
   }
 
   bool step(bp::object sol, double t) {
     if (bound_.empty()) throw std::logic_error("FeedbackCall.step before bind");
     use_plan(sol);
-    return command(t, bound_[0]->map(), bound_[1]->map(), bound_[2]->map(), bound_[3]->map(),
-                   bound_[4]->map());
+    const auto tau = bound_[2]->map();
+    const bool sat = command(t, bound_[0]->map(), bound_[1]->map(), tau, bound_[3]->map(),
+                             bound_[4]->map());
+    *bound_[5]->data() = sat ? 1.0 : 0.0;
+    return tau.allFinite();
   }
 
   // ``command`` with the plan an MpcSolution, as ``step`` takes it.
@@ -187,6 +168,7 @@ void twin_cosim::expose_feedback_law() {
       // the plan is only ever read through use_plan (one cache of which plan is in)
       .def("command", &FeedbackCall::command_plan,
            bp::args("self", "sol", "t", "q", "v", "tau", "u_sat", "p"))
-      .def("bind", &FeedbackCall::bind, bp::args("self", "q", "v", "tau", "u_sat", "p"))
+      .def("bind", &FeedbackCall::bind,
+           bp::args("self", "q", "v", "tau", "u_sat", "p", "saturated"))
       .def("step", &FeedbackCall::step, bp::args("self", "sol", "t"));
 }

@@ -1,5 +1,7 @@
-// twin_cosim.controller._native: the MPC's per-call work and the 500 Hz feedback law,
-// compiled; controller/mpc.py and controller/feedback.py keep the Python reference.
+// twin_cosim.controller._native: the MPC's per-call work, the 500 Hz feedback law, the
+// loop's per-sample recording and checks and the recorded tool's placements, compiled;
+// controller/mpc.py, controller/feedback.py, controller/metrics.py and twin/observers.py
+// keep the Python reference.
 #include <boost/python.hpp>
 #include <eigenpy/eigenpy.hpp>
 
@@ -10,4 +12,6 @@ BOOST_PYTHON_MODULE(_native) {
   eigenpy::enableEigenPySpecific<twin_cosim::RowMatrix>();
   twin_cosim::expose_mpc_call();
   twin_cosim::expose_feedback_law();
+  twin_cosim::expose_kinematics();
+  twin_cosim::expose_observers();
 }
