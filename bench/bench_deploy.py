@@ -31,6 +31,21 @@ from twin_cosim.controller.watchdogs import Watchdogs
 TUNED = Path(__file__).parent / "results" / "issue12-gp" / "seed0" / "best_params.toml"
 
 
+def _timed(twin) -> list[float]:
+    """The twin's step, timed: the physics the dry run does while the controller waits
+    (outside ``loop_work``, as the arm moves outside the robot controller's work)."""
+    times: list[float] = []
+    step = twin.step
+
+    def timed(k, tau):
+        t0 = time.perf_counter()
+        step(k, tau)
+        times.append(time.perf_counter() - t0)
+
+    twin.step = timed
+    return times
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=30.0)
@@ -44,6 +59,7 @@ def main() -> None:
     _, robot, q0 = prepare(config)
     io = TwinIO(config, robot, q0)
     io.connect()
+    twin_steps = _timed(io.twin)
     t0 = time.perf_counter()
     try:
         # Every period measured: no deadline stop either (the misses are counted).
@@ -62,6 +78,9 @@ def main() -> None:
     for key in ("period_ms", "period_start_late_ms", "loop_work_ms", "plan_age_ms"):
         v = s[key]
         print(f"  {key:22s} p50 {v['p50']:.4f}  p99 {v['p99']:.4f}  max {v['max']:.4f}")
+    step = np.array(twin_steps) * 1e3
+    print(f"  {'twin step (in the wait)':22s} p50 {np.median(step):.4f}  "
+          f"p99 {np.percentile(step, 99):.4f}  max {step.max():.4f}")  # fmt: skip
     late = int((result.rows[:, 1] > 2e-4).sum())
     tolerance = Watchdogs().miss_tolerance_s * 1e3
     print(f"  deadline misses (> {tolerance:g} ms late): {s['deadline_misses']} of "

@@ -9,7 +9,6 @@ and outputs ``tau`` (the command, gravity excluded), ``u`` (the saturated u~), `
 from __future__ import annotations
 
 import collections
-import math
 
 import numpy as np
 
@@ -66,7 +65,7 @@ class MpcComponent(Component):
         np.concatenate((self._q, self._v), out=self._x)
         t = t_ns * 1e-9
         sol = self.mpc.solve(t, self._x)
-        if not (math.isfinite(sol.cost) and np.isfinite(sol.us).all()):
+        if not sol.is_finite():
             # The state it was given is finite (the monitor stops a run on the first
             # non-finite state): a non-finite plan is the solver's failure.
             raise ComponentError(f"mpc returned a non-finite solution at t = {t:.3f} s", t_ns)

@@ -15,6 +15,7 @@ time, without rebuilding anything.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -46,6 +47,15 @@ class MpcSolution:
     # CPU time of the solve on the calling thread [s] (Crocoddyl's default single thread
     # solves there): unlike wall time, not stretched by another process holding the core.
     solve_cpu_time: float = 0.0
+    # Whether the cost and every control are finite, as the solve found them; None: not
+    # known yet (``is_finite`` finds out).
+    finite: bool | None = None
+
+    def is_finite(self) -> bool:
+        """The cost and every control finite (a plan that is not: the solver's failure)."""
+        if self.finite is None:
+            self.finite = math.isfinite(self.cost) and bool(np.isfinite(self.us).all())
+        return self.finite
 
 
 class TorqueMpc:
@@ -229,7 +239,7 @@ class TorqueMpc:
         last = self.solution
         if not self._constant_orientation:
             self._set_rotations(t)
-        xs, us, cost, it, converged, elapsed, cpu = self._compiled.solve(
+        xs, us, cost, it, converged, elapsed, cpu, finite = self._compiled.solve(
             t, x, last.us, (t - last.t0) / last.dt, self.config.max_iter
         )
         self._views = ([], [])  # the solver's vectors were read in C++
@@ -243,6 +253,7 @@ class TorqueMpc:
             solve_time=elapsed,
             converged=bool(converged),
             solve_cpu_time=cpu,
+            finite=finite,
         )
         self.solution = sol
         return sol

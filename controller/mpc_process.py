@@ -152,7 +152,7 @@ def _serve(raw, config_dict: dict, nq: int, horizon: int, calls: int) -> None:
                 continue
             last, t = state
             sol = mpc.solve(t, x)
-            if not (np.isfinite(sol.cost) and np.isfinite(sol.us).all()):
+            if not sol.is_finite():
                 raise FloatingPointError(f"the MPC returned a non-finite plan at t = {t:.3f} s")
             block.write_plan(sol)
             block.record_call(sol)

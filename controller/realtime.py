@@ -32,11 +32,13 @@ from __future__ import annotations
 
 import contextlib
 import gc
+import math
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from twin_cosim.controller import native
 from twin_cosim.controller.closed_loop import start_configuration, validate
 from twin_cosim.controller.feedback import FeedbackLaw
 from twin_cosim.controller.mpc_process import MpcProcess
@@ -84,20 +86,34 @@ class RealtimeResult:
 
 
 class _Guard:
-    """The watchdogs' running state (counters over the periods)."""
+    """The watchdogs' running state (counters over the periods), over the loop's q, v and
+    tau, bound once."""
 
-    def __init__(self, w: Watchdogs, robot) -> None:
+    def __init__(self, w: Watchdogs, robot, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> None:
         self.w = w
+        self.q, self.v, self.tau = q, v, tau
         self.misses: list[float] = []
         self.saturated_since: float | None = None
         # the one judgement of the limits (twin.limits), with the watchdogs' margins
-        self.limits = JointLimits.of(robot).scaled(
+        self.limits = lim = JointLimits.of(robot).scaled(
             position_margin=w.joint_margin_rad, velocity_fraction=w.velocity_fraction
         )
+        # One test a period that a state inside every bound passes (finite, within the
+        # position range, |v| <= the speed bound, which implies |v| / bound <= 1): only
+        # when it fails are the limits judged one by one (their verdict, their joint).
+        n = np.shape(q)
+        self._inside = native.bounds_test()(
+            q, v, np.broadcast_to(lim.q_min, n).astype(float),
+            np.broadcast_to(lim.q_max, n).astype(float),
+            np.broadcast_to(lim.v_max, n).astype(float),
+        )  # fmt: skip
 
-    def check(self, t, late, age, error, sat, q, v, tau) -> Stop | None:
-        w = self.w
-        if not (np.isfinite(q).all() and np.isfinite(v).all() and np.isfinite(tau).all()):
+    def check(self, t, late, age, error, sat, tau_finite: bool) -> Stop | None:
+        w, q, v = self.w, self.q, self.v
+        inside = tau_finite and self._inside()
+        if not inside and not (
+            np.isfinite(q).all() and np.isfinite(v).all() and np.isfinite(self.tau).all()
+        ):
             return Stop("non_finite", "a non-finite state or torque", t)
         if late > w.miss_tolerance_s:
             self.misses.append(t)
@@ -121,6 +137,8 @@ class _Guard:
                 return Stop("saturation", f"torque saturated for {held:.3f} s", t)
         else:
             self.saturated_since = None
+        if inside:
+            return None
         j = self.limits.position_violation(q)
         if j is not None:
             return Stop("limits", f"{joint_label(j)} at {q[j]:.3f} rad, near its limit", t)
@@ -161,7 +179,10 @@ def run_realtime(
     q, v = np.zeros(nq), np.zeros(nq)
     tau, u, p, saturated = np.zeros(nq), np.zeros(nq), np.zeros(3), np.zeros(1)
     command = law.bind(q, v, tau, u, p, saturated)  # q, v read in place by io.read
-    guard = _Guard(w, robot)
+    guard = _Guard(w, robot, q, v, tau)
+    # The reference at every period's time, computed once (the same values one by one).
+    p_des_all = trajectory.positions(np.arange(n_periods) * PERIOD)
+    p_des_rows = p_des_all.tolist()
     k = 0
     previous = 0.0  # when the period before began (monotonic clock)
     log_start = float("nan")
@@ -192,12 +213,11 @@ def run_realtime(
                     newer = block.read_plan()
                     if newer is not None:
                         seq, sol = newer
-                command(sol, t)  # a non-finite tau: the guard's first check
+                finite = command(sol, t)
                 sat = saturated[0] == 1.0
-                p_des = trajectory.positions(np.array([t]))[0]
-                error = float(np.linalg.norm(p - p_des))
+                error = math.dist(p.tolist(), p_des_rows[k])
                 age = t - sol.t0
-                stop = guard.check(t, late, age, error, sat, q, v, tau)
+                stop = guard.check(t, late, age, error, sat, finite)
                 if stop is None and k % PROBLEM_EVERY == 0:
                     stop = _problem(io, mpc, t)
                 if stop is None and not io.command(tau):
@@ -207,7 +227,7 @@ def run_realtime(
                 row = rows[k]
                 row[0:5] = (t, late, time.monotonic() - started, age, float(sat))
                 row[5:11], row[11:17], row[17:23], row[23:29] = q, v, u, tau
-                row[29:32], row[32:35] = p, p_des
+                row[29:32] = p
                 k += 1
                 if progress is not None and k % 50 == 0:
                     progress(t)
@@ -224,6 +244,7 @@ def run_realtime(
                 hold.enter_context(deferred_signals())
             io.stop()
         calls = block.calls()
+    rows[:k, 32:35] = p_des_all[:k]
     return RealtimeResult(stop, list(COLUMNS), rows[:k], calls, w, log_start)
 
 

@@ -1,11 +1,13 @@
 """The twin behind ``RobotIO``: a plant of the twin stepped in real time.
 
 The dry run of ``deploy`` and every test of the real-time loop use it. Each period the
-loop reads the plant's state (through the twin's sensor noise, when it has any), sends a
-torque, and the plant integrates one 2 ms period with it (through the twin's actuation
-delay), then the pacer sleeps to the period's end on the monotonic clock: the twin moves
-in real time, as the arm would, and the controller's own computing time is real. The twin
-and the pacer are ``twin.realtime``'s, the very ones ``serve`` runs.
+loop reads the plant's state (through the twin's sensor noise, when it has any) and sends
+a torque; the plant integrates one 2 ms period with it (through the twin's actuation
+delay) when the loop waits for the period's end, before the pacer sleeps to it on the
+monotonic clock. The twin moves in real time, as the arm would, and while the controller
+waits, as the arm does: the loop's own work per period is the controller's, not the
+twin's physics. The controller's computing time is real. The twin and the pacer are
+``twin.realtime``'s, the very ones ``serve`` runs.
 
 The log (``start_log``) is the ur_rtde CSV that ``RTDEReceiveInterface.
 startFileRecording`` writes on the robot, with the columns the twin has (timestamp,
@@ -53,14 +55,25 @@ class TwinIO:
         self.twin = RealtimeTwin(plant, c.twin, c.seed)
         self.twin.setup()
         self._k = 0
+        self._sent = np.zeros(len(self.q0))
+        self._pending = False  # a torque sent that the twin has not integrated yet
 
     def start_period(self) -> object:
         return self.pacer.start()
 
     def wait_period(self, token: object) -> None:
+        self._integrate()
         self.pacer.wait(int(token))
 
+    def _integrate(self) -> None:
+        """The period of the torque last sent, integrated (once)."""
+        if self._pending:
+            self._pending = False
+            self.twin.step(self._k, self._sent)
+            self._k += 1
+
     def read(self, q: np.ndarray, v: np.ndarray) -> float:
+        self._integrate()  # a read after a command without a wait sees the period's end
         q[:] = self.twin.q  # measured: with the twin's noise
         v[:] = self.twin.v
         return self._k * PERIOD
@@ -70,10 +83,11 @@ class TwinIO:
             return False
         if not np.isfinite(tau).all():
             raise ValueError("a non-finite torque is never sent")
+        self._integrate()  # two commands without a wait: two periods
         if self._log is not None:
             self._record(tau)
-        self.twin.step(self._k, tau)
-        self._k += 1
+        self._sent[:] = tau
+        self._pending = True
         return True
 
     def _record(self, tau: np.ndarray) -> None:

@@ -186,18 +186,25 @@ def test_each_watchdog_stops_the_twin(watchdogs, code, reason):
     assert len(result.rows) >= 1 and np.isfinite(result.rows[:, 5:11]).all()
 
 
-def test_saturation_and_non_finite_trip_the_guard():
+@pytest.mark.parametrize("compiled", ["1", "0"])
+def test_saturation_and_non_finite_trip_the_guard(monkeypatch, compiled):
     from twin_cosim.twin.model import Ur10eDescription
 
-    g = _Guard(Watchdogs(max_saturated_s=0.01), Ur10eDescription().build())
+    monkeypatch.setenv("TWIN_COSIM_COMPILED", compiled)
     z = np.zeros(6)
-    q = np.array([0.1, -1.2, 1.4, -1.5, -1.5, 0.2])
-    assert g.check(0.0, 0.0, 0.0, 0.0, True, q, z, z) is None
-    assert g.check(0.008, 0.0, 0.0, 0.0, True, q, z, z) is None
-    assert g.check(0.012, 0.0, 0.0, 0.0, True, q, z, z).code == "saturation"
-    bad = z.copy()
-    bad[2] = np.nan
-    assert g.check(0.014, 0.0, 0.0, 0.0, False, q, z, bad).code == "non_finite"
+    q, v, tau = np.array([0.1, -1.2, 1.4, -1.5, -1.5, 0.2]), z.copy(), z.copy()
+    g = _Guard(Watchdogs(max_saturated_s=0.01), Ur10eDescription().build(), q, v, tau)
+    assert g.check(0.0, 0.0, 0.0, 0.0, True, True) is None
+    assert g.check(0.008, 0.0, 0.0, 0.0, True, True) is None
+    assert g.check(0.012, 0.0, 0.0, 0.0, True, True).code == "saturation"
+    tau[2] = np.nan
+    assert g.check(0.014, 0.0, 0.0, 0.0, False, False).code == "non_finite"
+    tau[2] = 0.0
+    for state in (q, v):
+        state[3], kept = np.inf, state[3]
+        assert g.check(0.016, 0.0, 0.0, 0.0, False, True).code == "non_finite"
+        state[3] = kept
+    assert g.check(0.018, 0.0, 0.0, 0.0, False, True) is None
 
 
 def test_saturated_gains_on_the_twin_stop_it():
@@ -391,21 +398,26 @@ def test_deploy_to_the_rtde_twin_end_to_end(params, tmp_path):
     assert abs(loop["mean_tracking_difference_mm"]) < 1.0
 
 
-def test_the_guard_names_a_joint_as_serve_does():
+@pytest.mark.parametrize("compiled", ["1", "0"])
+def test_the_guard_names_a_joint_as_serve_does(monkeypatch, compiled):
     """One joint, one name: UR's (serve's protective stop says the same), never a number
     that one reader counts from 0 and another from 1."""
     from twin_cosim.twin.model import Ur10eDescription
 
-    g = _Guard(Watchdogs(), Ur10eDescription().build())
+    monkeypatch.setenv("TWIN_COSIM_COMPILED", compiled)
     z = np.zeros(6)
     q = np.array([0.1, -1.2, 1.4, -1.5, -1.5, 0.2])
     v = z.copy()
+    g = _Guard(Watchdogs(), Ur10eDescription().build(), q, v, z)
     v[4] = -2.86  # wrist_2: over 0.9 of its 3.14 rad/s
-    assert g.check(0.0, 0.0, 0.0, 0.0, False, q, v, z).reason == (
+    assert g.check(0.0, 0.0, 0.0, 0.0, False, True).reason == (
         "joint wrist_2 at -2.86 rad/s, near its speed limit"
     )
+    v[4] = -2.82  # within 0.9 of it
+    assert g.check(0.0, 0.0, 0.0, 0.0, False, True) is None
+    v[4] = 0.0
     q[2] = 3.12  # elbow: within 0.05 rad of its pi
-    assert g.check(0.0, 0.0, 0.0, 0.0, False, q, z, z).reason == (
+    assert g.check(0.0, 0.0, 0.0, 0.0, False, True).reason == (
         "joint elbow at 3.120 rad, near its limit"
     )
 

@@ -76,8 +76,16 @@ def test_mpc_plans_are_the_python_paths_bit_for_bit(robot, python_path):
         assert (a.cost, a.iterations, a.converged) == (b.cost, b.iterations, b.converged)
         # the next state as a plant would give it: the plan's, a little off
         x = a.xs[1] + 1e-4 * np.sin(k + np.arange(12))
+        # found in C++ (the first call, the cold start, is the Python path's: on demand)
+        assert a.is_finite() and b.finite is (None if k == 0 else True) and b.is_finite()
     assert b.us is not compiled._compiled  # the plan is the caller's copy
     assert b.solve_time > 0 and b.solve_cpu_time > 0
+    # From a state with a NaN: a NaN cost (its controls stay finite), on both paths not
+    # finite, so neither the loop nor the MPC process goes on with it.
+    x[7] = np.nan
+    a, b = reference.solve(t + 0.004, x), compiled.solve(t + 0.004, x)
+    assert np.isnan(a.cost) and np.isnan(b.cost) and np.isfinite(b.us).all()
+    assert a.is_finite() is b.finite is b.is_finite() is False
 
 
 @pytest.mark.parametrize(

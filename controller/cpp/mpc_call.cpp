@@ -149,8 +149,12 @@ class MpcCall {
     const double elapsed =
         std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
     const double cpu = thread_seconds() - cpu_start;
-    return bp::make_tuple(stacked(solver_.get_xs()), stacked(solver_.get_us()),
-                          solver_.get_cost(), solver_.get_iter(), converged, elapsed, cpu);
+    RowMatrix us = stacked(solver_.get_us());
+    const double cost = solver_.get_cost();
+    // MpcSolution.finite: its cost (twice Crocoddyl's) and every control finite
+    const bool finite = std::isfinite(2.0 * cost) && us.allFinite();
+    return bp::make_tuple(stacked(solver_.get_xs()), us, cost, solver_.get_iter(), converged,
+                          elapsed, cpu, finite);
   }
 
   // The path's position at each time (as Trajectory.positions).
