@@ -73,7 +73,7 @@ print(json.dumps({
 COLUMNS = (
     ("rtf", "RTF", 2),
     ("wall", "wall s", 2),
-    ("wall_over_solve", "wall / solve", 2),
+    ("wall_over_solve", "wall / solve", 3),
     ("solve_median_ms", "solve median ms", 3),
     ("solve_p99_ms", "solve p99 ms", 3),
     ("setup_us", "MPC set-up us/call", 1),

@@ -47,6 +47,11 @@ class SharedBlock:
             self.views[name] = buf[k : k + n]
             k += n
         self.flags = self.views["flags"]
+        # The records' parts, as views made once (the loop writes and reads them at 500 Hz).
+        state, plan, nx = self.views["state"], self.views["plan"], 2 * nq
+        self._state, self._state_q, self._state_v = state, state[2 : 2 + nq], state[2 + nq :]
+        self._plan, self._plan_body = plan, plan[1:]
+        self._xs_end = 6 + (horizon + 1) * nx
 
     @staticmethod
     def sizes(nq: int, horizon: int, calls: int) -> dict[str, int]:
@@ -66,12 +71,13 @@ class SharedBlock:
 
     # -- the state: written by the loop every period, read by the MPC -----------------
     def write_state(self, t: float, q: np.ndarray, v: np.ndarray) -> None:
-        s, n = self.views["state"], self.nq
-        s[0] += 1.0  # odd: being written
+        s = self._state
+        seq = float(s[0])
+        s[0] = seq + 1.0  # odd: being written
         s[1] = t
-        s[2 : 2 + n] = q
-        s[2 + n :] = v
-        s[0] += 1.0  # even: whole
+        self._state_q[:] = q
+        self._state_v[:] = v
+        s[0] = seq + 2.0  # even: whole
 
     def read_state(self, x: np.ndarray) -> tuple[float, float] | None:
         """(seq, t) with x = [q; v] copied; None while being written or never written."""
@@ -93,25 +99,23 @@ class SharedBlock:
         p[0] += 1.0
 
     def plan_seq(self) -> float:
-        return float(self.views["plan"][0])
+        return float(self._plan[0])
 
     def read_plan(self) -> tuple[float, MpcSolution] | None:
         """(seq, a copy of the latest whole plan); None while one is being written."""
-        p, nx, h = self.views["plan"], 2 * self.nq, self.horizon
-        seq = p[0]
+        seq = float(self._plan[0])
         if seq == 0.0 or seq % 2.0:
             return None
-        head = p[1:7].copy()
-        xs = p[7 : 7 + (h + 1) * nx].reshape(h + 1, nx).copy()
-        us = p[7 + (h + 1) * nx :].reshape(h, self.nq).copy()
-        if p[0] != seq:
+        body = self._plan_body.copy()  # one copy; the plan's arrays are views of it
+        if self._plan[0] != seq:
             return None
-        t0, dt, cost, iterations, solve_time, converged = head
+        t0, dt, cost, iterations, solve_time, converged = body[:6].tolist()
         sol = MpcSolution(
-            float(t0), float(dt), xs, us, float(cost), int(iterations), float(solve_time),
-            bool(converged),
+            t0, dt, body[6 : self._xs_end].reshape(self.horizon + 1, 2 * self.nq),
+            body[self._xs_end :].reshape(self.horizon, self.nq), cost, int(iterations),
+            solve_time, bool(converged),
         )  # fmt: skip
-        return float(seq), sol
+        return seq, sol
 
     def record_call(self, sol: MpcSolution) -> None:
         k = int(self.flags[CALLS])

@@ -599,3 +599,35 @@ def test_a_params_folder_is_said_once(params, tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and not out.exists()
     assert f"params file {str(params.parent)!r} is a folder; give the file in it" in err
+
+
+def test_the_shared_block_hands_over_whole_records_only():
+    """The loop's and the MPC's records through shared memory: a state and a plan read
+    back exactly, none while one is being written (odd sequence), and a plan read is
+    the reader's own: the next one written leaves it as it was."""
+    import multiprocessing as mp
+
+    from twin_cosim.controller.mpc import MpcSolution
+    from twin_cosim.controller.mpc_process import SharedBlock
+
+    block = SharedBlock.create(mp.get_context("spawn"), 6, 20, calls=4)
+    assert block.read_plan() is None and block.read_state(np.zeros(12)) is None
+    rng = np.random.default_rng(4)
+    q, v = rng.standard_normal(6), rng.standard_normal(6)
+    block.write_state(0.25, q, v)
+    x = np.zeros(12)
+    assert block.read_state(x) == (2.0, 0.25) and x.tolist() == [*q, *v]
+    sol = MpcSolution(0.25, 0.0025, rng.standard_normal((21, 12)), rng.standard_normal((20, 6)),
+                      3.5, 2, 4e-4, True)  # fmt: skip
+    block.write_plan(sol)
+    seq, got = block.read_plan()
+    assert seq == block.plan_seq() == 2.0
+    np.testing.assert_array_equal(got.xs, sol.xs)
+    np.testing.assert_array_equal(got.us, sol.us)
+    assert (got.t0, got.dt, got.cost, got.iterations, got.solve_time, got.converged) == (
+        0.25, 0.0025, 3.5, 2, 4e-4, True,
+    )  # fmt: skip
+    block.write_plan(MpcSolution(0.3, 0.0025, np.zeros((21, 12)), np.zeros((20, 6))))
+    np.testing.assert_array_equal(got.xs, sol.xs)  # the copy read before is unchanged
+    block.views["plan"][0] += 1.0  # a writer midway
+    assert block.read_plan() is None

@@ -145,6 +145,26 @@ def test_the_feedback_law_agrees_to_1e_12(robot, python_path, mode):
         for a, b in zip(*out):
             np.testing.assert_allclose(b, a, rtol=0, atol=1e-12)
     assert 0 < saturated < 600  # both branches of the saturation were taken
+    # a plan in other memory orders (Fortran, a strided view) reads the same; a plan of
+    # the wrong shape is refused and the last one stays in use
+    q, v, t = Q0 + 0.01, np.full(6, 0.1), plans[1].t0 + 0.003
+    expected = [np.zeros(6), np.zeros(6), np.zeros(3)]
+    compiled.command(plans[1], t, q, v, *expected)
+    wide_us = np.zeros((20, 12))
+    wide_us[:, ::2] = plans[1].us
+    for xs, us in ((np.asfortranarray(plans[1].xs), np.asfortranarray(plans[1].us)),
+                   (plans[1].xs.copy(), wide_us[:, ::2])):  # fmt: skip
+        got = [np.zeros(6), np.zeros(6), np.zeros(3)]
+        last = MpcSolution(t0=plans[1].t0, dt=0.0025, xs=xs, us=us)
+        compiled.command(last, t, q, v, *got)
+        for a, b in zip(expected, got):
+            np.testing.assert_array_equal(b, a)
+    wrong = MpcSolution(t0=plans[2].t0, dt=0.0025, xs=plans[2].xs[:, :6], us=plans[2].us)
+    with pytest.raises(ValueError, match=r"xs \(N\+1, nq\+nv\), us \(N, nv\)"):
+        compiled.command(wrong, t, q, v, *out[1])
+    got = [np.zeros(6), np.zeros(6), np.zeros(3)]
+    compiled.command(last, t, q, v, *got)  # the plan in use, whole: not read again
+    np.testing.assert_array_equal(got[0], expected[0])
     # a NaN state: NaN torques, saturated (as np.clip and the Python comparison say)
     out = np.zeros(6), np.zeros(6), np.zeros(3)
     q = Q0.copy()

@@ -77,23 +77,41 @@ class FeedbackCall {
   }
 
  private:
-  // The plan read from an MpcSolution when it is another one than the last.
+  // The plan read from an MpcSolution when it is another one than the last: its arrays
+  // copied into the staging matrices, checked, then swapped in (no allocation once the
+  // sizes are known; a plan refused leaves the last one in place).
   void use_plan(bp::object sol) {
     if (sol.ptr() == plan_.ptr()) return;
-    set_plan(bp::extract<RowMatrix>(sol.attr("xs"))(), bp::extract<RowMatrix>(sol.attr("us"))(),
-             bp::extract<double>(sol.attr("t0"))(), bp::extract<double>(sol.attr("dt"))());
+    const bp::object xs = sol.attr("xs"), us = sol.attr("us");
+    if (!copy_rows(xs.ptr(), xs_in_)) xs_in_ = bp::extract<RowMatrix>(xs)();
+    if (!copy_rows(us.ptr(), us_in_)) us_in_ = bp::extract<RowMatrix>(us)();
+    const double t0 = bp::extract<double>(sol.attr("t0"))(), dt = bp::extract<double>(sol.attr("dt"))();
+    if (us_in_.rows() < 1 || xs_in_.rows() != us_in_.rows() + 1 || us_in_.cols() != model_.nv ||
+        xs_in_.cols() != model_.nq + model_.nv || !(dt > 0.0))
+      throw std::invalid_argument(
+          "FeedbackCall.set_plan: xs (N+1, nq+nv), us (N, nv) and dt > 0 are needed");
+    xs_.swap(xs_in_);
+    us_.swap(us_in_);
+    t0_ = t0;
+    dt_ = dt;
     plan_ = sol;  // held: its id stays its own while it is the plan
   }
 
-  void set_plan(const RowMatrix& xs, const RowMatrix& us, double t0, double dt) {
-    if (us.rows() < 1 || xs.rows() != us.rows() + 1 || us.cols() != model_.nv ||
-        xs.cols() != model_.nq + model_.nv || !(dt > 0.0))
-      throw std::invalid_argument(
-          "FeedbackCall.set_plan: xs (N+1, nq+nv), us (N, nv) and dt > 0 are needed");
-    xs_ = xs;
-    us_ = us;
-    t0_ = t0;
-    dt_ = dt;
+  // A C-contiguous 2-D float64 array copied into out; false (nothing read) where the
+  // array is not one, for eigenpy's conversion to read it whatever its strides.
+  static bool copy_rows(PyObject* array, RowMatrix& out) {
+    Py_buffer view;
+    if (PyObject_GetBuffer(array, &view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) != 0) {
+      PyErr_Clear();
+      return false;
+    }
+    const bool ok = view.ndim == 2 && view.format != nullptr && std::string(view.format) == "d";
+    if (ok) {
+      out.resize(view.shape[0], view.shape[1]);
+      std::copy_n(static_cast<const double*>(view.buf), out.size(), out.data());
+    }
+    PyBuffer_Release(&view);
+    return ok;
   }
 
   // tau = sat(u~) - g(q), sat(u~) and tool0's p written into the given arrays; whether u~
@@ -151,7 +169,7 @@ class FeedbackCall {
   VectorXd tau_max_;
   bool hold_;
   Matrix6x J_, J_star_;
-  RowMatrix xs_, us_;
+  RowMatrix xs_, us_, xs_in_, us_in_;
   double t0_ = 0.0, dt_ = 1.0;
   bp::object plan_;
   std::vector<std::unique_ptr<Buffer>> bound_;
