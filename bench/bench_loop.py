@@ -38,15 +38,9 @@ PLANTS = {"pinocchio": "pinocchio", "exudyn": "exudyn", "fmu": str(ROOT / "fmus"
 
 ONE_RUN = """
 import json, os, sys
-# The editable install maps the layer folders (twin_cosim.controller, ...) to the
-# checkout it was made from: pointed at this one instead.
-for mod in list(sys.modules.values()):
-    mapping = getattr(mod, "MAPPING", None)
-    if getattr(mod, "__name__", "").startswith("__editable__") and isinstance(mapping, dict):
-        root = os.path.dirname(mapping["twin_cosim"])
-        mapping.update({k: os.getcwd() + v[len(root):] for k, v in mapping.items()})
-from twin_cosim import controller
-assert controller.__file__.startswith(os.getcwd()), controller.__file__  # the tree asked for
+sys.path.insert(0, BENCH)
+from in_tree import point_at
+point_at(os.getcwd())  # the tree asked for, not the one the install was made from
 from twin_cosim.controller.closed_loop import RunConfig, simulate
 from twin_cosim.controller.mpc_config import MpcConfig
 plant, threads, duration = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
@@ -68,7 +62,7 @@ print(json.dumps({
     "error_mean_mm": s["tracking_error_mm"]["mean"],
     "iterations": s["mpc"]["iterations_mean"],
 }))
-"""
+""".replace("BENCH", repr(str(Path(__file__).resolve().parent)))
 
 COLUMNS = (
     ("rtf", "RTF", 2),

@@ -40,7 +40,13 @@ def gather_rows(signals: tuple[np.ndarray, ...], chunk: np.ndarray) -> Callable[
     return write
 
 
-def within_bounds(q, v, lo, hi, v_hi=None) -> Callable[[], bool]:
+def within_bounds(
+    q: np.ndarray,
+    v: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    v_hi: np.ndarray | None = None,
+) -> Callable[[], bool]:
     """The monitor's per-sample test in Python (the reference a compiled one is tested
     against): on Python floats, a quarter of the time of numpy's comparisons and
     reductions on six-element arrays, the same IEEE comparisons."""
