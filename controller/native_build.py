@@ -11,10 +11,12 @@ compiler, no headers), it says why on one line and exits 0: the Python path runs
 
 from __future__ import annotations
 
+import os
 import shutil
 import sys
 import sysconfig
 import tempfile
+import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
@@ -58,6 +60,9 @@ def build() -> Path:
     from setuptools import Distribution, Extension
     from setuptools.command.build_ext import build_ext
 
+    # The module is dated when its sources were read, so that one edited while it
+    # compiles is newer than the module and compiled again next time.
+    started = time.time()
     p = prefix()
     headers = ("crocoddyl", "pinocchio", "eigen3", "eigenpy")
     missing = [h for h in headers if not (p / "include" / h).is_dir()]
@@ -91,6 +96,7 @@ def build() -> Path:
         built = Path(cmd.get_ext_fullpath("_native"))
         part = TARGET.with_suffix(".part")
         shutil.copyfile(built, part)
+        os.utime(part, (started, started))
         part.replace(TARGET)  # a module whole or none
     return TARGET
 
