@@ -1,8 +1,13 @@
-"""The dry run of ``deploy`` in real time: the 500 Hz loop's period and lateness, deadline
-misses, the plan's age, against ``run`` on the same plant and twin.
+"""The dry run of ``deploy`` in real time: the 500 Hz loop's period and lateness, its work
+per period (the controller's; the twin's step, done while the loop waits, is timed on a
+line of its own), deadline misses, the plan's age, against ``run`` on the same plant and
+twin.
 
     .venv/bin/python bench/bench_deploy.py [--duration 30] [--plant fmus/ur10e.fmu]
         [--params bench/results/issue12-gp/seed0/best_params.toml]
+    # another checkout (a git worktree), measured with this environment:
+    cd /tmp/base && PYTHONPATH=/tmp/base /work/main/.venv/bin/python \\
+        /work/main/bench/in_tree.py bench/bench_deploy.py --duration 30
 
 The paper's hexagon (10 cm, 30 s) on the realistic twin (the FMU with friction and a
 4 ms delay), with tuned gains that stay within deploy's watchdogs (the default
