@@ -93,12 +93,17 @@ def build() -> Path:
         cmd.parallel = 2  # one file a core (the largest compiler process: 3.8 GB)
         cmd.ensure_finalized()
         cmd.run()
-        built = Path(cmd.get_ext_fullpath("_native"))
-        part = TARGET.with_suffix(".part")
-        shutil.copyfile(built, part)
-        os.utime(part, (started, started))
-        part.replace(TARGET)  # a module whole or none
+        install(Path(cmd.get_ext_fullpath("_native")), started)
     return TARGET
+
+
+def install(built: Path, started: float) -> None:
+    """The module built, put in place whole (or not at all), dated ``started``: when its
+    sources were read."""
+    part = TARGET.with_suffix(".part")
+    shutil.copyfile(built, part)
+    os.utime(part, (started, started))
+    part.replace(TARGET)
 
 
 def main() -> int:

@@ -324,3 +324,29 @@ def test_tool_placements_are_pinocchios_own(robot, python_path):
     np.testing.assert_array_equal(rotations, reference[1])
     with pytest.raises(ValueError, match=r"q must be \(n, nq\)"):
         native.module().frame_placements(robot.model, robot.tool_id, np.zeros((2, 5)))
+
+
+def test_a_source_edited_while_the_module_compiles_is_compiled_next_time(tmp_path, monkeypatch):
+    """The module is dated when its sources were read: one edited during the compile is
+    newer than the module, so ``make`` compiles it again (it did not, dated at the end)."""
+    import os
+    import time
+
+    from twin_cosim.controller import native_build
+
+    source = tmp_path / "law.cpp"
+    source.write_text("// a source\n")
+    monkeypatch.setattr(native_build, "SOURCES", [source])
+    monkeypatch.setattr(native_build, "HEADERS", [])
+    monkeypatch.setattr(native_build, "__file__", str(source))
+    monkeypatch.setattr(native_build, "TARGET", tmp_path / "_native.so")
+    built = tmp_path / "obj.so"
+    built.write_bytes(b"module")
+    started = time.time() - 60.0
+    os.utime(source, (started - 1.0, started - 1.0))  # read at the build's start
+    native_build.install(built, started)
+    assert native_build.TARGET.read_bytes() == b"module"
+    assert not (tmp_path / "_native.part").exists()
+    assert not native_build.stale()
+    os.utime(source, (started + 30.0, started + 30.0))  # edited while it compiled
+    assert native_build.stale()
