@@ -12,6 +12,8 @@ import os
 import sys
 from types import ModuleType
 
+import numpy as np
+
 from twin_cosim.twin.observers import BoundsTest, RowGatherer, gather_rows, within_bounds
 from twin_cosim.twin.outcome import InputError
 
@@ -63,4 +65,14 @@ def bounds_test() -> BoundsTest:
     ext = module()
     if ext is None:
         return within_bounds
-    return lambda q, v, lo, hi, v_hi=None: ext.StateBounds(q, v, lo, hi, v_hi).within
+
+    def bounds(q, v, lo, hi, v_hi=None):
+        # the bounds as the compiled test reads them: floats of its own, one per joint
+        # (as within_bounds takes them: a copy when the test is made)
+        n = np.shape(q)
+        lo, hi = (np.array(np.broadcast_to(b, n), dtype=float) for b in (lo, hi))
+        if v_hi is not None:
+            v_hi = np.array(np.broadcast_to(v_hi, n), dtype=float)
+        return ext.StateBounds(q, v, lo, hi, v_hi).within
+
+    return bounds

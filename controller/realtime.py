@@ -101,12 +101,7 @@ class _Guard:
         # One test a period that a state inside every bound passes (finite, within the
         # position range, |v| <= the speed bound, which implies |v| / bound <= 1): only
         # when it fails are the limits judged one by one (their verdict, their joint).
-        n = np.shape(q)
-        self._inside = native.bounds_test()(
-            q, v, np.broadcast_to(lim.q_min, n).astype(float),
-            np.broadcast_to(lim.q_max, n).astype(float),
-            np.broadcast_to(lim.v_max, n).astype(float),
-        )  # fmt: skip
+        self._inside = native.bounds_test()(q, v, lim.q_min, lim.q_max, lim.v_max)
 
     def check(self, t, late, age, error, sat, tau_finite: bool) -> Stop | None:
         w, q, v = self.w, self.q, self.v

@@ -24,7 +24,8 @@ from twin_cosim.twin.ur10e_params import CONTROL_PERIOD
 Derived = tuple[list[str], Callable[[np.ndarray], np.ndarray]]
 # gather(signals, chunk) -> write(n, t): row n of chunk becomes t and the signals' values.
 RowGatherer = Callable[[tuple[np.ndarray, ...], np.ndarray], Callable[[int, float], None]]
-# bounds(q, v, lo, hi, v_hi or None) -> within(): q, v finite, lo <= q <= hi, |v| <= v_hi.
+# bounds(q, v, lo, hi, v_hi or None) -> within(): q, v finite, lo <= q <= hi, |v| <= v_hi
+# (the bounds: anything that broadcasts to q's shape).
 BoundsTest = Callable[..., Callable[[], bool]]
 
 
@@ -192,12 +193,7 @@ class DivergenceMonitor(Observer):
         self.q, self.v, self.saturated = q, v, saturated
         self.v_max = None if v_max is None else np.asarray(v_max, dtype=float)
         self.q_lo, self.q_hi = q_min - limit_margin, q_max + limit_margin
-        n = np.shape(q)
-        v_hi = None if self.v_max is None else np.broadcast_to(self.v_max, n).astype(float)
-        self._within = bounds(
-            q, v, np.broadcast_to(self.q_lo, n).astype(float),
-            np.broadcast_to(self.q_hi, n).astype(float), v_hi,
-        )  # fmt: skip
+        self._within = bounds(q, v, self.q_lo, self.q_hi, self.v_max)
         self.max_sat_samples = max(1, round(max_saturation / sample_period))
         self._sat_run = 0
 
