@@ -257,6 +257,7 @@ def test_what_the_parser_can_see_is_refused_before_the_program_runs(text, said):
         ("x = 2 ** 100", "an exponent over 64"),
         ("x = 1 < \"a\"", "cannot compare"),
         ("stopj(-1)", "stopj(): a deceleration > 0"),
+        ("stopj(True)", "stopj(): a deceleration > 0, got True"),  # a boolean is no number
         ("write_output_integer_register(100, 1)", "an integer 0-47, got 100"),
         ("sleep(\"x\")", "sleep('x'): a time in s"),
         ("movel(p[0.0, 0.0, 0.0, 0, 0, 0], a=1.2, v=0.25, r=0.01)",
@@ -274,6 +275,14 @@ def test_what_only_running_shows_stops_the_program_at_its_line(line, said):
     assert not arm.cs.running
     out = arm.out.getvalue()
     assert "URScript line 2: " in out and said in out, out
+
+
+def test_an_element_is_written_at_an_integer_index_as_it_is_read():
+    """x[True] = ... is refused as reading x[True] is: a boolean is not an index."""
+    arm = OfflineControl(Q0)
+    _urscript(arm, "def f():\n  x = [1, 2]\n  x[True] = 3\nend\n", 3)
+    assert not arm.cs.running
+    assert "URScript line 3: x[True]: not an element of [1, 2]" in arm.out.getvalue()
 
 
 def test_pose_functions_take_their_arguments_by_name_and_add_as_ur_does():

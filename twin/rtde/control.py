@@ -150,6 +150,7 @@ from twin_cosim.twin.rtde.urscript import (
     Program,
     UrScriptError,
     as_text,
+    is_number,
     pure,
 )
 from twin_cosim.twin.ur10e_params import CONTROL_PERIOD
@@ -1410,7 +1411,7 @@ class _ScriptRobot:
                 except UnreachableLineError as e:
                     raise ValueError(f"the target is out of reach ({e})") from None
         elif name in ("stopj", "stopl"):
-            if not (isinstance(a["a"], int | float) and a["a"] > 0):
+            if not (is_number(a["a"]) and a["a"] > 0):
                 raise ValueError(f"a deceleration > 0, got {a['a']!r}")
             cs._stop(t, q, v, float(a["a"]), along_line=name == "stopl")
         elif name == "textmsg":

@@ -332,7 +332,7 @@ class Interpreter:
             return
         seq = self._eval(ast.Name(st.target), st.line)
         k = self._eval(st.index, st.line)
-        if not isinstance(seq, list | tuple) or not isinstance(k, int) or not 0 <= k < len(seq):
+        if not (isinstance(seq, list | tuple) and type(k) is int and 0 <= k < len(seq)):
             raise UrScriptError(st.line, f"{st.target}[{k!r}]: not an element of {seq!r}")
         items = list(seq)  # a new list: URScript's lists are values, never shared
         items[k] = value
@@ -352,7 +352,7 @@ class Interpreter:
         robot = self.robot
         if kind == "wait":
             t = args.get("t", 0.0)
-            if not (_number(t) and t >= 0):
+            if not (is_number(t) and t >= 0):
                 raise UrScriptError(st.line, f"sleep({t!r}): a time in s, >= 0")
             end = robot.now() + t
             yield
@@ -402,7 +402,7 @@ class Interpreter:
             )
         if isinstance(node, ast.BinOp):
             a, b = self._eval(node.left, line), self._eval(node.right, line)
-            if not (_number(a) and _number(b)):
+            if not (is_number(a) and is_number(b)):
                 raise UrScriptError(line, f"{ast.unparse(node)}: arithmetic is on numbers")
             if isinstance(node.op, ast.Pow) and abs(b) > 64:
                 raise UrScriptError(line, f"{ast.unparse(node)}: an exponent over 64")
@@ -482,5 +482,6 @@ def as_text(x) -> str:
     return f"{x:.6g}" if isinstance(x, float) else str(x)
 
 
-def _number(x) -> bool:
+def is_number(x) -> bool:
+    """A URScript number: an int or a float (a boolean is not one)."""
     return type(x) in (int, float)
