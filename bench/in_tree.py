@@ -31,8 +31,10 @@ def point_at(tree: str) -> None:
 if __name__ == "__main__":
     if len(sys.argv) < 2:
         raise SystemExit("usage: in_tree.py SCRIPT [ARGS...] (from the tree to measure)")
-    point_at(os.getcwd())
     script = os.path.abspath(sys.argv[1])
+    if not os.path.isfile(script):
+        raise SystemExit(f"in_tree: no script {sys.argv[1]!r} in {os.getcwd()}")
+    point_at(os.getcwd())
     sys.argv = sys.argv[1:]
     sys.path.insert(0, os.path.dirname(script))
     runpy.run_path(script, run_name="__main__")
