@@ -594,6 +594,77 @@ def test_refit_schedule_holds_hyperparameters_between_fits(method):
     assert s.last.full_fit
 
 
+def _synthetic_training(n: int, outputs: int = 1):
+    import torch
+
+    problem = SyntheticProblem(fail_above=1.0)
+    X = latin_hypercube(n, 12, 1)
+    y = -np.log([problem.evaluate(x, "low")["L"] for x in X])
+    columns = [y, X[:, 0] + X[:, 1] ** 2, np.sin(6 * X[:, 2])][:outputs]
+    Y = np.stack([(c - c.mean()) / c.std(ddof=1) for c in columns], axis=-1)
+    return torch.tensor(X), torch.tensor(Y)
+
+
+def test_a_batched_gp_is_each_output_fitted_alone():
+    """A constraint GP (an output and hyperparameters per constraint) takes the
+    hyperparameters each output's own fit finds: its posterior is the single-output GPs'
+    to 1e-9. (``vanilla``'s batched GP shares its kernel: one fit, as before.)"""
+    import torch
+
+    from twin_cosim.tuning.surrogates import make_surrogate
+
+    X, Y = _synthetic_training(30, outputs=3)
+    batched = make_surrogate("gp")
+    batched.fit(X, Y, seed=4)
+    test = torch.tensor(latin_hypercube(7, 12, 2))
+    post = batched.model.posterior(test)
+    for j in range(3):
+        one = make_surrogate("gp")
+        one.fit(X, Y[:, j : j + 1], seed=4)
+        alone = one.model.posterior(test)
+        with torch.no_grad():
+            np.testing.assert_allclose(post.mean[:, j], alone.mean[:, 0], rtol=0, atol=1e-9)
+            np.testing.assert_allclose(post.variance[:, j], alone.variance[:, 0], rtol=0, atol=1e-9)
+    # the outputs are not one fit: the three lengthscale vectors differ
+    ls = batched.model.covar_module.state_dict()
+    raw = next(v for k, v in ls.items() if k.endswith("raw_lengthscale"))
+    assert raw.shape[0] == 3 and not torch.allclose(raw[0], raw[1])
+
+
+def test_the_constrained_acquisition_samples_each_models_posterior():
+    """The objective's GP and the constraints' (a batched GP) are sampled model by model:
+    the moments are each model's own posterior's, exactly, at q = 2 (a candidate and a
+    pending point), and so are the QMC samples'. (BoTorch 0.18's ``ModelListGP`` over a
+    batched member gives point 0's variance of output 2 as point 1's of output 1.)"""
+    import torch
+
+    from twin_cosim.tuning.acquisition import _model_list, _sampler
+    from twin_cosim.tuning.surrogates import make_surrogate
+
+    X, Y = _synthetic_training(30, outputs=3)
+    objective, constraint = make_surrogate("gp"), make_surrogate("gp")
+    objective.fit(X, Y[:, :1])
+    constraint.fit(X, Y[:, 1:])
+    models = _model_list(objective.model, [(constraint.model, [0.0, 0.0])])
+    test = torch.tensor(latin_hypercube(4, 12, 3)).reshape(2, 2, 12)  # 2 batches of q = 2
+    with torch.no_grad():
+        own = [objective.model.posterior(test), constraint.model.posterior(test)]
+        mean = torch.cat([p.mean for p in own], dim=-1)
+        variance = torch.cat([p.variance for p in own], dim=-1)
+        listed = models.posterior(test)
+        np.testing.assert_array_equal(listed.mean, mean)
+        np.testing.assert_array_equal(listed.variance, variance)
+        samples = _sampler(models, 4096, seed=0)(listed)
+    assert samples.shape == (4096, 2, 2, 3)
+    np.testing.assert_allclose(samples.mean(0), mean, rtol=0, atol=0.01)
+    np.testing.assert_allclose(samples.var(0), variance, rtol=0.02)
+    # the objective's samples are independent of the constraints', as in the posterior
+    flat = samples.reshape(4096, 2 * 2, 3)
+    for point in range(4):
+        corr = np.corrcoef(flat[:, point].T.numpy())[0, 1:]  # objective against each
+        assert np.abs(corr).max() < 0.05, (point, corr)
+
+
 def test_auto_refit_schedule_refits_every_fit_below_100_points():
     from twin_cosim.tuning.surrogates import full_fit_due
 

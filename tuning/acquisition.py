@@ -1,7 +1,7 @@
 """Expected improvement, proposed one point at a time with the running trials pending.
 
-In a constrained study the objective's GP and one GP per constraint form a
-``ModelListGP`` and qLogExpectedImprovement takes the constraints (``constraints=``):
+In a constrained study the objective's GP and one GP per constraint form a ``ModelList``
+and qLogExpectedImprovement takes the constraints (``constraints=``):
 each MC sample's improvement is weighted by a smooth indicator of every constraint
 holding in that sample, so the acquisition is the expected improvement over the best
 feasible trial times the probability of feasibility (Gardner et al. 2014, as BoTorch
@@ -52,9 +52,59 @@ def init_batch_limit(models: int, n: int, raw_samples: int, pending: int = 0) ->
 
 
 def _model_list(model, constraints):
-    from botorch.models import ModelListGP
+    """The objective's GP and the constraints' as one model, whose posterior is the list
+    of theirs (``PosteriorList``), sampled together (``joint_sobol_sampler``). Not
+    ``ModelListGP``: in BoTorch 0.18 its joint posterior over a batched member misplaces
+    the variances between points and outputs from q = 2 on (a candidate and a pending
+    point; tests/test_tuning.py), and its block-diagonal covariance over a handful of
+    points costs linear_operator several times the arithmetic, in Python."""
+    from botorch.models.model import ModelList
 
-    return ModelListGP(model, *(m for m, _ in constraints)) if constraints else model
+    return ModelList(model, *(m for m, _ in constraints)) if constraints else model
+
+
+def _sampler(model, samples: int, seed: int | None = None):
+    """Quasi-MC samples of ``_model_list``'s posterior (``joint_sobol_sampler``), or of
+    one GP's; ``seed`` None: drawn from torch's generator."""
+    import torch
+    from botorch.models.model import ModelList
+    from botorch.sampling import SobolQMCNormalSampler
+
+    if isinstance(model, ModelList):
+        return joint_sobol_sampler(len(model.models), samples, seed)
+    return SobolQMCNormalSampler(torch.Size([samples]), seed=seed)
+
+
+def joint_sobol_sampler(models: int, samples: int, seed: int | None = None):
+    """A ``PosteriorList``'s samples from one scrambled Sobol sequence over every model's
+    outputs, split between the models, as a joint posterior's sampler draws them.
+    BoTorch's ``ListSampler`` of one Sobol sampler a model scrambles a sequence each:
+    the same dimension of two scrambles is correlated (|r| 0.4-0.95 at 4096 samples),
+    which would couple the objective's samples with the constraints'."""
+    import torch
+    from botorch.sampling import ListSampler, SobolQMCNormalSampler
+    from botorch.utils.sampling import draw_sobol_normal_samples
+
+    class _Joint(ListSampler):
+        def forward(self, posterior):
+            parts = list(zip(self.samplers, posterior.posteriors))
+            shapes = [s._get_collapsed_shape(posterior=p) for s, p in parts]
+            if any(s.base_samples is None or s.base_samples.shape != sh
+                   for (s, _), sh in zip(parts, shapes)):  # fmt: skip
+                lead = len(self.sample_shape)
+                dims = [sh[lead:].numel() for sh in shapes]
+                first = posterior.posteriors[0]
+                joint = draw_sobol_normal_samples(
+                    d=sum(dims), n=self.sample_shape.numel(), device=first.device,
+                    dtype=first.dtype, seed=self.samplers[0].seed,
+                )  # fmt: skip
+                for (s, _), sh, base in zip(parts, shapes, joint.split(dims, dim=-1)):
+                    s.register_buffer("base_samples", base.reshape(sh))
+            return super().forward(posterior)
+
+    shape = torch.Size([samples])
+    first = SobolQMCNormalSampler(shape, seed=seed)  # its seed is the sequence's
+    return _Joint(first, *(SobolQMCNormalSampler(shape, seed=first.seed) for _ in range(1, models)))
 
 
 def constraint_checks(constraints: list[tuple[object, list[float]]]) -> list:
@@ -85,11 +135,10 @@ def risk_objective(constraints: list[tuple[object, list[float]]], alpha: float, 
 def _samples(model, constraints, X) -> object:
     """Quasi-MC samples of the model list's joint posterior at X (no gradients)."""
     import torch
-    from botorch.sampling import SobolQMCNormalSampler
 
+    models = _model_list(model, constraints)
     with torch.no_grad():
-        posterior = _model_list(model, constraints).posterior(X)
-        return SobolQMCNormalSampler(torch.Size([4 * MC_SAMPLES]), seed=0)(posterior)
+        return _sampler(models, 4 * MC_SAMPLES, seed=0)(models.posterior(X))
 
 
 def risk_values(model, constraints, X, risk) -> object:
@@ -126,11 +175,10 @@ def propose(
     from botorch.optim import optimize_acqf
 
     torch.manual_seed(seed)
-    models = math.prod(getattr(model, "batch_shape", ()))
+    outputs = math.prod(getattr(model, "batch_shape", ()))
     if risk is not None or constraints:
         num_restarts = min(num_restarts, MODELLED_RESTARTS)
         from botorch.acquisition.objective import GenericMCObjective
-        from botorch.sampling import SobolQMCNormalSampler
 
         checks = constraint_checks(constraints)
         # with a risk measure the constraints weigh inside it (``risk_objective``)
@@ -143,18 +191,19 @@ def propose(
                 "eta": CONSTRAINT_ETA,
             }
         )
+        models = _model_list(model, constraints)
         acq = qLogExpectedImprovement(
-            _model_list(model, constraints),
+            models,
             best_f=best_f,
-            sampler=SobolQMCNormalSampler(torch.Size([MC_SAMPLES])),
+            sampler=_sampler(models, MC_SAMPLES),
             X_pending=pending,
             **how,
         )
-        models = (models + len(checks)) * (risk.n_w if risk is not None else 1)
+        outputs = (outputs + len(checks)) * (risk.n_w if risk is not None else 1)
     else:
         acq = qLogExpectedImprovement(model, best_f=best_f, X_pending=pending)
     limit = init_batch_limit(
-        models,
+        outputs,
         model.train_inputs[0].shape[-2],
         raw_samples,
         0 if pending is None else len(pending),

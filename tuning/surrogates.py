@@ -96,7 +96,10 @@ class _MarginalLikelihoodGP:
         model = self._build(X, y)
         full = full_fit_due(self._fitted_on, self._since, self.refit_every)
         if full:
-            fit_gpytorch_mll(ExactMarginalLogLikelihood(model.likelihood, model))
+            if y.shape[-1] > 1 and _outputs_apart(model, y.shape[-1]):  # one a constraint
+                model.load_state_dict(self._fit_each_output(X, y, model), strict=False)
+            else:
+                fit_gpytorch_mll(ExactMarginalLogLikelihood(model.likelihood, model))
             # The fixed noise is per data point: everything else carries over.
             self._state = {k: v for k, v in model.state_dict().items() if "noise" not in k}
             self._since = 0
@@ -108,6 +111,31 @@ class _MarginalLikelihoodGP:
         self.model = model
         self.last = FitInfo(time.perf_counter() - t0, full)
         return model
+
+    def _fit_each_output(self, X, y, batched) -> dict:
+        """The batched GP's hyperparameters, each output's fitted on its own. Its marginal
+        likelihood is the sum of theirs, so the optimum is the same; one L-BFGS-B over
+        them all runs until the slowest output has converged, and a stall retries every
+        output (bench/README.md, "The compiled MPC path")."""
+        import torch
+        from botorch.fit import fit_gpytorch_mll
+        from gpytorch.mlls import ExactMarginalLogLikelihood
+
+        states = []
+        for j in range(y.shape[-1]):
+            one = self._build(X, y[..., j : j + 1])
+            fit_gpytorch_mll(ExactMarginalLogLikelihood(one.likelihood, one))
+            states.append(one.state_dict())
+        return {
+            name: torch.stack([s[name] for s in states]).reshape(p.shape)
+            for name, p in batched.named_parameters()
+        }
+
+
+def _outputs_apart(model, outputs: int) -> bool:
+    """Whether every hyperparameter of a batched GP is an output's own (its first
+    dimension), so that each output can be fitted alone; a shared kernel cannot."""
+    return all(p.dim() and p.shape[0] == outputs for _, p in model.named_parameters())
 
 
 class VanillaGP(_MarginalLikelihoodGP):
