@@ -41,6 +41,8 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=3)
     a = ap.parse_args()
     torch.set_num_threads(1)
+    if not (Path(a.study) / "study.json").is_file():
+        raise SystemExit(f"bench_propose: {a.study} holds no study.json; give a study's folder")
     store = StudyStore(a.study)
     stored = store.settings()
     settings = stored_settings(stored)
