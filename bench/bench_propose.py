@@ -28,7 +28,7 @@ from _entry import run
 from twin_cosim.tuning.api import stored_settings
 from twin_cosim.tuning.objective import problem_from_description
 from twin_cosim.tuning.proposers import make_proposer
-from twin_cosim.tuning.store import StudyStore
+from twin_cosim.tuning.store import StudyError, StudyStore
 from twin_cosim.tuning.study import Study
 
 DEFAULT_STUDY = Path(__file__).parent / "results" / "issue25-constrained" / "seed0"
@@ -41,15 +41,21 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=3)
     a = ap.parse_args()
     torch.set_num_threads(1)
-    if not (Path(a.study) / "study.json").is_file():
-        raise SystemExit(f"bench_propose: {a.study} holds no study.json; give a study's folder")
-    store = StudyStore(a.study)
+    if a.repeats < 1:
+        raise SystemExit(f"bench_propose: --repeats {a.repeats}: give 1 or more")
+    try:
+        store = StudyStore.open(a.study)  # a folder, a study.json and trials that read
+    except StudyError as e:
+        raise SystemExit(f"bench_propose: {e}") from None
     stored = store.settings()
     settings = stored_settings(stored)
     study = Study(settings, problem_from_description(stored["problem"]), store, None)
     every = list(study.trials)
-    if max(a.sizes) >= len(every):
-        raise SystemExit(f"bench_propose: the study has {len(every)} trials; sizes must be below")
+    if not settings.n_init < min(a.sizes) <= max(a.sizes) < len(every):
+        raise SystemExit(
+            f"bench_propose: --sizes {' '.join(map(str, a.sizes))}: the study has "
+            f"{settings.n_init} design trials and {len(every)} in all; give sizes between"
+        )
     if not study.constrained:
         raise SystemExit(f"bench_propose: {a.study} is not a constrained study")
     print(f"{a.study}: method {settings.method}, {len(every)} trials; medians of {a.repeats}")
