@@ -136,9 +136,9 @@ def _samples(model, constraints, X) -> object:
     """Quasi-MC samples of the model list's joint posterior at X (no gradients)."""
     import torch
 
-    models = _model_list(model, constraints)
+    listed = _model_list(model, constraints)
     with torch.no_grad():
-        return _sampler(models, 4 * MC_SAMPLES, seed=0)(models.posterior(X))
+        return _sampler(listed, 4 * MC_SAMPLES, seed=0)(listed.posterior(X))
 
 
 def risk_values(model, constraints, X, risk) -> object:
@@ -175,7 +175,7 @@ def propose(
     from botorch.optim import optimize_acqf
 
     torch.manual_seed(seed)
-    outputs = math.prod(getattr(model, "batch_shape", ()))
+    models = math.prod(getattr(model, "batch_shape", ()))
     if risk is not None or constraints:
         num_restarts = min(num_restarts, MODELLED_RESTARTS)
         from botorch.acquisition.objective import GenericMCObjective
@@ -191,19 +191,19 @@ def propose(
                 "eta": CONSTRAINT_ETA,
             }
         )
-        models = _model_list(model, constraints)
+        listed = _model_list(model, constraints)
         acq = qLogExpectedImprovement(
-            models,
+            listed,
             best_f=best_f,
-            sampler=_sampler(models, MC_SAMPLES),
+            sampler=_sampler(listed, MC_SAMPLES),
             X_pending=pending,
             **how,
         )
-        outputs = (outputs + len(checks)) * (risk.n_w if risk is not None else 1)
+        models = (models + len(checks)) * (risk.n_w if risk is not None else 1)
     else:
         acq = qLogExpectedImprovement(model, best_f=best_f, X_pending=pending)
     limit = init_batch_limit(
-        outputs,
+        models,
         model.train_inputs[0].shape[-2],
         raw_samples,
         0 if pending is None else len(pending),
