@@ -8,17 +8,21 @@ the same machine in the same sitting. Prints medians over ``--repeats`` runs:
 - real-time factor, wall time, the Crocoddyl solve (median, p99);
 - MPC set-up per call: the MPC component's time minus Crocoddyl's solve (references,
   warm-start shift and rollout, conversions);
-- feedback, plant and observers per 2 ms tick;
+- feedback, plant and observers per 2 ms tick, and the master's own time outside them
+  (its loop and dispatch: with the compiled chain, the call that runs it);
 - wall time over Crocoddyl's summed solve time (1.0 would be a loop that only solves);
 - with ``--loaded``, the same while a busy loop holds one of the two cores (as a tuning
   study's worker would);
 - with ``--python-path``, this tree's rows again on the Python path
-  (``TWIN_COSIM_COMPILED=0``), the reference the compiled one replaces.
+  (``TWIN_COSIM_COMPILED=0``), the reference the compiled one replaces;
+- with ``--twin delayed``, on a twin with a 4 ms actuation delay and the default
+  measurement noise (the robustness twins' blocks, timed in their own column).
 
     .venv/bin/python bench/bench_loop.py --repeats 3 --plants fmu pinocchio exudyn
     .venv/bin/python bench/bench_loop.py --repeats 3 --plants fmu --threads 1 2 --loaded
     .venv/bin/python bench/bench_loop.py --repeats 3 --plants fmu --baseline /tmp/base
     .venv/bin/python bench/bench_loop.py --repeats 5 --plants fmu pinocchio --python-path
+    .venv/bin/python bench/bench_loop.py --repeats 3 --plants fmu --twin delayed --python-path
 """
 
 from __future__ import annotations
@@ -43,8 +47,10 @@ from in_tree import point_at
 point_at(os.getcwd())  # the tree asked for, not the one the install was made from
 from twin_cosim.controller.closed_loop import RunConfig, simulate
 from twin_cosim.controller.mpc_config import MpcConfig
+from twin_cosim.twin.twin_config import NoiseParams, TwinConfig
 plant, threads, duration = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
-cfg = RunConfig(plant=plant, stop_time=duration, mpc=MpcConfig(nthreads=threads))
+twin = TwinConfig(delay=0.004, noise=NoiseParams()) if sys.argv[4] == "delayed" else TwinConfig()
+cfg = RunConfig(plant=plant, stop_time=duration, mpc=MpcConfig(nthreads=threads), twin=twin)
 r = simulate(cfg, progress=False)
 s = r.summary
 ct = s["wall_time_by_component"]
@@ -58,7 +64,9 @@ print(json.dumps({
     "setup_us": (ct["mpc"] - r.calls[:, 1].sum()) / s["mpc"]["calls"] * 1e6,
     "feedback_us": ct["feedback"] / ticks * 1e6,
     "plant_us": ct[plant_key] / ticks * 1e6,
+    "blocks_us": (ct.get("noise", 0.0) + ct.get("delay", 0.0)) / ticks * 1e6,
     "observers_us": ct["observers"] / ticks * 1e6,
+    "loop_us": (s["wall_time"] - sum(ct.values())) / ticks * 1e6,
     "error_mean_mm": s["tracking_error_mm"]["mean"],
     "iterations": s["mpc"]["iterations_mean"],
 }))
@@ -73,7 +81,9 @@ COLUMNS = (
     ("setup_us", "MPC set-up us/call", 1),
     ("feedback_us", "feedback us/tick", 1),
     ("plant_us", "plant us/tick", 1),
+    ("blocks_us", "blocks us/tick", 1),
     ("observers_us", "observers us/tick", 1),
+    ("loop_us", "master us/tick", 1),
     ("error_mean_mm", "error mean mm", 6),
     ("iterations", "iterations/call", 4),
 )
@@ -83,12 +93,14 @@ COLUMNS = (
 BUSY_LOOP = "import signal; signal.signal(signal.SIGINT, signal.SIG_IGN)\nwhile True: pass"
 
 
-def one_run(tree: Path, plant: str, threads: int, duration: float, compiled: str) -> dict:
+def one_run(
+    tree: Path, plant: str, threads: int, duration: float, compiled: str, twin: str
+) -> dict:
     # The tree's own packages first: ``python -c`` puts the working folder on sys.path
     # ahead of everything, the editable install's finder after it.
     env = {**os.environ, "PYTHONPATH": str(tree), "TWIN_COSIM_COMPILED": compiled}
     out = subprocess.run(
-        [sys.executable, "-c", ONE_RUN, plant, str(threads), str(duration)],
+        [sys.executable, "-c", ONE_RUN, plant, str(threads), str(duration), twin],
         cwd=tree,
         env=env,
         capture_output=True,
@@ -107,6 +119,12 @@ def main() -> None:
     ap.add_argument("--loaded", action="store_true", help="also with one core held busy")
     ap.add_argument("--baseline", type=Path, default=None, help="another checkout to measure")
     ap.add_argument("--python-path", action="store_true", help="also this tree on its Python path")
+    ap.add_argument(
+        "--twin",
+        choices=["ideal", "delayed"],
+        default="ideal",
+        help="delayed: 4 ms actuation delay and the default measurement noise",
+    )
     a = ap.parse_args()
     trees = [("this", ROOT, "1")]
     trees += [("this, Python path", ROOT, "0")] if a.python_path else []
@@ -127,7 +145,7 @@ def main() -> None:
                     for _ in range(a.repeats):
                         for name, tree, compiled in trees:
                             runs[name].append(
-                                one_run(tree, PLANTS[plant], threads, a.duration, compiled)
+                                one_run(tree, PLANTS[plant], threads, a.duration, compiled, a.twin)
                             )
                     for name, _, _ in trees:
                         med = {

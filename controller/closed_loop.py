@@ -103,18 +103,20 @@ def assemble(config: RunConfig) -> ClosedLoop:
     fb_c = FeedbackComponent(FeedbackLaw(robot, config.params, config.plan_mode))
 
     # Order within a base step: measure, plan, feed back, delay, then advance the plant.
-    ex = Execution(BASE_STEP)
+    ex = Execution(BASE_STEP, chain=native.kernel_chain())
     sensor = plant
     if config.twin.noise is not None:
         n = config.twin.noise
-        sensor = ex.add(NoiseBlock(robot.nq, n.q_std, n.v_std, config.seed), FEEDBACK_RATE)
+        noise = NoiseBlock(robot.nq, n.q_std, n.v_std, config.seed, native.noise_adder())
+        sensor = ex.add(noise, FEEDBACK_RATE)
         for port in ("q", "v"):
             ex.connect(plant, port, sensor, port)
     ex.add(mpc_c, config.mpc_rate)
     ex.add(fb_c, FEEDBACK_RATE)
     actuator = fb_c, "tau"
     if config.twin.delay > 0.0:
-        delay = ex.add(DelayBlock(robot.nq, config.twin.delay, 1.0 / FEEDBACK_RATE), FEEDBACK_RATE)
+        block = DelayBlock(robot.nq, config.twin.delay, 1.0 / FEEDBACK_RATE, native.delay_line())
+        delay = ex.add(block, FEEDBACK_RATE)
         ex.connect(fb_c, "tau", delay, "u")
         actuator = delay, "y"
     ex.add(plant, FEEDBACK_RATE)
@@ -136,7 +138,7 @@ def assemble(config: RunConfig) -> ClosedLoop:
             sample_period=1.0 / FEEDBACK_RATE,
             # Twice UR's joint speed limits: beyond them the simulation has blown up.
             v_max=2.0 * robot.v_max,
-            bounds=native.bounds_test(),
+            check=native.state_check(),
         ),
         FEEDBACK_RATE,
     )

@@ -20,14 +20,19 @@ from twin_cosim.twin.component import Component, ComponentError, StopSimulation
 class PlanHolder:
     """The plan the feedback uses (``at``). A plan published for a later time is pending
     until then, the previous one acting meanwhile; the first plan acts at once (a robot's
-    loop starts once its first plan exists, as deploy's does)."""
+    loop starts once its first plan exists, as deploy's does). With a ``sink`` (the
+    compiled feedback, whose queue follows the same rule), plans are handed on to its
+    ``publish`` and none is kept here."""
 
     def __init__(self) -> None:
         self.solution: MpcSolution | None = None
         self._pending: collections.deque = collections.deque()
+        self.sink = None
 
     def publish(self, sol: MpcSolution, t_apply_ns: int) -> None:
-        if self.solution is None:
+        if self.sink is not None:
+            self.sink.publish(sol, t_apply_ns)
+        elif self.solution is None:
             self.solution = sol
         else:
             self._pending.append((t_apply_ns, sol))
@@ -74,6 +79,9 @@ class MpcComponent(Component):
 
 
 class FeedbackComponent(Component):
+    """Compiled, its ``kernel`` is the law's (plans handed to it by the plan's holder);
+    its codes: 1 no plan yet, 2 a non-finite torque."""
+
     name = "feedback"
 
     def __init__(self, law: FeedbackLaw) -> None:
@@ -91,15 +99,24 @@ class FeedbackComponent(Component):
     def setup(self, t0_ns: int) -> None:
         self._q, self._v, self._plan = self.inputs["q"], self.inputs["v"], self.inputs["plan"]
         out = self.outputs
-        self._command = self.law.bind(
-            self._q, self._v, out["tau"], out["u"], out["p"], out["saturated"]
-        )
+        buffers = (self._q, self._v, out["tau"], out["u"], out["p"], out["saturated"])
+        self.kernel = self.law.kernel(*buffers)
+        self._plan.sink = self.kernel
+        if self.kernel is None:
+            self._command = self.law.bind(*buffers)
 
     def step(self, t_ns: int, dt_ns: int) -> None:
-        sol = self._plan.at(t_ns)
-        if sol is None:
+        if self.kernel is not None:
+            code = self.kernel.tick(t_ns)
+        else:
+            sol = self._plan.at(t_ns)
+            code = 1 if sol is None else 0 if self._command(sol, t_ns * 1e-9) else 2
+        if code:
+            self.kernel_said(code, t_ns)
+
+    def kernel_said(self, code: int, t_ns: int) -> None:
+        if code == 1:
             raise StopSimulation("feedback ran before the first MPC solution", t_ns, "error")
-        if not self._command(sol, t_ns * 1e-9):
-            raise ComponentError(
-                f"feedback computed a non-finite torque at t = {t_ns * 1e-9:.3f} s", t_ns
-            )
+        raise ComponentError(
+            f"feedback computed a non-finite torque at t = {t_ns * 1e-9:.3f} s", t_ns
+        )

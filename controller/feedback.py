@@ -165,6 +165,23 @@ class FeedbackLaw:
         self._compiled.bind(q, v, tau, u_sat, p, saturated)
         return self._compiled.step
 
+    def kernel(
+        self,
+        q: np.ndarray,
+        v: np.ndarray,
+        tau: np.ndarray,
+        u_sat: np.ndarray,
+        p: np.ndarray,
+        saturated: np.ndarray,
+    ):
+        """The compiled ``bind`` as the master's kernel, or None on the Python path: plans
+        given by ``publish(sol, t_apply_ns)`` (``PlanHolder``'s rule), ``tick(t_ns)`` the
+        step at t: 0, 1 when no plan was published, 2 when tau is not finite."""
+        if self._compiled is None:
+            return None
+        self._compiled.bind(q, v, tau, u_sat, p, saturated)
+        return self._compiled
+
     def _terms(self, sol: MpcSolution, t: float, q: np.ndarray, v: np.ndarray):
         """(u_ff, joint_p, joint_d, task_p, task_d, u~, p) in the law's own buffers
         (valid until the next call)."""

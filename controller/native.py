@@ -10,11 +10,21 @@ from __future__ import annotations
 import importlib
 import os
 import sys
+from collections.abc import Callable
 from types import ModuleType
+from typing import Any
 
 import numpy as np
 
-from twin_cosim.twin.observers import BoundsTest, RowGatherer, gather_rows, within_bounds
+from twin_cosim.twin.master import ChainFactory
+from twin_cosim.twin.observers import (
+    BoundsTest,
+    RowGatherer,
+    RowWriter,
+    StateCheck,
+    StateChecker,
+    within_bounds,
+)
 from twin_cosim.twin.outcome import InputError
 
 _loaded: list[ModuleType | None] = []
@@ -50,29 +60,68 @@ def module() -> ModuleType | None:
     return _loaded[0]
 
 
-def row_gatherer() -> RowGatherer:
-    """The recorder's per-sample copy (``TimeSeriesRecorder(gather=...)``): compiled, or
-    numpy's ``gather_rows``."""
+def kernel_chain() -> ChainFactory | None:
+    """The master's chain of compiled kernels (``Execution(chain=...)``), or None."""
+    ext = module()
+    return None if ext is None else ext.KernelChain
+
+
+def delay_line() -> Callable[..., Any] | None:
+    """The delay block's kernel factory (``DelayBlock(line=...)``), or None."""
+    ext = module()
+    return None if ext is None else ext.DelayLine
+
+
+def noise_adder() -> Callable[..., Any] | None:
+    """The noise block's kernel factory (``NoiseBlock(adder=...)``), or None."""
     ext = module()
     if ext is None:
-        return gather_rows
-    return lambda signals, chunk: ext.RowGather(list(signals), chunk, len(chunk)).write
+        return None
+    return lambda qi, vi, qo, vo, q_std, v_std, draws: ext.NoiseAdder(
+        qi, vi, qo, vo, q_std, v_std, draws, len(draws)
+    )
+
+
+def row_gatherer() -> RowGatherer:
+    """The recorder's rows (``TimeSeriesRecorder(gather=...)``): compiled, or numpy's
+    ``RowWriter``."""
+    ext = module()
+    if ext is None:
+        return RowWriter
+    return lambda signals, chunk: ext.RowGather(list(signals), chunk, len(chunk))
 
 
 def bounds_test() -> BoundsTest:
-    """The divergence monitor's per-sample test (``DivergenceMonitor(bounds=...)``):
-    compiled, or Python's ``within_bounds``."""
+    """The per-sample bounds test of deploy's guard: compiled, or Python's
+    ``within_bounds``."""
     ext = module()
     if ext is None:
         return within_bounds
 
     def bounds(q, v, lo, hi, v_hi=None):
-        # the bounds as the compiled test reads them: floats of its own, one per joint
-        # (as within_bounds takes them: a copy when the test is made)
-        n = np.shape(q)
-        lo, hi = (np.array(np.broadcast_to(b, n), dtype=float) for b in (lo, hi))
-        if v_hi is not None:
-            v_hi = np.array(np.broadcast_to(v_hi, n), dtype=float)
-        return ext.StateBounds(q, v, lo, hi, v_hi).within
+        return ext.StateBounds(q, v, *_own_bounds(q, lo, hi, v_hi)).within
 
     return bounds
+
+
+def state_check() -> StateChecker:
+    """The divergence monitor's per-sample judgement (``DivergenceMonitor(check=...)``):
+    compiled, or Python's ``StateCheck``."""
+    ext = module()
+    if ext is None:
+        return StateCheck
+
+    def check(q, v, lo, hi, v_hi, saturated, max_samples):
+        return ext.StateCheck(q, v, *_own_bounds(q, lo, hi, v_hi), saturated, int(max_samples))
+
+    return check
+
+
+def _own_bounds(q, lo, hi, v_hi):
+    """The bounds as the compiled tests read them: floats of their own, one per joint (as
+    ``within_bounds`` takes them: a copy when the test is made)."""
+    n = np.shape(q)
+    lo, hi = (np.array(np.broadcast_to(b, n), dtype=float) for b in (lo, hi))
+    if v_hi is not None:
+        v_hi = np.array(np.broadcast_to(v_hi, n), dtype=float)
+    return lo, hi, v_hi

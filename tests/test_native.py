@@ -20,7 +20,7 @@ from twin_cosim.controller.mpc import MpcSolution, TorqueMpc
 from twin_cosim.controller.params import MpcParams
 from twin_cosim.controller.run_config import RunConfig
 from twin_cosim.controller.trajectories import make_trajectory
-from twin_cosim.twin.observers import gather_rows, within_bounds
+from twin_cosim.twin.observers import RowWriter, StateCheck, within_bounds
 
 Q0 = np.array([0.3, -1.2, 1.4, -1.5, -1.5, 0.2])
 
@@ -267,23 +267,197 @@ def test_a_bound_step_is_the_command_and_refuses_wrong_buffers(robot, python_pat
 
 
 def test_the_recorders_compiled_rows_are_numpys():
-    """The compiled row writer copies what ``gather_rows`` copies, any signal sizes, and
-    refuses a row outside the chunk and a signal it cannot read in place."""
+    """The compiled rows copy what ``RowWriter`` copies, any signal sizes, say when the
+    chunk is full, and refuse a row beyond it and a signal they cannot read in place."""
     rng = np.random.default_rng(3)
     signals = (rng.standard_normal(6), rng.standard_normal(3), np.array([np.nan]), np.ones(2))
     chunks = np.zeros((4, 13)), np.zeros((4, 13))
-    writers = native.row_gatherer()(signals, chunks[0]), gather_rows(signals, chunks[1])
+    writers = native.row_gatherer()(signals, chunks[0]), RowWriter(signals, chunks[1])
+    assert writers[0].kernel is writers[0] and writers[1].kernel is None
     for n in range(4):
         for s in signals:
             s[:] = rng.standard_normal(s.size)
-        for w in writers:
-            w(n, 0.002 * n)
+        assert [w.tick(2_000_000 * n) for w in writers] == [int(n == 3)] * 2
+        assert [w.rows for w in writers] == [n + 1] * 2
     np.testing.assert_array_equal(chunks[0], chunks[1])
     assert chunks[0][3, 0] == 0.006 and chunks[0][3, 7] == signals[1][0]
-    with pytest.raises(IndexError, match="row out of the chunk"):
-        writers[0](4, 0.0)
+    with pytest.raises(IndexError, match="the chunk is full"):
+        writers[0].tick(0)
+    with pytest.raises(IndexError, match="the chunk is full"):
+        writers[1].tick(0)
+    for w in writers:
+        w.clear()
+        assert w.rows == 0 and w.tick(8_000_000) == 0
+    np.testing.assert_array_equal(chunks[0], chunks[1])
     with pytest.raises(ValueError, match="signal 1: a contiguous float64 array"):
         native.row_gatherer()((signals[0], np.zeros(6, dtype=np.float32)), np.zeros((2, 13)))
+
+
+def test_the_monitors_compiled_check_is_pythons():
+    """The compiled check answers as ``StateCheck`` sample by sample: a state out of
+    bounds (1), saturation held for max_samples samples in a row (2, a NaN flag counts
+    as saturated), the run reset by an unsaturated sample."""
+    lo, hi, v_hi = np.full(6, -1.0), np.full(6, 1.0), np.full(6, 2.0)
+    q, v, sat = np.zeros(6), np.zeros(6), np.zeros(1)
+    checks = (
+        native.state_check()(q, v, lo, hi, v_hi, sat, 3),
+        StateCheck(q, v, lo, hi, v_hi, sat, 3),
+    )
+    assert checks[0].kernel is checks[0] and checks[1].kernel is None
+    flags = [1, 1, 0, 1, np.nan, 1, 1, 0]
+    states = [0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, np.nan]
+    answers = []
+    for flag, qj in zip(flags, states):
+        sat[0], q[2] = flag, qj
+        got = [c.tick(0) for c in checks]
+        assert got[0] == got[1], (flag, qj)
+        assert checks[0].saturated_run == checks[1].saturated_run
+        answers.append(got[0])
+    assert answers == [0, 0, 0, 1, 0, 0, 2, 1]
+    unjudged = native.state_check()(q, v, lo, hi, None, None, 1)
+    q[2], v[0] = 0.0, 50.0
+    assert unjudged.tick(0) == 0 == StateCheck(q, v, lo, hi, None, None, 1).tick(0)
+    with pytest.raises(ValueError, match="saturated: a contiguous float64 array of 1"):
+        native.state_check()(q, v, lo, hi, None, np.zeros(2), 1)
+
+
+def test_a_chain_ticks_its_kernels_in_order_and_stops_at_a_code():
+    """``KernelChain.run`` ticks each kernel in turn, returns the index of the first
+    that returns a code (the code in ``code``), resumes after it, and adds each one's
+    time to its own slot; a part that is not a kernel is refused."""
+    ext = native.module()
+    q, v, sat = np.zeros(6), np.zeros(6), np.zeros(1)
+    chunk = np.zeros((2, 7))
+    rows = ext.RowGather([q], chunk, 2)
+    check = native.state_check()(q, v, np.full(6, -1.0), np.full(6, 1.0), None, sat, 5)
+    spent = np.zeros(2)
+    chain = ext.KernelChain([rows, check], spent)
+    assert chain.run(2_000_000, 0) == -1 and rows.rows == 1
+    q[0] = 3.0  # out of bounds, and recorded first
+    assert chain.run(4_000_000, 0) == 0 and chain.code == 1  # the chunk is full
+    assert chain.run(4_000_000, 1) == 1 and chain.code == 1 and chain.index == 1
+    np.testing.assert_array_equal(chunk[:, 0], [0.002, 0.004])
+    assert chunk[1, 1] == 3.0
+    assert np.all(spent > 0.0) and np.all(spent < 1.0)
+    with pytest.raises(IndexError, match="the chunk is full"):
+        chain.run(6_000_000, 0)
+    assert chain.index == 0
+    with pytest.raises(ValueError, match="part 1 is not a kernel"):
+        ext.KernelChain([rows, RowWriter((q,), np.zeros((2, 7)))], np.zeros(2))
+    with pytest.raises(ValueError, match="spent: a contiguous float64 array of 2"):
+        ext.KernelChain([rows, check], np.zeros(3))
+
+
+@pytest.mark.parametrize("latency", [0.0, 0.003, 0.011])
+def test_published_plans_act_when_the_plan_holder_says(robot, latency, python_path):
+    """The compiled feedback's own queue of published plans follows ``PlanHolder``'s rule
+    (the first at once, a later one from its time on): at every tick its command is the
+    Python path's, through the holder, to 1e-12."""
+    from twin_cosim.controller.components import FeedbackComponent, PlanHolder
+
+    compiled = FeedbackComponent(FeedbackLaw(robot, MpcParams(Kp=2.0, Kd=0.3)))
+    with python_path:
+        reference = FeedbackComponent(FeedbackLaw(robot, MpcParams(Kp=2.0, Kd=0.3)))
+    holders = PlanHolder(), PlanHolder()
+    q, v = Q0 + 0.01, np.full(6, 0.2)
+    for c, h in zip((compiled, reference), holders):
+        c.inputs.update(q=q, v=v, plan=h)
+        c.setup(0)
+    assert compiled.kernel is not None and reference.kernel is None
+    assert holders[0].sink is compiled.kernel and holders[1].sink is None
+    rng = np.random.default_rng(11)
+    delay = round(latency * 1e9)
+    for k in range(40):
+        t = k * 2_000_000
+        if k % 2 == 0:
+            xs = np.hstack([Q0 + 0.02 * rng.standard_normal((21, 6)), rng.standard_normal((21, 6))])
+            sol = MpcSolution(t0=t * 1e-9, dt=0.0025, xs=xs, us=rng.uniform(-50, 50, (20, 6)))
+            for h in holders:
+                h.publish(sol, t + delay)
+        for c in (compiled, reference):
+            c.step(t, 2_000_000)
+        for port in ("tau", "u", "p", "saturated"):
+            np.testing.assert_allclose(
+                compiled.outputs[port], reference.outputs[port], rtol=0, atol=1e-12
+            )
+    assert holders[0].solution is None  # handed on, none kept
+
+
+def test_the_compiled_feedback_says_no_plan_and_a_non_finite_torque(robot):
+    from twin_cosim.controller.components import FeedbackComponent, PlanHolder
+    from twin_cosim.twin.component import ComponentError, StopSimulation
+
+    c = FeedbackComponent(FeedbackLaw(robot, MpcParams()))
+    c.inputs.update(q=Q0.copy(), v=np.zeros(6), plan=PlanHolder())
+    c.setup(0)
+    with pytest.raises(StopSimulation, match="feedback ran before the first MPC solution"):
+        c.step(0, 2_000_000)
+    xs = np.hstack([np.tile(Q0, (21, 1)), np.zeros((21, 6))])
+    c.inputs["plan"].publish(MpcSolution(0.0, 0.0025, xs, np.full((20, 6), np.nan)), 0)
+    with pytest.raises(ComponentError, match=r"non-finite torque at t = 0\.002 s"):
+        c.step(2_000_000, 2_000_000)
+
+
+@pytest.mark.parametrize("blocks", [False, True])
+def test_a_closed_loop_chained_is_the_loop_stepped_from_python(monkeypatch, blocks):
+    """The master's chain of kernels runs the same parts in the same order as stepping
+    each from Python: the same recorded run, bit for bit, across the recorder's chunks,
+    with and without the noise and delay blocks (the noise across its chunks of draws)."""
+    import functools
+
+    from twin_cosim.controller import closed_loop
+    from twin_cosim.twin.twin_config import NoiseParams, TwinConfig
+
+    small_chunks = functools.partial(closed_loop.TimeSeriesRecorder, chunk_rows=97)
+    monkeypatch.setattr(closed_loop, "TimeSeriesRecorder", small_chunks)
+    twin = TwinConfig(delay=0.004, noise=NoiseParams()) if blocks else TwinConfig()
+    cfg = RunConfig(stop_time=1.4, twin=twin)
+    chained = simulate(cfg, progress=False)
+    monkeypatch.setattr(closed_loop.native, "kernel_chain", lambda: None)
+    stepped = simulate(cfg, progress=False)
+    np.testing.assert_array_equal(chained.timeseries, stepped.timeseries)
+    np.testing.assert_array_equal(chained.calls[:, [0, 2, 3]], stepped.calls[:, [0, 2, 3]])
+    assert chained.summary["status"] == "ok" and len(chained.timeseries) == 700
+    parts = chained.summary["wall_time_by_component"]
+    assert sorted(parts) == sorted(
+        ["mpc", "feedback", "pinocchio", "observers", *(["noise", "delay"] if blocks else [])]
+    )
+    assert all(t > 0.0 for t in parts.values())
+
+
+def test_the_compiled_blocks_are_the_python_blocks():
+    """The delay line and the noise adder give the Python blocks' values exactly, the
+    noise over more than two chunks of draws, delays of 0 to 3 periods."""
+    from twin_cosim.twin.blocks import NOISE_ROWS, DelayBlock, NoiseBlock
+
+    rng = np.random.default_rng(4)
+    steps = 2 * NOISE_ROWS + 37
+    for delay in (0.0, 0.002, 0.006):
+        blocks = DelayBlock(6, delay, 0.002, native.delay_line()), DelayBlock(6, delay, 0.002)
+        u = np.zeros(6)
+        for b in blocks:
+            b.inputs["u"] = u
+            b.setup(0)
+        assert blocks[0].kernel is not None and blocks[1].kernel is None
+        for k in range(50):
+            u[:] = rng.standard_normal(6)
+            for b in blocks:
+                b.step(k * 2_000_000, 2_000_000)
+            np.testing.assert_array_equal(blocks[0].outputs["y"], blocks[1].outputs["y"])
+        assert np.abs(blocks[0].outputs["y"]).max() > 0.0
+    noise = NoiseBlock(6, 2e-5, 1e-3, 9, native.noise_adder()), NoiseBlock(6, 2e-5, 1e-3, 9)
+    q, v = np.zeros(6), np.zeros(6)
+    for b in noise:
+        b.inputs.update(q=q, v=v)
+        b.setup(0)
+    assert noise[0].kernel is not None and noise[1].kernel is None
+    for k in range(steps):
+        q[:], v[:] = rng.standard_normal(6), rng.standard_normal(6)
+        for b in noise:
+            b.step(k * 2_000_000, 2_000_000)
+        for port in ("q", "v"):
+            np.testing.assert_array_equal(noise[0].outputs[port], noise[1].outputs[port])
+    assert not np.array_equal(noise[0].outputs["q"], q)
 
 
 @pytest.mark.parametrize("v_hi", [None, np.full(6, 2.0)])
@@ -350,3 +524,66 @@ def test_a_source_edited_while_the_module_compiles_is_compiled_next_time(tmp_pat
     assert not native_build.stale()
     os.utime(source, (started + 30.0, started + 30.0))  # edited while it compiled
     assert native_build.stale()
+
+
+def test_the_chained_recorder_and_monitor_stop_and_keep_as_from_python(tmp_path):
+    """Chained, a decimated recorder flushes each full chunk and the monitor's saturation
+    stop ends the run with its reason; a failed write inside the chain is the recorder's
+    ComponentError, named and timed as the master names parts."""
+    from twin_cosim.twin.component import Component, ComponentError
+    from twin_cosim.twin.master import Execution
+    from twin_cosim.twin.observers import DivergenceMonitor, TimeSeriesRecorder
+
+    class Saturating(Component):
+        name = "saturating"
+
+        def __init__(self, from_ns, make_dir=None):
+            super().__init__()
+            self.from_ns, self.make_dir = from_ns, make_dir
+            self.outputs = {"n": np.zeros(1), "sat": np.zeros(1)}
+
+        def step(self, t_ns, dt_ns):
+            self.outputs["n"][0] += 1
+            self.outputs["sat"][0] = 1.0 if t_ns >= self.from_ns else 0.0
+            if self.make_dir is not None and t_ns == self.from_ns:
+                self.make_dir.mkdir()  # where the recorder writes: its next write fails
+
+    def run(chain, folder, make_dir=False):
+        folder.mkdir()
+        path = folder / "ts.csv"
+        ex = Execution(0.002, chain=chain)
+        c = ex.add(Saturating(100_000_000, path if make_dir else None), 500.0)
+        rec = ex.observe(
+            TimeSeriesRecorder(
+                {"n": (c.outputs["n"], ["n"])}, path, chunk_rows=7, gather=native.row_gatherer()
+            ),
+            50.0,
+        )
+        q = np.zeros(6)
+        ex.observe(
+            DivergenceMonitor(
+                q, q, q - 1.0, q + 1.0, c.outputs["sat"], 0.05, sample_period=0.002,
+                check=native.state_check(),
+            ),
+            500.0,
+        )  # fmt: skip
+        return ex.run(1.0), rec, path
+
+    (chained, rec_c, path_c), (stepped, rec_s, _) = (
+        run(native.kernel_chain(), tmp_path / "chained"),
+        run(None, tmp_path / "stepped"),
+    )
+    for out in (chained, stepped):
+        assert out.stopped.code == "diverged", out.stopped
+        assert out.stopped.reason == "torque saturated for 25 consecutive samples up to t = 0.148 s"
+        assert out.t_end_ns == 148_000_000 and out.component_time["observers"] > 0.0
+    np.testing.assert_array_equal(rec_c.array(), rec_s.array())
+    assert len(rec_c.array()) == 8  # 0, 20, ..., 140 ms: a chunk of 7 and a row
+    np.testing.assert_array_equal(
+        np.loadtxt(path_c, delimiter=",", skiprows=1)[:, 1], 1 + 10 * np.arange(8)
+    )
+    failed, _, _ = run(native.kernel_chain(), tmp_path / "failed", make_dir=True)
+    assert isinstance(failed.stopped, ComponentError)
+    assert failed.stopped.reason.startswith(
+        "TimeSeriesRecorder failed at t = 0.120 s: IsADirectoryError"
+    ), failed.stopped.reason

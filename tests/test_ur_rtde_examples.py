@@ -157,6 +157,9 @@ def test_contact_detection_in_free_air_finds_none_and_the_move_ends(program):
             break
         _twin_wait(r, 0.5)
     assert reads >= 6  # 4.1 s of moveL read every 0.5 s
+    # the move's end comes on the control client's stream; the receive client's may be
+    # some samples behind it on a busy machine, the arm still braking its last microns
+    at_rest(r)
     np.testing.assert_allclose(r.getActualTCPPose(), target, atol=1e-5)
     assert not c.stopContactDetection()
     c.stopL()

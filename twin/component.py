@@ -16,6 +16,9 @@ class Component:
     """Base class. ``period`` is set by the execution: base steps between two calls."""
 
     name: str = "component"
+    # The compiled ``step`` the master may run instead (``twin.master``; set by the time
+    # ``setup`` returns), or None.
+    kernel: Any = None
 
     def __init__(self) -> None:
         self.inputs: dict[str, Any] = {}
@@ -28,6 +31,10 @@ class Component:
     def step(self, t_ns: int, dt_ns: int) -> None:
         """Advance from t to t + dt (nanoseconds)."""
         raise NotImplementedError
+
+    def kernel_said(self, code: int, t_ns: int) -> None:
+        """Act on a non-zero code of ``kernel.tick`` (raise, or finish the work)."""
+        raise ComponentError(f"{self.name}'s kernel returned {code}", t_ns)
 
     def teardown(self) -> None:
         """Release resources (also after an error)."""

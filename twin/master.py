@@ -8,6 +8,12 @@ observers record. An observer added with ``before=component`` records just befor
 component steps instead: a recorder placed before the plant logs, in the row of time t,
 the state at t beside the command computed from it.
 
+A component or observer may also offer a ``kernel``: a compiled step (a ``_native``
+``Kernel``) that does what its ``step`` or ``observe`` does. Given a ``chain`` factory,
+the algorithm runs each run of consecutive kernels in one call (``_native.KernelChain``),
+timing each part as the Python loop does; a kernel's non-zero code goes to its owner's
+``kernel_said``, which raises or does the Python half of the work (a recorder's write).
+
 Failures: a component or observer that raises ``StopSimulation`` ends the run with its
 reason; any other exception it raises is wrapped into ``ComponentError`` naming it and
 the time (the exception is chained), so that no failure inside a run escapes
@@ -17,9 +23,13 @@ interrupted. Teardown always runs.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
 
 from twin_cosim.twin.component import Component, ComponentError, StopSimulation
 from twin_cosim.twin.outcome import interrupt_code, one_line
@@ -31,10 +41,17 @@ class Observer:
     ``Execution.observe(..., before=component)``). ``period`` in base steps."""
 
     period: int = 1
+    # The compiled ``observe`` the master may run instead (set by the time ``setup``
+    # returns), or None.
+    kernel: Any = None
 
     def setup(self, t0_ns: int) -> None: ...
 
     def observe(self, t_ns: int) -> None: ...
+
+    def kernel_said(self, code: int, t_ns: int) -> None:
+        """Act on a non-zero code of ``kernel.tick`` (raise, or finish the work)."""
+        raise RuntimeError(f"{type(self).__name__}'s kernel returned {code}")
 
     def teardown(self) -> None: ...
 
@@ -52,9 +69,17 @@ class RunOutcome:
     component_time: dict[str, float] | None = None
 
 
+# chain(kernels, spent) -> a chain whose run(t_ns, start) ticks kernels[start:] and
+# returns the index of the first that returned a code (its ``code``) or -1; each tick's
+# wall time is added to spent[i] [s] (``_native.KernelChain``).
+ChainFactory = Callable[[list, np.ndarray], Any]
+
+
 class Execution:
-    def __init__(self, base_step: float = 0.002) -> None:
+    def __init__(self, base_step: float = 0.002, chain: ChainFactory | None = None) -> None:
+        """chain: runs consecutive kernels in one call; None steps every part from Python."""
         self.base_step_ns = to_ns(base_step)
+        self.chain = chain
         self.components: list[Component] = []
         self.observers: list[Observer] = []
         self._before: dict[int, list[Observer]] = {}
@@ -125,21 +150,9 @@ class Execution:
         """Fixed-step algorithm: step to ``stop_time``. A ``StopSimulation`` raised by a
         component or observer ends the run cleanly; Ctrl-C too. Teardown always runs."""
         n_steps = round(to_ns(stop_time) / self.base_step_ns)
-        base = self.base_step_ns
-        schedule = [
-            (
-                i,
-                c,
-                c.period,
-                c.period * base,
-                [(o, o.period) for o in self._before.get(id(c), ())],
-            )
-            for i, c in enumerate(self.components)
-        ]
-        pre = {id(o) for obs in self._before.values() for o in obs}
-        observers = [(o, o.period) for o in self.observers if id(o) not in pre]
         outcome = RunOutcome(t_end_ns=0, steps=0, wall_time=0.0)
         spent = [0.0] * (len(self.components) + 1)
+        chained: list[tuple[np.ndarray, list[int]]] = []  # each chain's times, its parts' slots
         clock = time.perf_counter
         wall0 = clock()
         k = 0
@@ -151,29 +164,13 @@ class Execution:
                     o.setup(0)
                 except Exception as e:
                     raise _wrap(type(o).__name__, e, 0) from e
+            schedule = _Schedule(self, spent, chained)
+            slots, n_slots = schedule.slots, schedule.n_slots
+            base = self.base_step_ns
             for k in range(n_steps):
                 t = k * base
-                for i, c, period, dt, before in schedule:
-                    if before:
-                        t0 = clock()
-                        for o, o_period in before:
-                            if k % o_period == 0:
-                                _observe(o, t)
-                        spent[-1] += clock() - t0
-                    if k % period == 0:
-                        t0 = clock()
-                        try:
-                            c.step(t, dt)
-                        except StopSimulation:
-                            raise
-                        except Exception as e:
-                            raise _wrap(c.name, e, t) from e
-                        spent[i] += clock() - t0
-                t0 = clock()
-                for o, period in observers:
-                    if k % period == 0:
-                        _observe(o, t)
-                spent[-1] += clock() - t0
+                for part in slots[k % n_slots]:
+                    part(t)
                 if progress is not None and k % progress_every == 0:
                     progress(k)
             k = n_steps
@@ -184,9 +181,12 @@ class Execution:
             outcome.interrupt_code = int(interrupt_code(e))
         finally:
             outcome.wall_time = clock() - wall0
+            for times, where in chained:
+                for j, i in enumerate(where):
+                    spent[i] += float(times[j])
             names = [c.name for c in self.components] + ["observers"]
             outcome.component_time = dict(zip(names, spent))
-            outcome.t_end_ns = k * base
+            outcome.t_end_ns = k * self.base_step_ns
             outcome.steps = k
             # Every observer and component is torn down (files closed, FMU instances
             # freed) even if one of them fails; a failure to close is the run's outcome
@@ -196,6 +196,97 @@ class Execution:
             if failed is not None and outcome.stopped is None and not outcome.interrupted:
                 outcome.stopped = _wrap(failed[0], failed[1], outcome.t_end_ns)
         return outcome
+
+
+class _Schedule:
+    """What each base step runs, in order, for k modulo the periods' least common
+    multiple: a callable per Python part, one per run of consecutive kernels."""
+
+    def __init__(self, ex: Execution, spent: list[float], chained: list) -> None:
+        self.ex, self.spent, self.chained = ex, spent, chained
+        self._chains: dict[tuple[int, ...], Callable[[int], None]] = {}
+        parts = [*ex.components, *ex.observers]
+        self.n_slots = math.lcm(*(p.period for p in parts)) if parts else 1
+        self.slots = [self._slot(s) for s in range(self.n_slots)]
+
+    def _slot(self, s: int) -> list[Callable[[int], None]]:
+        ex, obs_slot = self.ex, len(self.ex.components)
+        pre = {id(o) for obs in ex._before.values() for o in obs}
+        due: list[tuple[Any, int, int]] = []  # (part, its time slot, dt or -1: an observer)
+        for i, c in enumerate(ex.components):
+            due += [(o, obs_slot, -1) for o in ex._before.get(id(c), ()) if s % o.period == 0]
+            if s % c.period == 0:
+                due.append((c, i, c.period * ex.base_step_ns))
+        due += [(o, obs_slot, -1) for o in ex.observers if id(o) not in pre and s % o.period == 0]
+        steps: list[Callable[[int], None]] = []
+        run: list[tuple[Any, int, int]] = []
+        for part in due:
+            if ex.chain is not None and part[0].kernel is not None:
+                run.append(part)
+                continue
+            if run:
+                steps.append(self._chain(run))
+                run = []
+            steps.append(self._python(*part))
+        if run:
+            steps.append(self._chain(run))
+        return steps
+
+    def _python(self, part: Any, i: int, dt: int) -> Callable[[int], None]:
+        spent, clock = self.spent, time.perf_counter
+        if dt < 0:
+
+            def observe(t: int) -> None:
+                t0 = clock()
+                _observe(part, t)
+                spent[i] += clock() - t0
+
+            return observe
+        name, step_part = part.name, part.step
+
+        def step(t: int) -> None:
+            t0 = clock()
+            try:
+                step_part(t, dt)
+            except StopSimulation:
+                raise
+            except Exception as e:
+                raise _wrap(name, e, t) from e
+            spent[i] += clock() - t0
+
+        return step
+
+    def _chain(self, run: list[tuple[Any, int, int]]) -> Callable[[int], None]:
+        key = tuple(id(p) for p, _, _ in run)
+        if key in self._chains:
+            return self._chains[key]
+        times = np.zeros(len(run))
+        chain = self.ex.chain([p.kernel for p, _, _ in run], times)
+        self.chained.append((times, [i for _, i, _ in run]))
+        owners = [(p, _name(p), i) for p, i, _ in run]
+        spent, clock = self.spent, time.perf_counter
+        run_chain = chain.run
+
+        def step(t: int) -> None:
+            try:
+                j = run_chain(t, 0)
+                while j >= 0:
+                    owner, _, i = owners[j]
+                    t0 = clock()
+                    owner.kernel_said(chain.code, t)
+                    spent[i] += clock() - t0
+                    j = run_chain(t, j + 1)
+            except StopSimulation:
+                raise
+            except Exception as e:
+                raise _wrap(owners[chain.index][1], e, t) from e
+
+        self._chains[key] = step
+        return step
+
+
+def _name(part: Any) -> str:
+    return part.name if isinstance(part, Component) else type(part).__name__
 
 
 def _teardown_all(parts: list) -> tuple[str, Exception] | None:

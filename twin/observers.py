@@ -12,6 +12,7 @@ import math
 from collections.abc import Callable
 from operator import le
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -22,23 +23,40 @@ from twin_cosim.twin.outcome import deferred_signals
 from twin_cosim.twin.ur10e_params import CONTROL_PERIOD
 
 Derived = tuple[list[str], Callable[[np.ndarray], np.ndarray]]
-# gather(signals, chunk) -> write(n, t): row n of chunk becomes t and the signals' values.
-RowGatherer = Callable[[tuple[np.ndarray, ...], np.ndarray], Callable[[int, float], None]]
+# gather(signals, chunk) -> rows as RowWriter's (RowWriter, or a compiled one).
+RowGatherer = Callable[[tuple[np.ndarray, ...], np.ndarray], Any]
 # bounds(q, v, lo, hi, v_hi or None) -> within(): q, v finite, lo <= q <= hi, |v| <= v_hi
 # (the bounds: anything that broadcasts to q's shape).
 BoundsTest = Callable[..., Callable[[], bool]]
+# check(q, v, lo, hi, v_hi or None, saturated or None, max_samples) -> a check as
+# StateCheck's (StateCheck, or a compiled one).
+StateChecker = Callable[..., Any]
 
 
-def gather_rows(signals: tuple[np.ndarray, ...], chunk: np.ndarray) -> Callable[[int, float], None]:
-    """The recorder's row writer in numpy (the reference a compiled one is tested against)."""
+class RowWriter:
+    """The recorder's rows in numpy (the reference a compiled one is tested against):
+    ``tick(t_ns)`` writes t and the signals into the chunk's next row and returns 1 when
+    the chunk is full (0 before); ``rows`` counts the rows written since ``clear()``."""
 
-    def write(n: int, t: float) -> None:
-        row = chunk[n]
-        row[0] = t
+    kernel = None  # run from Python
+
+    def __init__(self, signals: tuple[np.ndarray, ...], chunk: np.ndarray) -> None:
+        self.signals, self.chunk = signals, chunk
+        self.rows = 0
+
+    def tick(self, t_ns: int) -> int:
+        n = self.rows
+        if n >= len(self.chunk):
+            raise IndexError("RowWriter.tick: the chunk is full (clear it)")
+        row = self.chunk[n]
+        row[0] = t_ns * 1e-9
         # One np.concatenate, not a slice assignment per signal.
-        np.concatenate(signals, out=row[1:])
+        np.concatenate(self.signals, out=row[1:])
+        self.rows = n + 1
+        return 1 if self.rows == len(self.chunk) else 0
 
-    return write
+    def clear(self) -> None:
+        self.rows = 0
 
 
 def within_bounds(
@@ -71,6 +89,39 @@ def within_bounds(
     return within
 
 
+class StateCheck:
+    """The divergence monitor's per-sample judgement in Python (the reference a compiled
+    one is tested against): ``tick(t_ns)`` is 1 when the state fails ``within_bounds``,
+    2 when ``saturated[0]`` has been non-zero for ``max_samples`` samples in a row
+    (``saturated_run`` of them so far), else 0."""
+
+    kernel = None  # run from Python
+
+    def __init__(
+        self,
+        q: np.ndarray,
+        v: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+        v_hi: np.ndarray | None,
+        saturated: np.ndarray | None,
+        max_samples: int,
+    ) -> None:
+        self._within = within_bounds(q, v, lo, hi, v_hi)
+        self._saturated = saturated
+        self.max_samples = max_samples
+        self.saturated_run = 0
+
+    def tick(self, t_ns: int) -> int:
+        if not self._within():
+            return 1
+        if self._saturated is not None:
+            self.saturated_run = self.saturated_run + 1 if self._saturated[0] else 0
+            if self.saturated_run >= self.max_samples:
+                return 2
+        return 0
+
+
 class TimeSeriesRecorder(Observer):
     def __init__(
         self,
@@ -78,7 +129,7 @@ class TimeSeriesRecorder(Observer):
         path: str | Path | None = None,
         chunk_rows: int = 5000,
         derived: dict[str, Derived] | None = None,
-        gather: RowGatherer = gather_rows,
+        gather: RowGatherer = RowWriter,
     ) -> None:
         """signals: name -> (buffer, column names); the buffer is read at each sample.
         derived: name -> (column names, f), columns computed from a whole chunk of the
@@ -86,7 +137,8 @@ class TimeSeriesRecorder(Observer):
         cost a Python loop per sample (a reference, a forward kinematics) are vectorised
         and never computed in the loop. path: .parquet or .csv; None keeps the samples in
         memory only (it may be set until the run starts). gather: what copies a sample
-        into the chunk (``gather_rows``, or a compiled one with its contract)."""
+        into the chunk (``RowWriter``, or a compiled one with its contract: then the
+        recorder's ``kernel``)."""
         self.signals = list(signals.values())
         self.derived = list((derived or {}).values())
         raw = ["t"] + [c for _, cols in self.signals for c in cols]
@@ -95,7 +147,6 @@ class TimeSeriesRecorder(Observer):
         self.path = Path(path) if path is not None else None
         self.chunk_rows = chunk_rows
         self._buf = np.empty((chunk_rows, len(raw)))
-        self._n = 0
         self._chunks: list[np.ndarray] = []
         self._writer = None
         arrays = tuple(np.ravel(arr) if np.ndim(arr) != 1 else arr for arr, _ in self.signals)
@@ -105,7 +156,8 @@ class TimeSeriesRecorder(Observer):
                     f"recorded signal {cols}: an array of {len(cols)} the recorder can read "
                     f"in place is needed, got shape {np.shape(arr)}"
                 )
-        self._write = gather(arrays, self._buf)
+        self._rows = gather(arrays, self._buf)
+        self.kernel = self._rows.kernel
 
     def setup(self, t0_ns: int) -> None:
         if self.path is not None:
@@ -114,10 +166,11 @@ class TimeSeriesRecorder(Observer):
                 self.path.unlink()
 
     def observe(self, t_ns: int) -> None:
-        self._write(self._n, t_ns * 1e-9)
-        self._n += 1
-        if self._n == self.chunk_rows:
+        if self._rows.tick(t_ns):
             self._flush()
+
+    def kernel_said(self, code: int, t_ns: int) -> None:
+        self._flush()  # 1: the chunk is full
 
     def _complete(self, raw: np.ndarray) -> np.ndarray:
         """Raw rows plus the derived columns."""
@@ -126,7 +179,7 @@ class TimeSeriesRecorder(Observer):
         return np.hstack([raw, *(f(raw) for _, f in self.derived)])
 
     def _flush(self) -> None:
-        if self._n == 0:
+        if self._rows.rows == 0:
             return
         # A Ctrl-C inside the write (pyarrow's import and first write take ~0.1 s) would
         # leave the rows neither buffered nor written: it is delivered after it.
@@ -134,9 +187,9 @@ class TimeSeriesRecorder(Observer):
             self._write_chunk()
 
     def _write_chunk(self) -> None:
-        chunk = self._complete(self._buf[: self._n].copy())
+        chunk = self._complete(self._buf[: self._rows.rows].copy())
         self._chunks.append(chunk)
-        self._n = 0
+        self._rows.clear()
         if self.path is None:
             return
         if self.path.suffix == ".csv":
@@ -162,7 +215,7 @@ class TimeSeriesRecorder(Observer):
 
     def array(self) -> np.ndarray:
         """Everything recorded so far, (rows, columns)."""
-        parts = [*self._chunks, self._complete(self._buf[: self._n])]
+        parts = [*self._chunks, self._complete(self._buf[: self._rows.rows])]
         return np.concatenate(parts) if parts else np.empty((0, len(self.columns)))
 
 
@@ -186,30 +239,32 @@ class DivergenceMonitor(Observer):
         limit_margin: float = 0.0,
         sample_period: float = CONTROL_PERIOD,
         v_max: np.ndarray | None = None,
-        bounds: BoundsTest = within_bounds,
+        check: StateChecker = StateCheck,
     ) -> None:
-        """bounds: the per-sample test (``within_bounds``, or a compiled one with its
-        contract)."""
+        """check: the per-sample judgement (``StateCheck``, or a compiled one with its
+        contract: then the monitor's ``kernel``)."""
         self.q, self.v, self.saturated = q, v, saturated
         self.v_max = None if v_max is None else np.asarray(v_max, dtype=float)
         self.q_lo, self.q_hi = q_min - limit_margin, q_max + limit_margin
-        self._within = bounds(q, v, self.q_lo, self.q_hi, self.v_max)
         self.max_sat_samples = max(1, round(max_saturation / sample_period))
-        self._sat_run = 0
+        self._check = check(q, v, self.q_lo, self.q_hi, self.v_max, saturated, self.max_sat_samples)
+        self.kernel = self._check.kernel
 
     def observe(self, t_ns: int) -> None:
         # One cheap test per sample (500 Hz); the diagnosis only when it fails.
-        if not self._within():
+        code = self._check.tick(t_ns)
+        if code:
+            self.kernel_said(code, t_ns)
+
+    def kernel_said(self, code: int, t_ns: int) -> None:
+        if code == 1:
             self._diagnose(t_ns)
-        if self.saturated is not None:
-            self._sat_run = self._sat_run + 1 if self.saturated[0] else 0
-            if self._sat_run >= self.max_sat_samples:
-                raise StopSimulation(
-                    f"torque saturated for {self._sat_run} consecutive samples up to "
-                    f"t = {t_ns * 1e-9:.3f} s",
-                    t_ns,
-                    "diverged",
-                )
+        raise StopSimulation(
+            f"torque saturated for {self._check.saturated_run} consecutive samples up to "
+            f"t = {t_ns * 1e-9:.3f} s",
+            t_ns,
+            "diverged",
+        )
 
     def _diagnose(self, t_ns: int) -> None:
         """Raise the StopSimulation that says what is wrong with the state."""

@@ -9,6 +9,8 @@
 #include <pinocchio/multibody/model.hpp>
 
 #include <algorithm>
+#include <deque>
+#include <utility>
 #include <stdexcept>
 #include <memory>
 #include <string>
@@ -27,7 +29,7 @@ using Out = Eigen::Ref<VectorXd>;
 
 namespace {
 
-class FeedbackCall {
+class FeedbackCall : public twin_cosim::Kernel {
  public:
   FeedbackCall(bp::object model, std::size_t tool_id, double kp, double kd, const Vector3d& kp_c,
                const Vector3d& kd_c, const VectorXd& tau_max, bool hold)
@@ -45,29 +47,66 @@ class FeedbackCall {
         J_(Matrix6x::Zero(6, model_.nv)),
         J_star_(Matrix6x::Zero(6, model_.nv)) {}
 
-  // The 500 Hz step over arrays bound once (q, v in; tau, u_sat, p, saturated out): the
-  // plan an MpcSolution (read again only when another one is given); saturated[0] 1.0
-  // when u~ saturated, else 0.0; returns whether every element of tau is finite.
+  // The 500 Hz step over arrays bound once (q, v in; tau, u_sat, p, saturated out):
+  // saturated[0] 1.0 when u~ saturated, else 0.0. Binding forgets the published plans.
   void bind(bp::object q, bp::object v, bp::object tau, bp::object u_sat, bp::object p,
             bp::object saturated) {
     const Py_ssize_t nq = model_.nq, nv = model_.nv;
-    bound_.clear();
-    bound_.emplace_back(std::make_unique<Buffer>(q, nq, "q"));
-    bound_.emplace_back(std::make_unique<Buffer>(v, nv, "v"));
-    bound_.emplace_back(std::make_unique<Buffer>(tau, nv, "tau"));
-    bound_.emplace_back(std::make_unique<Buffer>(u_sat, nv, "u_sat"));
-    bound_.emplace_back(std::make_unique<Buffer>(p, 3, "p"));
-    bound_.emplace_back(std::make_unique<Buffer>(saturated, 1, "saturated"));
+    std::vector<std::unique_ptr<Buffer>> bound;
+    bound.emplace_back(std::make_unique<Buffer>(q, nq, "q"));
+    bound.emplace_back(std::make_unique<Buffer>(v, nv, "v"));
+    bound.emplace_back(std::make_unique<Buffer>(tau, nv, "tau"));
+    bound.emplace_back(std::make_unique<Buffer>(u_sat, nv, "u_sat"));
+    bound.emplace_back(std::make_unique<Buffer>(p, 3, "p"));
+    bound.emplace_back(std::make_unique<Buffer>(saturated, 1, "saturated"));
+    bound_.swap(bound);
+    while (!pending_.empty()) {
+      spare_.push_back(std::move(pending_.front().second));
+      pending_.pop_front();
+    }
+    has_plan_ = false;
+    plan_obj_ = bp::object();
   }
 
+  // The bound step with the plan an MpcSolution (read again only when another one is
+  // given); whether every element of tau is finite.
   bool step(bp::object sol, double t) {
     if (bound_.empty()) throw std::logic_error("FeedbackCall.step before bind");
     use_plan(sol);
-    const auto tau = bound_[2]->map();
-    const bool sat = command(t, bound_[0]->map(), bound_[1]->map(), tau, bound_[3]->map(),
-                             bound_[4]->map());
-    *bound_[5]->data() = sat ? 1.0 : 0.0;
-    return tau.allFinite();
+    return compute(t);
+  }
+
+  // A plan for t >= t_apply_ns, copied now (as PlanHolder.publish in controller/components.py:
+  // the first one acts at once, a later one is pending until its time).
+  void publish(bp::object sol, std::int64_t t_apply_ns) {
+    read_plan(sol, staging_);
+    if (!has_plan_) {
+      std::swap(plan_, staging_);
+      has_plan_ = true;
+      plan_obj_ = bp::object();
+      return;
+    }
+    Plan next;
+    if (!spare_.empty()) {
+      next = std::move(spare_.back());
+      spare_.pop_back();
+    }
+    std::swap(next, staging_);
+    pending_.emplace_back(t_apply_ns, std::move(next));
+  }
+
+  // The bound step at t with the plan published for t: 0, 1 when no plan was published,
+  // 2 when tau is not finite.
+  int tick(std::int64_t t_ns) override {
+    if (bound_.empty()) throw std::logic_error("FeedbackCall.tick before bind");
+    while (!pending_.empty() && pending_.front().first <= t_ns) {
+      spare_.push_back(std::move(plan_));
+      plan_ = std::move(pending_.front().second);
+      pending_.pop_front();
+      plan_obj_ = bp::object();
+    }
+    if (!has_plan_) return 1;
+    return compute(static_cast<double>(t_ns) * 1e-9) ? 0 : 2;
   }
 
   // ``command`` with the plan an MpcSolution, as ``step`` takes it.
@@ -77,24 +116,41 @@ class FeedbackCall {
   }
 
  private:
-  // The plan read from an MpcSolution when it is another one than the last: its arrays
-  // copied into the staging matrices, checked, then swapped in (no allocation once the
-  // sizes are known; a plan refused leaves the last one in place).
+  struct Plan {
+    RowMatrix xs, us;
+    double t0 = 0.0, dt = 1.0;
+  };
+
+  bool compute(double t) {
+    const auto tau = bound_[2]->map();
+    const bool sat = command(t, bound_[0]->map(), bound_[1]->map(), tau, bound_[3]->map(),
+                             bound_[4]->map());
+    *bound_[5]->data() = sat ? 1.0 : 0.0;
+    return tau.allFinite();
+  }
+
+  // The plan read from an MpcSolution when it is another one than the last (no allocation
+  // once the sizes are known; a plan refused leaves the last one in place).
   void use_plan(bp::object sol) {
-    if (sol.ptr() == plan_.ptr()) return;
+    if (sol.ptr() == plan_obj_.ptr()) return;
+    read_plan(sol, staging_);
+    std::swap(plan_, staging_);
+    has_plan_ = true;
+    plan_obj_ = sol;  // held: its id stays its own while it is the plan
+  }
+
+  // An MpcSolution's arrays copied into out and checked; out is left unusable if it
+  // throws (the callers read into staging_).
+  void read_plan(bp::object sol, Plan& out) const {
     const bp::object xs = sol.attr("xs"), us = sol.attr("us");
-    if (!copy_rows(xs.ptr(), xs_in_)) xs_in_ = bp::extract<RowMatrix>(xs)();
-    if (!copy_rows(us.ptr(), us_in_)) us_in_ = bp::extract<RowMatrix>(us)();
-    const double t0 = bp::extract<double>(sol.attr("t0"))(), dt = bp::extract<double>(sol.attr("dt"))();
-    if (us_in_.rows() < 1 || xs_in_.rows() != us_in_.rows() + 1 || us_in_.cols() != model_.nv ||
-        xs_in_.cols() != model_.nq + model_.nv || !(dt > 0.0))
+    if (!copy_rows(xs.ptr(), out.xs)) out.xs = bp::extract<RowMatrix>(xs)();
+    if (!copy_rows(us.ptr(), out.us)) out.us = bp::extract<RowMatrix>(us)();
+    out.t0 = bp::extract<double>(sol.attr("t0"))();
+    out.dt = bp::extract<double>(sol.attr("dt"))();
+    if (out.us.rows() < 1 || out.xs.rows() != out.us.rows() + 1 || out.us.cols() != model_.nv ||
+        out.xs.cols() != model_.nq + model_.nv || !(out.dt > 0.0))
       throw std::invalid_argument(
           "FeedbackCall.set_plan: xs (N+1, nq+nv), us (N, nv) and dt > 0 are needed");
-    xs_.swap(xs_in_);
-    us_.swap(us_in_);
-    t0_ = t0;
-    dt_ = dt;
-    plan_ = sol;  // held: its id stays its own while it is the plan
   }
 
   // A C-contiguous 2-D float64 array copied into out; false (nothing read) where the
@@ -117,9 +173,10 @@ class FeedbackCall {
   // tau = sat(u~) - g(q), sat(u~) and tool0's p written into the given arrays; whether u~
   // was saturated (a NaN counts as saturated).
   bool command(double t, In q, In v, Out tau, Out u_sat, Out p) {
+    if (!has_plan_) throw std::invalid_argument("FeedbackCall: no plan (an MpcSolution is needed)");
+    const RowMatrix &us_ = plan_.us, &xs_ = plan_.xs;
     const int n = static_cast<int>(us_.rows()), nq = model_.nq;
-    if (n == 0) throw std::invalid_argument("FeedbackCall: no plan (an MpcSolution is needed)");
-    const double s = std::max(0.0, (t - t0_) / dt_);
+    const double s = std::max(0.0, (t - plan_.t0) / plan_.dt);
     if (hold_) {
       const int k = std::min(static_cast<int>(s + 1e-9), n - 1);
       u_ = us_.row(k).transpose();
@@ -169,9 +226,11 @@ class FeedbackCall {
   VectorXd tau_max_;
   bool hold_;
   Matrix6x J_, J_star_;
-  RowMatrix xs_, us_, xs_in_, us_in_;
-  double t0_ = 0.0, dt_ = 1.0;
-  bp::object plan_;
+  Plan plan_, staging_;  // the plan in use; the one being read
+  bool has_plan_ = false;
+  bp::object plan_obj_;  // the MpcSolution plan_ was read from by use_plan, or None
+  std::deque<std::pair<std::int64_t, Plan>> pending_;  // published, for later
+  std::vector<Plan> spare_;  // plans used up, their memory kept for the next ones
   std::vector<std::unique_ptr<Buffer>> bound_;
   VectorXd u_, x_, u_tilde_;
 };
@@ -179,7 +238,7 @@ class FeedbackCall {
 }  // namespace
 
 void twin_cosim::expose_feedback_law() {
-  bp::class_<FeedbackCall, boost::noncopyable>(
+  bp::class_<FeedbackCall, bp::bases<twin_cosim::Kernel>, boost::noncopyable>(
       "FeedbackCall",
       bp::init<bp::object, std::size_t, double, double, Vector3d, Vector3d, VectorXd, bool>(
           bp::args("self", "model", "tool_id", "Kp", "Kd", "Kp_c", "Kd_c", "tau_max", "hold")))
@@ -188,5 +247,6 @@ void twin_cosim::expose_feedback_law() {
            bp::args("self", "sol", "t", "q", "v", "tau", "u_sat", "p"))
       .def("bind", &FeedbackCall::bind,
            bp::args("self", "q", "v", "tau", "u_sat", "p", "saturated"))
-      .def("step", &FeedbackCall::step, bp::args("self", "sol", "t"));
+      .def("step", &FeedbackCall::step, bp::args("self", "sol", "t"))
+      .def("publish", &FeedbackCall::publish, bp::args("self", "sol", "t_apply_ns"));
 }

@@ -4,6 +4,7 @@
 #include <boost/python.hpp>
 #include <Eigen/Core>
 
+#include <cstdint>
 #include <stdexcept>
 #include <string>
 
@@ -43,8 +44,20 @@ class Buffer {
   Py_buffer view_{};
 };
 
+// One part of the loop's tick that runs without Python (the feedback law, the recorder's
+// row, the monitor's check): ``tick`` does a tick's work at t and returns 0, or a code
+// that its Python owner acts on (a full chunk to write out, a StopSimulation to raise).
+// A KernelChain runs several in one call from the master.
+class Kernel {
+ public:
+  virtual ~Kernel() = default;
+  virtual int tick(std::int64_t t_ns) = 0;
+};
+
+void expose_kernels();  // first: the others derive from Kernel
 void expose_mpc_call();
 void expose_feedback_law();
 void expose_kinematics();
 void expose_observers();
+void expose_blocks();
 }  // namespace twin_cosim
