@@ -9,6 +9,7 @@ and outputs ``tau`` (the command, gravity excluded), ``u`` (the saturated u~), `
 from __future__ import annotations
 
 import collections
+from typing import Any
 
 import numpy as np
 
@@ -20,19 +21,34 @@ from twin_cosim.twin.component import Component, ComponentError, StopSimulation
 class PlanHolder:
     """The plan the feedback uses (``at``). A plan published for a later time is pending
     until then, the previous one acting meanwhile; the first plan acts at once (a robot's
-    loop starts once its first plan exists, as deploy's does). With a ``sink`` (the
-    compiled feedback, whose queue follows the same rule), plans are handed on to its
-    ``publish`` and none is kept here."""
+    loop starts once its first plan exists, as deploy's does). A reader that runs the
+    compiled feedback (whose queue follows the same rule) is handed each plan instead
+    (``attach``); the plans are kept here only while a reader of ``at`` is attached, or
+    none is."""
 
     def __init__(self) -> None:
         self.solution: MpcSolution | None = None
         self._pending: collections.deque = collections.deque()
-        self.sink = None
+        self._readers: dict[int, Any] = {}  # id(reader) -> its compiled feedback, or None
+        self._sinks: list = []
+        self._keeps = True
+
+    def attach(self, reader: object, sink: Any = None) -> None:
+        """``reader``'s set-up: the plans of an earlier run are forgotten. ``sink``: the
+        compiled feedback it runs, to hand each plan to (its ``publish``); None: it reads
+        ``at``. Attaching again replaces the reader's sink."""
+        self.solution = None
+        self._pending.clear()
+        self._readers[id(reader)] = sink
+        self._sinks = [k for k in self._readers.values() if k is not None]
+        self._keeps = None in self._readers.values()
 
     def publish(self, sol: MpcSolution, t_apply_ns: int) -> None:
-        if self.sink is not None:
-            self.sink.publish(sol, t_apply_ns)
-        elif self.solution is None:
+        for sink in self._sinks:
+            sink.publish(sol, t_apply_ns)
+        if not self._keeps:
+            return
+        if self.solution is None:
             self.solution = sol
         else:
             self._pending.append((t_apply_ns, sol))
@@ -101,7 +117,7 @@ class FeedbackComponent(Component):
         out = self.outputs
         buffers = (self._q, self._v, out["tau"], out["u"], out["p"], out["saturated"])
         self.kernel = self.law.kernel(*buffers)
-        self._plan.sink = self.kernel
+        self._plan.attach(self, self.kernel)
         if self.kernel is None:
             self._command = self.law.bind(*buffers)
 

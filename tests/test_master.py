@@ -33,6 +33,26 @@ def test_multi_rate_in_integer_ticks():
         assert {dt for _, dt in c.calls} == {period}
 
 
+def test_periods_of_a_large_common_multiple_step_at_their_own_rates():
+    """Periods of 999 and 1000 base steps (their slots built as met, not a table of
+    999000): each part steps at its own ticks, in order, the observer at every tick."""
+    from twin_cosim.twin.master import Observer
+
+    ex = Execution(0.002)
+    parts = [ex.add(Counter(f"c{p}"), 500.0 / p) for p in (1000, 999, 1)]
+    ticks = []
+
+    class Ticks(Observer):
+        def observe(self, t_ns):
+            ticks.append(t_ns)
+
+    ex.observe(Ticks(), 500.0)
+    assert ex.run(4.0).steps == 2000
+    for c, p in zip(parts, (1000, 999, 1)):
+        assert [t for t, _ in c.calls] == [k * 2_000_000 for k in range(0, 2000, p)]
+    assert ticks == [k * 2_000_000 for k in range(2000)]
+
+
 def test_rates_must_divide_the_base_step():
     assert period_steps(125.0, 2_000_000) == 4
     with pytest.raises(ValueError, match="not a whole multiple"):

@@ -5,6 +5,7 @@ torques of hundreds measured); a closed loop's numbers agree to 1e-12."""
 
 from __future__ import annotations
 
+import contextlib
 import shutil
 import sys
 
@@ -352,19 +353,21 @@ def test_a_chain_ticks_its_kernels_in_order_and_stops_at_a_code():
 def test_published_plans_act_when_the_plan_holder_says(robot, latency, python_path):
     """The compiled feedback's own queue of published plans follows ``PlanHolder``'s rule
     (the first at once, a later one from its time on): at every tick its command is the
-    Python path's, through the holder, to 1e-12."""
+    Python path's, through the holder, to 1e-12; one holder feeds both, or either alone
+    (then the compiled one keeps no plan in the holder)."""
     from twin_cosim.controller.components import FeedbackComponent, PlanHolder
 
     compiled = FeedbackComponent(FeedbackLaw(robot, MpcParams(Kp=2.0, Kd=0.3)))
     with python_path:
         reference = FeedbackComponent(FeedbackLaw(robot, MpcParams(Kp=2.0, Kd=0.3)))
-    holders = PlanHolder(), PlanHolder()
+    shared, alone = PlanHolder(), PlanHolder()
     q, v = Q0 + 0.01, np.full(6, 0.2)
-    for c, h in zip((compiled, reference), holders):
+    alone_fb = FeedbackComponent(FeedbackLaw(robot, MpcParams(Kp=2.0, Kd=0.3)))
+    for c, h in ((compiled, shared), (reference, shared), (alone_fb, alone)):
         c.inputs.update(q=q, v=v, plan=h)
         c.setup(0)
     assert compiled.kernel is not None and reference.kernel is None
-    assert holders[0].sink is compiled.kernel and holders[1].sink is None
+    holders = shared, alone
     rng = np.random.default_rng(11)
     delay = round(latency * 1e9)
     for k in range(40):
@@ -374,13 +377,55 @@ def test_published_plans_act_when_the_plan_holder_says(robot, latency, python_pa
             sol = MpcSolution(t0=t * 1e-9, dt=0.0025, xs=xs, us=rng.uniform(-50, 50, (20, 6)))
             for h in holders:
                 h.publish(sol, t + delay)
-        for c in (compiled, reference):
+        for c in (compiled, reference, alone_fb):
             c.step(t, 2_000_000)
         for port in ("tau", "u", "p", "saturated"):
-            np.testing.assert_allclose(
-                compiled.outputs[port], reference.outputs[port], rtol=0, atol=1e-12
-            )
-    assert holders[0].solution is None  # handed on, none kept
+            for c in (compiled, alone_fb):
+                np.testing.assert_allclose(
+                    c.outputs[port], reference.outputs[port], rtol=0, atol=1e-12
+                )
+    assert shared.solution is not None and alone.solution is None  # alone: handed on
+
+
+def test_a_direct_command_leaves_the_published_plan_in_use(robot):
+    """``FeedbackLaw.command`` with another plan (a diagnostic's call in the middle of a
+    run) does not replace the plan the compiled kernel was published."""
+    from twin_cosim.controller.components import FeedbackComponent, PlanHolder
+
+    c = FeedbackComponent(FeedbackLaw(robot, MpcParams()))
+    c.inputs.update(q=Q0 + 0.01, v=np.full(6, 0.1), plan=PlanHolder())
+    c.setup(0)
+    xs = np.hstack([np.tile(Q0, (21, 1)), np.zeros((21, 6))])
+    c.inputs["plan"].publish(MpcSolution(0.0, 0.0025, xs, np.full((20, 6), 5.0)), 0)
+    c.step(0, 2_000_000)
+    before = c.outputs["tau"].copy()
+    other = MpcSolution(0.0, 0.0025, xs, np.full((20, 6), -40.0))
+    out = np.zeros(6), np.zeros(6), np.zeros(3)
+    c.law.command(other, 0.0, Q0 + 0.01, np.full(6, 0.1), *out)
+    assert np.abs(out[0] - before).min() > 40.0  # the other plan's command
+    c.step(0, 2_000_000)
+    np.testing.assert_array_equal(c.outputs["tau"], before)
+
+
+def test_a_feedback_set_up_again_forgets_the_last_runs_plans(robot, python_path):
+    """A second run starts without plans, on both paths: one published for a time the
+    first run did not reach is not used (a stale plan would drive the arm)."""
+    from twin_cosim.controller.components import FeedbackComponent, PlanHolder
+    from twin_cosim.twin.component import StopSimulation
+
+    xs = np.hstack([np.tile(Q0, (21, 1)), np.zeros((21, 6))])
+    for compiled in (True, False):
+        with contextlib.nullcontext() if compiled else python_path:
+            c = FeedbackComponent(FeedbackLaw(robot, MpcParams()))
+        c.inputs.update(q=Q0.copy(), v=np.zeros(6), plan=PlanHolder())
+        c.setup(0)
+        assert (c.kernel is not None) == compiled
+        for t_apply in (0, 10_001_000_000):  # the first at once, the second pending
+            c.inputs["plan"].publish(MpcSolution(0.0, 0.0025, xs, np.zeros((20, 6))), t_apply)
+        c.step(0, 2_000_000)
+        c.setup(0)
+        with pytest.raises(StopSimulation, match="feedback ran before the first MPC solution"):
+            c.step(0, 2_000_000)
 
 
 def test_the_compiled_feedback_says_no_plan_and_a_non_finite_torque(robot):

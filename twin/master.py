@@ -198,6 +198,10 @@ class Execution:
         return outcome
 
 
+# Periods whose least common multiple is larger get their slots built as they come.
+_MAX_TABLE = 4096
+
+
 class _Schedule:
     """What each base step runs, in order, for k modulo the periods' least common
     multiple: a callable per Python part, one per run of consecutive kernels."""
@@ -205,9 +209,12 @@ class _Schedule:
     def __init__(self, ex: Execution, spent: list[float], chained: list) -> None:
         self.ex, self.spent, self.chained = ex, spent, chained
         self._chains: dict[tuple[int, ...], Callable[[int], None]] = {}
-        parts = [*ex.components, *ex.observers]
-        self.n_slots = math.lcm(*(p.period for p in parts)) if parts else 1
-        self.slots = [self._slot(s) for s in range(self.n_slots)]
+        periods = {p.period for p in [*ex.components, *ex.observers]}
+        self.n_slots = math.lcm(*periods) if periods else 1
+        if self.n_slots <= _MAX_TABLE:
+            self.slots: Any = [self._slot(s) for s in range(self.n_slots)]
+        else:
+            self.slots = _SlotsByPattern(sorted(periods), self._slot)
 
     def _slot(self, s: int) -> list[Callable[[int], None]]:
         ex, obs_slot = self.ex, len(self.ex.components)
@@ -283,6 +290,22 @@ class _Schedule:
 
         self._chains[key] = step
         return step
+
+
+class _SlotsByPattern:
+    """A schedule's slots by which periods are due: a slot depends on s only through
+    s % period == 0 for each period, so each pattern is built once, when first met."""
+
+    def __init__(self, periods: list[int], build: Callable[[int], list]) -> None:
+        self.periods, self.build = periods, build
+        self._by_pattern: dict[tuple[bool, ...], list] = {}
+
+    def __getitem__(self, s: int) -> list:
+        pattern = tuple(s % p == 0 for p in self.periods)
+        slot = self._by_pattern.get(pattern)
+        if slot is None:
+            slot = self._by_pattern[pattern] = self.build(s)
+        return slot
 
 
 def _name(part: Any) -> str:

@@ -65,7 +65,6 @@ class FeedbackCall : public twin_cosim::Kernel {
       pending_.pop_front();
     }
     has_plan_ = false;
-    plan_obj_ = bp::object();
   }
 
   // The bound step with the plan an MpcSolution (read again only when another one is
@@ -73,7 +72,7 @@ class FeedbackCall : public twin_cosim::Kernel {
   bool step(bp::object sol, double t) {
     if (bound_.empty()) throw std::logic_error("FeedbackCall.step before bind");
     use_plan(sol);
-    return compute(t);
+    return compute(t, given_);
   }
 
   // A plan for t >= t_apply_ns, copied now (as PlanHolder.publish in controller/components.py:
@@ -83,7 +82,6 @@ class FeedbackCall : public twin_cosim::Kernel {
     if (!has_plan_) {
       std::swap(plan_, staging_);
       has_plan_ = true;
-      plan_obj_ = bp::object();
       return;
     }
     Plan next;
@@ -103,16 +101,16 @@ class FeedbackCall : public twin_cosim::Kernel {
       spare_.push_back(std::move(plan_));
       plan_ = std::move(pending_.front().second);
       pending_.pop_front();
-      plan_obj_ = bp::object();
     }
     if (!has_plan_) return 1;
-    return compute(static_cast<double>(t_ns) * 1e-9) ? 0 : 2;
+    return compute(static_cast<double>(t_ns) * 1e-9, plan_) ? 0 : 2;
   }
 
-  // ``command`` with the plan an MpcSolution, as ``step`` takes it.
+  // ``command`` with the plan an MpcSolution, as ``step`` takes it (the published plans,
+  // which ``tick`` uses, are another store: a call here leaves them alone).
   bool command_plan(bp::object sol, double t, In q, In v, Out tau, Out u_sat, Out p) {
     use_plan(sol);
-    return command(t, q, v, tau, u_sat, p);
+    return command(t, given_, q, v, tau, u_sat, p);
   }
 
  private:
@@ -121,26 +119,27 @@ class FeedbackCall : public twin_cosim::Kernel {
     double t0 = 0.0, dt = 1.0;
   };
 
-  bool compute(double t) {
+  bool compute(double t, const Plan& plan) {
     const auto tau = bound_[2]->map();
-    const bool sat = command(t, bound_[0]->map(), bound_[1]->map(), tau, bound_[3]->map(),
-                             bound_[4]->map());
+    const bool sat = command(t, plan, bound_[0]->map(), bound_[1]->map(), tau,
+                             bound_[3]->map(), bound_[4]->map());
     *bound_[5]->data() = sat ? 1.0 : 0.0;
     return tau.allFinite();
   }
 
-  // The plan read from an MpcSolution when it is another one than the last (no allocation
+  // given_ read from an MpcSolution when it is another one than the last (no allocation
   // once the sizes are known; a plan refused leaves the last one in place).
   void use_plan(bp::object sol) {
-    if (sol.ptr() == plan_obj_.ptr()) return;
-    read_plan(sol, staging_);
-    std::swap(plan_, staging_);
-    has_plan_ = true;
-    plan_obj_ = sol;  // held: its id stays its own while it is the plan
+    // None is given_obj_ before the first plan: refused, not read out of an empty plan
+    if (sol.is_none()) throw std::invalid_argument("FeedbackCall: no plan (an MpcSolution is needed)");
+    if (sol.ptr() == given_obj_.ptr()) return;
+    read_plan(sol, given_staging_);
+    std::swap(given_, given_staging_);
+    given_obj_ = sol;  // held: its id stays its own while it is the plan
   }
 
   // An MpcSolution's arrays copied into out and checked; out is left unusable if it
-  // throws (the callers read into staging_).
+  // throws (the callers read into a staging plan).
   void read_plan(bp::object sol, Plan& out) const {
     const bp::object xs = sol.attr("xs"), us = sol.attr("us");
     if (!copy_rows(xs.ptr(), out.xs)) out.xs = bp::extract<RowMatrix>(xs)();
@@ -150,7 +149,7 @@ class FeedbackCall : public twin_cosim::Kernel {
     if (out.us.rows() < 1 || out.xs.rows() != out.us.rows() + 1 || out.us.cols() != model_.nv ||
         out.xs.cols() != model_.nq + model_.nv || !(out.dt > 0.0))
       throw std::invalid_argument(
-          "FeedbackCall.set_plan: xs (N+1, nq+nv), us (N, nv) and dt > 0 are needed");
+          "feedback: a plan needs xs (N+1, nq+nv), us (N, nv) and dt > 0");
   }
 
   // A C-contiguous 2-D float64 array copied into out; false (nothing read) where the
@@ -172,11 +171,10 @@ class FeedbackCall : public twin_cosim::Kernel {
 
   // tau = sat(u~) - g(q), sat(u~) and tool0's p written into the given arrays; whether u~
   // was saturated (a NaN counts as saturated).
-  bool command(double t, In q, In v, Out tau, Out u_sat, Out p) {
-    if (!has_plan_) throw std::invalid_argument("FeedbackCall: no plan (an MpcSolution is needed)");
-    const RowMatrix &us_ = plan_.us, &xs_ = plan_.xs;
+  bool command(double t, const Plan& plan, In q, In v, Out tau, Out u_sat, Out p) {
+    const RowMatrix &us_ = plan.us, &xs_ = plan.xs;
     const int n = static_cast<int>(us_.rows()), nq = model_.nq;
-    const double s = std::max(0.0, (t - plan_.t0) / plan_.dt);
+    const double s = std::max(0.0, (t - plan.t0) / plan.dt);
     if (hold_) {
       const int k = std::min(static_cast<int>(s + 1e-9), n - 1);
       u_ = us_.row(k).transpose();
@@ -226,9 +224,10 @@ class FeedbackCall : public twin_cosim::Kernel {
   VectorXd tau_max_;
   bool hold_;
   Matrix6x J_, J_star_;
-  Plan plan_, staging_;  // the plan in use; the one being read
+  Plan plan_, staging_;  // the published plan in use (tick's); the one being read
   bool has_plan_ = false;
-  bp::object plan_obj_;  // the MpcSolution plan_ was read from by use_plan, or None
+  Plan given_, given_staging_;  // the plan of step and command, read by use_plan
+  bp::object given_obj_;  // the MpcSolution given_ was read from, or None
   std::deque<std::pair<std::int64_t, Plan>> pending_;  // published, for later
   std::vector<Plan> spare_;  // plans used up, their memory kept for the next ones
   std::vector<std::unique_ptr<Buffer>> bound_;
@@ -242,7 +241,8 @@ void twin_cosim::expose_feedback_law() {
       "FeedbackCall",
       bp::init<bp::object, std::size_t, double, double, Vector3d, Vector3d, VectorXd, bool>(
           bp::args("self", "model", "tool_id", "Kp", "Kd", "Kp_c", "Kd_c", "tau_max", "hold")))
-      // the plan is only ever read through use_plan (one cache of which plan is in)
+      // step and command take their plan through use_plan (a cache of which one is in);
+      // tick, the published ones
       .def("command", &FeedbackCall::command_plan,
            bp::args("self", "sol", "t", "q", "v", "tau", "u_sat", "p"))
       .def("bind", &FeedbackCall::bind,
