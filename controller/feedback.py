@@ -154,16 +154,16 @@ class FeedbackLaw:
         """``command`` over buffers given once: ``step(sol, t)`` reads q and v, writes tau,
         sat(u~), p and ``saturated[0]`` (1.0 when u~ was saturated, else 0.0), and returns
         whether tau is finite. A law has one binding (a new one replaces it). Compiled,
-        the step is one call into C++."""
-        if self._compiled is None:
+        the step is one call into C++ (the kernel's ``step``)."""
+        kernel = self.kernel(q, v, tau, u_sat, p, saturated)
+        if kernel is not None:
+            return kernel.step
 
-            def step(sol: MpcSolution, t: float) -> bool:
-                saturated[0] = 1.0 if self.command(sol, t, q, v, tau, u_sat, p) else 0.0
-                return math.isfinite(tau @ tau)
+        def step(sol: MpcSolution, t: float) -> bool:
+            saturated[0] = 1.0 if self.command(sol, t, q, v, tau, u_sat, p) else 0.0
+            return math.isfinite(tau @ tau)
 
-            return step
-        self._compiled.bind(q, v, tau, u_sat, p, saturated)
-        return self._compiled.step
+        return step
 
     def kernel(
         self,

@@ -209,6 +209,8 @@ class _Schedule:
     def __init__(self, ex: Execution, spent: list[float], chained: list) -> None:
         self.ex, self.spent, self.chained = ex, spent, chained
         self._chains: dict[tuple[int, ...], Callable[[int], None]] = {}
+        # observers placed before a component, not after the step
+        self._pre = {id(o) for obs in ex._before.values() for o in obs}
         periods = {p.period for p in [*ex.components, *ex.observers]}
         self.n_slots = math.lcm(*periods) if periods else 1
         if self.n_slots <= _MAX_TABLE:
@@ -217,8 +219,7 @@ class _Schedule:
             self.slots = _SlotsByPattern(sorted(periods), self._slot)
 
     def _slot(self, s: int) -> list[Callable[[int], None]]:
-        ex, obs_slot = self.ex, len(self.ex.components)
-        pre = {id(o) for obs in ex._before.values() for o in obs}
+        ex, obs_slot, pre = self.ex, len(self.ex.components), self._pre
         due: list[tuple[Any, int, int]] = []  # (part, its time slot, dt or -1: an observer)
         for i, c in enumerate(ex.components):
             due += [(o, obs_slot, -1) for o in ex._before.get(id(c), ()) if s % o.period == 0]

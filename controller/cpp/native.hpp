@@ -45,8 +45,9 @@ class Buffer {
 };
 
 // One part of the loop's tick that runs without Python (the feedback law, the recorder's
-// row, the monitor's check): ``tick`` does a tick's work at t and returns 0, or a code
-// that its Python owner acts on (a full chunk to write out, a StopSimulation to raise).
+// row, the monitor's check, the delay and noise blocks): ``tick`` does a tick's work at t
+// and returns 0, or a code that its Python owner acts on (a full chunk to write out, the
+// next noise draws to take, a StopSimulation to raise).
 // A KernelChain runs several in one call from the master.
 class Kernel {
  public:
