@@ -126,6 +126,10 @@ def main() -> None:
         help="delayed: 4 ms actuation delay and the default measurement noise",
     )
     a = ap.parse_args()
+    if a.baseline is not None and not (a.baseline / "controller" / "closed_loop.py").is_file():
+        ap.error(
+            f"--baseline {a.baseline}: not a checkout of this project (git worktree add DIR REV)"
+        )
     trees = [("this", ROOT, "1")]
     trees += [("this, Python path", ROOT, "0")] if a.python_path else []
     trees += [("baseline", a.baseline.resolve(), "1")] if a.baseline else []
