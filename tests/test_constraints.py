@@ -178,11 +178,13 @@ def test_no_trial_within_the_constraints_writes_no_parameters(tmp_path, capsys):
 def test_a_study_of_the_uncertainty_finds_the_robust_point_not_the_nominal_one(tmp_path):
     """L gains 40 w^2 (1 - x_a)^2 with w uniform in [0, 1]: the nominal optimum (w = 0.5)
     is at x_a = 0.47, CVaR-0.75's at 0.69 (over the 8-twin risk set too), the worst
-    case's (w = 1) at 0.73; one evaluation per trial."""
+    case's (w = 1) at 0.73; one evaluation per trial. The best x_a of 25 trials, seeds
+    0-2: 0.762, 0.665, 0.734 (0.677, 0.791, 0.624 with scipy's L-BFGS-B tolerance in
+    the proposals): the robust side, the nominal optimum far outside."""
     settings = StudySettings(n_init=10, iterations=15, fidelity="low", workers=1, seed=0)
     result = run_study(settings, SyntheticProblem(uncertainty=RiskSet()), tmp_path / "r")
     best = result["best"]
-    assert 0.62 < best["x"][4] < 0.76, best["x"]
+    assert 0.6 < best["x"][4] < 0.8, best["x"]
     trials = [json.loads(line) for line in (tmp_path / "r" / "trials.jsonl").open()]
     # one w per trial: the reference at the nominal, the design's from the Sobol
     # sequence, each BO trial's the risk set's twin where its x is likeliest to do worst

@@ -375,7 +375,7 @@ def test_sigterm_says_what_was_kept_and_how_to_go_on(tmp_path, capsys):
 
 def test_ray_executor(tmp_path):
     pytest.importorskip("ray")
-    from twin_cosim.tuning.executors import RayExecutor
+    from twin_cosim.tuning.executors import WORKER_NICENESS, RayExecutor
 
     with RayExecutor(2) as ex:  # the same study, local processes against Ray
         settings = StudySettings(
@@ -383,6 +383,11 @@ def test_ray_executor(tmp_path):
         )
         store = StudyStore.create(tmp_path / "ray", {**settings.to_dict(), "problem": {}})
         result = Study(settings, SyntheticProblem(), store, ex).run(progress=False)
+        # a local instance's workers share this machine's cores: Ray runs them below the
+        # driver itself (nice 15), as the local executor runs its own
+        job = ex.submit(os.getpriority, os.PRIO_PROCESS, 0)
+        [(_, niceness)] = ex.wait([job])
+        assert niceness >= max(os.getpriority(os.PRIO_PROCESS, 0) + 1, WORKER_NICENESS)
     _, local = run_study(tmp_path, "local", method="vanilla", iterations=2, n_init=6, workers=1)
     assert result["trials"] == local["trials"] == 9 and result["failed"] == 0
     ray_trials = StudyStore.open(tmp_path / "ray").trials()
@@ -629,6 +634,74 @@ def test_a_batched_gp_is_each_output_fitted_alone():
     ls = batched.model.covar_module.state_dict()
     raw = next(v for k, v in ls.items() if k.endswith("raw_lengthscale"))
     assert raw.shape[0] == 3 and not torch.allclose(raw[0], raw[1])
+
+
+def _counting(monkeypatch, owner, name: str) -> list:
+    """Patch ``owner.name`` to note each call in the returned list."""
+    calls, method = [], getattr(owner, name)
+
+    def counted(self, *args, **kwargs):
+        calls.append(1)
+        return method(self, *args, **kwargs)
+
+    monkeypatch.setattr(owner, name, counted)
+    return calls
+
+
+def test_a_hyperparameter_fit_stops_at_its_iteration_cap(monkeypatch):
+    """``gp``'s fits stop at ``fit_maxiter`` L-BFGS-B iterations, and a fit stopped there
+    is done: BoTorch does not retry it from the priors."""
+    import torch
+    from gpytorch.mlls import ExactMarginalLogLikelihood
+
+    from twin_cosim.tuning.surrogates import DimensionScaledGP
+
+    assert DimensionScaledGP.fit_maxiter == 300
+    X, Y = _synthetic_training(60)
+    calls = _counting(monkeypatch, ExactMarginalLogLikelihood, "forward")
+
+    def fitted(cap):
+        gp = DimensionScaledGP()
+        gp.fit_maxiter = cap
+        calls.clear()
+        model = gp.fit(X, Y, seed=3)
+        evaluations = len(calls)
+        model.train()
+        with torch.no_grad():
+            out = model(*model.train_inputs)
+            mll = ExactMarginalLogLikelihood(model.likelihood, model)(out, model.train_targets)
+        return evaluations, float(mll), gp.last.full_fit
+
+    free, free_mll, _ = fitted(None)
+    capped, capped_mll, full = fitted(3)
+    assert full and capped <= 3 * 20 < free  # 3 iterations of at most 20 line-search steps
+    assert capped_mll < free_mll - 1e-3  # it stopped short, and kept what it had
+
+
+def test_the_acquisition_tolerance_keeps_the_candidate(monkeypatch):
+    """Proposals stop at ``ACQ_FTOL`` (relative change of log EI an iteration): the same
+    candidate as at scipy's default tolerance, to 0.02 in [0, 1]^d, in fewer evaluations."""
+    import torch
+
+    from twin_cosim.tuning import acquisition
+    from twin_cosim.tuning.surrogates import make_surrogate
+
+    X, Y = _synthetic_training(40)
+    gp = make_surrogate("gp")
+    gp.fit(X, Y, seed=2)
+    pending = torch.tensor(latin_hypercube(2, 12, 5))
+    calls = _counting(monkeypatch, type(gp.model), "posterior")
+
+    def proposed(ftol):
+        monkeypatch.setattr(acquisition, "ACQ_FTOL", ftol)
+        calls.clear()
+        x = acquisition.propose(gp.model, float(Y.max()), 12, pending, seed=7)
+        return x.numpy(), len(calls)
+
+    ours, n_ours = proposed(acquisition.ACQ_FTOL)
+    scipys, n_scipy = proposed(2.220446049250313e-09)  # scipy's factr 1e7 times eps
+    assert np.abs(ours - scipys).max() < 0.02
+    assert n_ours < n_scipy
 
 
 def test_the_constrained_acquisition_samples_each_models_posterior():

@@ -268,7 +268,21 @@ class WorkerProblem(SyntheticProblem):
                 Path(self.kill_once + ".x").write_text(json.dumps([float(v) for v in x]))
                 time.sleep(self.delay / 2)  # the other worker is mid-trial meanwhile
                 os.kill(os.getpid(), signal.SIGKILL)
-        return {**super().evaluate(x, fidelity), "pid": os.getpid()}
+        niceness = os.getpriority(os.PRIO_PROCESS, 0)
+        return {**super().evaluate(x, fidelity), "pid": os.getpid(), "niceness": niceness}
+
+
+def test_local_workers_run_below_the_driver(tmp_path):
+    # the driver's fits and proposals set a study's pace: its workers yield the CPU to it
+    from twin_cosim.tuning.executors import WORKER_NICENESS
+
+    driver = os.getpriority(os.PRIO_PROCESS, 0)
+    run_study(StudySettings(**SMALL), WorkerProblem(), tmp_path / "s")
+    trials = tuning.StudyStore.open(tmp_path / "s").trials()
+    assert len(trials) == 1 + 6 + 2
+    ran = {(t["metrics"]["pid"], t["metrics"]["niceness"]) for t in trials}
+    assert {n for _, n in ran} == {min(19, driver + WORKER_NICENESS)}  # every trial's
+    assert os.getpriority(os.PRIO_PROCESS, 0) == driver  # the driver's is its own
 
 
 def test_local_executor_survives_a_killed_worker(tmp_path):

@@ -42,6 +42,11 @@ MODELLED_RESTARTS = 4
 # proposal on 109 trials of a study of the uncertainty took 2.9 s against 14.1, to as
 # good a CVaR (judged at 1e-3).
 CONSTRAINT_ETA = 0.1
+# L-BFGS-B stops when log EI improves by less than this (relative) in an iteration;
+# scipy's default, 2.2e-9, ran 20-50% more evaluations of the acquisition to the same
+# candidate (to 0.011 in [0, 1]^d) and value (to 1e-4) on a twin study's proposals
+# (bench/README.md, "A default tune"); 1e-5 stopped some restarts far short.
+ACQ_FTOL = 1e-6
 
 
 def init_batch_limit(models: int, n: int, raw_samples: int, pending: int = 0) -> int:
@@ -216,7 +221,7 @@ def propose(
         num_restarts=num_restarts,
         raw_samples=raw_samples,
         fixed_features=fixed or None,
-        options={"maxiter": 200, "init_batch_limit": limit},
+        options={"maxiter": 200, "init_batch_limit": limit, "ftol": ACQ_FTOL, "factr": None},
         # a line search that stops short is a fine candidate; a retry doubles the cost
         retry_on_optimization_warning=risk is None and not constraints,
     )

@@ -35,6 +35,12 @@ from twin_cosim.twin.outcome import InputError
 
 EXECUTOR_SPECS = "local, ray or ray://HOST:PORT"
 JOIN_ATTEMPTS, JOIN_RETRY_S = 3, 2.0  # joining a cluster through Ray Client
+# Local worker processes run below the process that drives them (Ray runs its own at
+# nice 15). A study's driver fits and proposes beside its workers, and each BO trial
+# waits on its proposal: with no core to spare (two workers, two cores) the driver at
+# the workers' priority got a third of the CPU and set the pace (bench/README.md, "A
+# default tune").
+WORKER_NICENESS = 5  # added to the driver's (at most 19)
 
 
 @dataclass(frozen=True)
@@ -76,6 +82,8 @@ def _worker_init(started) -> None:
     global _started
     _started = started
     die_with_parent()
+    with contextlib.suppress(OSError):  # a platform without priorities: run as is
+        os.nice(WORKER_NICENESS)
     # Ctrl-C at a terminal reaches the whole process group: the parent handles it and
     # stops the workers; they must not die printing tracebacks.
     signal.signal(signal.SIGINT, signal.SIG_IGN)

@@ -74,6 +74,8 @@ class _MarginalLikelihoodGP:
     data takes the last fitted ones (exact conditioning, hyperparameters held)."""
 
     name = "mll"
+    # L-BFGS-B iterations of a hyperparameter fit; None: scipy's default (15000).
+    fit_maxiter: int | None = None
 
     def __init__(self, refit_every: int | str = 1) -> None:
         self.refit_every = refit_every
@@ -88,8 +90,6 @@ class _MarginalLikelihoodGP:
 
     def fit(self, X, y, seed: int = 0):
         import torch
-        from botorch.fit import fit_gpytorch_mll
-        from gpytorch.mlls import ExactMarginalLogLikelihood
 
         t0 = time.perf_counter()
         torch.manual_seed(seed)
@@ -99,7 +99,7 @@ class _MarginalLikelihoodGP:
             if y.shape[-1] > 1 and _outputs_apart(model, y.shape[-1]):  # one a constraint
                 model.load_state_dict(self._fit_each_output(X, y, model), strict=False)
             else:
-                fit_gpytorch_mll(ExactMarginalLogLikelihood(model.likelihood, model))
+                self._maximise(model)
             # The fixed noise is per data point: everything else carries over.
             self._state = {k: v for k, v in model.state_dict().items() if "noise" not in k}
             self._since = 0
@@ -112,19 +112,27 @@ class _MarginalLikelihoodGP:
         self.last = FitInfo(time.perf_counter() - t0, full)
         return model
 
+    def _maximise(self, model) -> None:
+        """Fit ``model``'s hyperparameters by maximising its marginal likelihood; a fit
+        stopped at ``fit_maxiter`` counts as done (BoTorch retries only other warnings)."""
+        from botorch.fit import fit_gpytorch_mll
+        from gpytorch.mlls import ExactMarginalLogLikelihood
+
+        options = {} if self.fit_maxiter is None else {"maxiter": self.fit_maxiter}
+        mll = ExactMarginalLogLikelihood(model.likelihood, model)
+        fit_gpytorch_mll(mll, optimizer_kwargs={"options": options})
+
     def _fit_each_output(self, X, y, batched) -> dict:
         """The batched GP's hyperparameters, each output's fitted on its own. Its marginal
         likelihood is the sum of theirs, so the optimum is the same; one L-BFGS-B over
         them all runs until the slowest output has converged, and a stall retries every
         output (bench/README.md, "The compiled MPC path")."""
         import torch
-        from botorch.fit import fit_gpytorch_mll
-        from gpytorch.mlls import ExactMarginalLogLikelihood
 
         states = []
         for j in range(y.shape[-1]):
             one = self._build(X, y[..., j : j + 1])
-            fit_gpytorch_mll(ExactMarginalLogLikelihood(one.likelihood, one))
+            self._maximise(one)
             states.append(one.state_dict())
         return {
             name: torch.stack([s[name] for s in states]).reshape(p.shape)
@@ -161,6 +169,11 @@ class VanillaGP(_MarginalLikelihoodGP):
 
 class DimensionScaledGP(_MarginalLikelihoodGP):
     name = "gp"
+    # A twin study's constraint GPs crept on for 500-2500 iterations (up to 20 s a fit,
+    # with every worker waiting behind it) to a likelihood 0.004-0.03 a point higher; at
+    # 300 the proposal moved by 0.03 at most in [0, 1]^d, with the same posterior mean
+    # there (bench/README.md, "A default tune").
+    fit_maxiter = 300
 
     def _build(self, X, y):
         from botorch.models import SingleTaskGP
