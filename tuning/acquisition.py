@@ -45,7 +45,7 @@ CONSTRAINT_ETA = 0.1
 # L-BFGS-B stops when log EI improves by less than this (relative) in an iteration;
 # scipy's default, 2.2e-9, ran 20-50% more evaluations of the acquisition to the same
 # candidate (to 0.011 in [0, 1]^d) and value (to 1e-4) on a twin study's proposals
-# (bench/README.md, "A default tune"); 1e-5 stopped some restarts far short.
+# (bench/README.md, "the driver's pace"); 1e-5 stopped some restarts far short.
 ACQ_FTOL = 1e-6
 
 

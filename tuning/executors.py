@@ -39,7 +39,7 @@ JOIN_ATTEMPTS, JOIN_RETRY_S = 3, 2.0  # joining a cluster through Ray Client
 # nice 15). A study's driver fits and proposes beside its workers, and each BO trial
 # waits on its proposal: with no core to spare (two workers, two cores) the driver at
 # the workers' priority got a third of the CPU and set the pace (bench/README.md, "A
-# default tune").
+# default `tune`: the driver's pace").
 WORKER_NICENESS = 5  # added to the driver's (at most 19)
 
 

@@ -172,7 +172,7 @@ class DimensionScaledGP(_MarginalLikelihoodGP):
     # A twin study's constraint GPs crept on for 500-2500 iterations (up to 20 s a fit,
     # with every worker waiting behind it) to a likelihood 0.004-0.03 a point higher; at
     # 300 the proposal moved by 0.03 at most in [0, 1]^d, with the same posterior mean
-    # there (bench/README.md, "A default tune").
+    # there (bench/README.md, "the driver's pace").
     fit_maxiter = 300
 
     def _build(self, X, y):
