@@ -280,8 +280,8 @@ def test_local_workers_run_below_the_driver(tmp_path):
     run_study(StudySettings(**SMALL), WorkerProblem(), tmp_path / "s")
     trials = tuning.StudyStore.open(tmp_path / "s").trials()
     assert len(trials) == 1 + 6 + 2
-    ran = {(t["metrics"]["pid"], t["metrics"]["niceness"]) for t in trials}
-    assert {n for _, n in ran} == {min(19, driver + WORKER_NICENESS)}  # every trial's
+    niceness = {t["metrics"]["niceness"] for t in trials}
+    assert niceness == {min(19, driver + WORKER_NICENESS)}  # every trial's
     assert os.getpriority(os.PRIO_PROCESS, 0) == driver  # the driver's is its own
 
 
